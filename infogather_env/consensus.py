@@ -1,0 +1,201 @@
+"""Disk graph, FloodMax and belief consensus in networks of unknown topology (Sec. IV).
+
+Every robot runs, in parallel and for ``n_rounds`` communication rounds (Algorithm 3):
+
+* FloodMax (eq. 15): ``delta[i] <- max(delta[i], max_{v in N[i]} delta[v])``, started at
+  ``|N[i]| + 1``; after ``diam(G)`` rounds it is the maximum degree plus one (Lemma 1);
+* consensus (eq. 17) on ``psi[i]`` (started at ``e_i``) and its exponential form (eq. 18) on the
+  belief ``pi[i]``, here in log form::
+
+      log pi[i] <- a log pi0[i] + b log pi[i] + c sum_{v in N[i]} log pi[v]
+      a = (delta' - delta) / delta',  b = (delta - |N[i]|) / delta',  c = 1 / delta'
+
+  with ``delta`` before and ``delta'`` after this round's FloodMax (Remark 8).
+
+Afterwards ``beta[i] = 1 / max_v psi[i, v]``. Since ``log pi[i] = sum_v psi[i, v] log pi0[v]``
+(both recursions are the same linear map), ``beta[i] * psi[i, v] <= 1``: no robot's observation
+is counted more than once, however early consensus stops, and ``beta[i] <= n_robots``.
+
+Note: Algorithm 3 in the paper swaps the two initialisations by a typo; here ``delta0 = |N| + 1``
+and ``psi0 = e_i`` as the text of Sec. IV-B/D says.
+
+No robot's result depends on knowing ``n_robots`` or the graph: robot ``i`` only ever combines its
+own state with its neighbours' (the ``(n_robots, n_robots)`` ``psi`` is the simulator's storage of
+every robot's growing indexed vector). Metropolis-Hastings weights (Xiao et al. 2007) are offered
+as an alternative rule; they need only the neighbours' degrees.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = [
+    "RULES",
+    "disk_graph",
+    "validate_adjacency",
+    "floodmax",
+    "metropolis_weights",
+    "belief_consensus",
+    "consensus_with_weights",
+]
+
+RULES = ("floodmax", "metropolis")
+
+
+def disk_graph(positions: np.ndarray, radius: float, active: np.ndarray | None = None) -> np.ndarray:
+    """Ideal disk communication graph.
+
+    Parameters
+    ----------
+    positions : (n_robots, 2) float64
+    radius : float
+        Robots closer than ``radius`` (inclusive) are linked.
+    active : (n_robots,) bool, optional
+        Inactive (failed) robots have no links.
+
+    Returns
+    -------
+    (n_robots, n_robots) int8
+        Symmetric 0/1 adjacency without self loops.
+    """
+    diff = positions[:, None, :] - positions[None, :, :]
+    d2 = (diff * diff).sum(axis=-1)
+    adj = d2 <= radius * radius
+    np.fill_diagonal(adj, False)
+    if active is not None:
+        active = np.asarray(active, dtype=bool)
+        adj &= active[:, None] & active[None, :]
+    return adj.astype(np.int8)
+
+
+def validate_adjacency(adjacency: np.ndarray, n_robots: int | None = None) -> np.ndarray:
+    """Check an adjacency matrix and return it as float64.
+
+    Raises
+    ------
+    ValueError
+        If it is not square, not 0/1, not symmetric, has self loops, or has the wrong size.
+    """
+    a = np.asarray(adjacency)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f"adjacency: must be a square (n_robots, n_robots) matrix, got {a.shape}")
+    if n_robots is not None and a.shape[0] != n_robots:
+        raise ValueError(f"adjacency: expected shape ({n_robots}, {n_robots}), got {a.shape}")
+    if not np.all((a == 0) | (a == 1)):
+        raise ValueError("adjacency: entries must be 0 or 1")
+    if not np.array_equal(a, a.T):
+        raise ValueError("adjacency: must be symmetric (undirected graph)")
+    if np.any(np.diag(a) != 0):
+        raise ValueError("adjacency: must have no self loops (zero diagonal)")
+    return a.astype(np.float64)
+
+
+def floodmax(adjacency: np.ndarray, n_rounds: int) -> np.ndarray:
+    """FloodMax (eq. 15) from ``delta0 = |N[i]| + 1``.
+
+    Returns
+    -------
+    (n_rounds + 1, n_robots) float64
+        ``delta`` after each round, row 0 the initial values.
+    """
+    a = validate_adjacency(adjacency)
+    mask = a > 0
+    delta = a.sum(axis=1) + 1.0
+    out = [delta]
+    for _ in range(int(n_rounds)):
+        neigh = np.where(mask, delta[None, :], -np.inf).max(axis=1, initial=-np.inf)
+        delta = np.maximum(delta, neigh)
+        out.append(delta)
+    return np.array(out)
+
+
+def metropolis_weights(adjacency: np.ndarray) -> np.ndarray:
+    """Metropolis-Hastings consensus weights ``W[i, v] = 1 / (1 + max(|N[i]|, |N[v]|))``.
+
+    Returns
+    -------
+    (n_robots, n_robots) float64
+        Symmetric, doubly stochastic, diagonal ``1 - sum`` of the row's off-diagonal entries.
+    """
+    a = validate_adjacency(adjacency)
+    deg = a.sum(axis=1)
+    w = a / (1.0 + np.maximum(deg[:, None], deg[None, :]))
+    np.fill_diagonal(w, 1.0 - w.sum(axis=1))
+    return w
+
+
+def _flatten(x: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
+    x = np.asarray(x, dtype=np.float64)
+    return x.reshape(x.shape[0], -1), x.shape
+
+
+def belief_consensus(
+    log_pi0: np.ndarray, adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Belief consensus (Algorithm 3) in log form.
+
+    Parameters
+    ----------
+    log_pi0 : (n_robots, ...) float64
+        Each robot's log belief: the compressed sampled matrix ``(n_cells * V, n_obs_samples)``
+        or the observed vector ``(n_cells * V,)``, or any trailing shape.
+    adjacency : (n_robots, n_robots)
+        Symmetric 0/1 without self loops.
+    n_rounds : int
+        ``n_pi``; 0 returns the inputs with ``beta = 1``.
+    rule : str
+        ``"floodmax"`` (eq. 15, 17, 18; the paper's) or ``"metropolis"``.
+
+    Returns
+    -------
+    log_pi : (n_robots, ...) float64
+        Log consensus states after ``n_rounds`` (a fresh array).
+    beta : (n_robots,) float64
+        ``1 / ||psi[i]||_inf``; ``beta[i] * log_pi[i]`` estimates ``sum_v log_pi0[v]``.
+    """
+    log_pi, psi = consensus_with_weights(log_pi0, adjacency, n_rounds, rule)
+    return log_pi, 1.0 / psi.max(axis=1)
+
+
+def consensus_with_weights(
+    log_pi0: np.ndarray, adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax"
+) -> tuple[np.ndarray, np.ndarray]:
+    """As :func:`belief_consensus`, returning ``psi`` ``(n_robots, n_robots)`` instead of beta."""
+    if rule not in RULES:
+        raise ValueError(f"rule: must be one of {RULES}, got {rule!r}")
+    if int(n_rounds) != n_rounds or n_rounds < 0:
+        raise ValueError(f"n_rounds: must be an integer >= 0, got {n_rounds}")
+    l0, shape = _flatten(log_pi0)
+    nr = l0.shape[0]
+    a = validate_adjacency(adjacency, nr)
+    if not np.all(np.isfinite(l0)):
+        raise ValueError("log_pi0: must be finite")
+    psi0 = np.eye(nr)
+    lpi, psi = l0.copy(), psi0.copy()
+    if n_rounds == 0:
+        return lpi.reshape(shape), psi
+    a_sparse = sp.csr_matrix(a)
+    if rule == "metropolis":
+        w = sp.csr_matrix(metropolis_weights(a))
+        for _ in range(int(n_rounds)):
+            lpi = w @ lpi
+            psi = w @ psi
+        return np.asarray(lpi).reshape(shape), np.asarray(psi)
+    mask = a > 0
+    deg = a.sum(axis=1)
+    delta = deg + 1.0  # delta_0 = |N[i]| + 1
+    for _ in range(int(n_rounds)):
+        # eq. (15), first (Remark 8): FloodMax over the neighbours
+        neigh = np.where(mask, delta[None, :], -np.inf).max(axis=1, initial=-np.inf)
+        delta_new = np.maximum(delta, neigh)
+        # eq. (17)/(18) weights
+        ca = ((delta_new - delta) / delta_new)[:, None]
+        cb = ((delta - deg) / delta_new)[:, None]
+        cc = (1.0 / delta_new)[:, None]
+        # eq. (18), log form: log pi <- a log pi0 + b log pi + c sum_N log pi_v
+        lpi = ca * l0 + cb * lpi + cc * (a_sparse @ lpi)
+        # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v
+        psi = ca * psi0 + cb * psi + cc * (a_sparse @ psi)
+        delta = delta_new
+    return lpi.reshape(shape), psi

@@ -1,0 +1,368 @@
+"""Robot motion: integrator dynamics with a safety radius, in a pymunk space.
+
+Model
+-----
+Each robot is a velocity-controlled point with the paper's integrator dynamics
+(Julian et al. 2012, eq. 8)::
+
+    dc[i]/dt = u[i]
+
+The velocity command ``u[i]`` is held for one sample period ``duration`` (the
+paper's ``Ts``) and integrated in ``substeps`` equal substeps. Every substep:
+
+1. the commanded velocities are written into the pymunk bodies (batched);
+2. ``space.step(dt)`` integrates ``c += u * dt`` and resolves contacts between
+   the robots' circles (pymunk is the integrator and the collision engine);
+3. the positions are clamped to the arena box and an exact projection pass
+   pushes apart every pair of active robots closer than the safety radius
+   (Jacobi position projection over pairs, vectorised in numpy, re-clamping to
+   the arena after each sweep);
+4. should the projection not converge (an over-packed corner, say), the
+   robots still in violation go back to where they were at the start of the
+   substep, which was feasible, so the guarantee below never depends on it.
+
+Guarantee: after every :meth:`RobotPhysics.step`, provided the positions at the
+start of the step respected it, no two active robots are closer than
+``safety_radius`` (up to ``1e-9``) and every robot lies inside the arena.
+pymunk alone cannot promise this: its solver lets circles overlap by
+``collision_slop`` and corrects penetration only gradually.
+
+A robot is a dynamic body with unit mass and a circle of radius
+``safety_radius / 2`` (so two circles touch exactly at the safety distance);
+friction and elasticity are zero, there is no gravity and no damping, so with
+no contacts the integration is exactly ``c + u * T`` (up to rounding). With
+``safety_radius == 0`` the bodies have no shapes: pure integration, clamped to
+the arena. Inactive (failed) robots are taken out of the space: they neither
+move nor block anyone. Everything is deterministic: the same inputs give the
+same outputs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pymunk
+import pymunk.batch
+
+__all__ = ["RobotPhysics"]
+
+_GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
+_TOLERANCE = 1e-10  # a pair closer than radius - _TOLERANCE is a violation
+_PUSH_MARGIN = 1e-7  # relative: pairs are pushed to radius * (1 + _PUSH_MARGIN)
+_SWEEPS = 50  # projection sweeps per candidate list
+_CANDIDATE_LISTS = 4  # candidate pair lists rebuilt before reverting
+
+
+class RobotPhysics:
+    """Integrator dynamics (paper eq. 8: dc/dt = u) with a safety radius, in a pymunk Space.
+
+    Parameters
+    ----------
+    positions : (n_robots, 2) float64
+        Initial robot configurations ``c[i]`` in metres. Positions outside the
+        arena are clamped into it.
+    safety_radius : float
+        Minimum distance between the centres of two active robots, ``>= 0``.
+        Each robot carries a circle of radius ``safety_radius / 2``; with
+        ``0`` there are no shapes and no collisions.
+    arena : ((float, float), (float, float))
+        Bounds of the configuration space, ``((x_min, y_min), (x_max, y_max))``.
+    substeps : int
+        Number of integration substeps per :meth:`step`, ``>= 1``.
+
+    Attributes
+    ----------
+    space : pymunk.Space
+        The simulation space (bodies of active robots only).
+    bodies : list of pymunk.Body
+        One body per robot, index ``i`` for robot ``i``.
+    safety_radius : float
+    arena : (2, 2) float64
+        ``[[x_min, y_min], [x_max, y_max]]``.
+    substeps : int
+    n_robots : int
+    """
+
+    def __init__(self, positions, safety_radius, arena, substeps=10):
+        positions = _as_positions(positions, "positions")
+        safety_radius = float(safety_radius)
+        if not np.isfinite(safety_radius) or safety_radius < 0.0:
+            raise ValueError(f"safety_radius must be finite and >= 0, got {safety_radius}")
+        arena = np.array(arena, dtype=np.float64)
+        if arena.shape != (2, 2) or not np.all(np.isfinite(arena)):
+            raise ValueError(f"arena must be ((x_min, y_min), (x_max, y_max)), got {arena.tolist()}")
+        if not np.all(arena[0] < arena[1]):
+            raise ValueError(f"arena needs x_min < x_max and y_min < y_max, got {arena.tolist()}")
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps}")
+
+        self.safety_radius = safety_radius
+        self.arena = arena
+        self.substeps = int(substeps)
+        self.n_robots = len(positions)
+
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, 0.0)
+        self.space.damping = 1.0  # velocities are kept, not decayed
+        if safety_radius > 0.0:
+            self.space.collision_slop = 1e-3 * safety_radius
+
+        radius = 0.5 * safety_radius
+        moment = pymunk.moment_for_circle(1.0, 0.0, max(radius, 1e-3))
+        self.bodies = []
+        self._shapes = []
+        for _ in range(self.n_robots):
+            body = pymunk.Body(1.0, moment, body_type=pymunk.Body.DYNAMIC)
+            self.bodies.append(body)
+            if safety_radius > 0.0:
+                shape = pymunk.Circle(body, radius)
+                shape.friction = 0.0
+                shape.elasticity = 0.0
+                self._shapes.append(shape)
+            else:
+                self._shapes.append(None)
+        self._id_to_index = {body.id: i for i, body in enumerate(self.bodies)}
+
+        self._positions = np.clip(positions, arena[0], arena[1])
+        self._removed = np.zeros(self.n_robots, dtype=bool)  # left the world for good
+        self._in_space = np.zeros(self.n_robots, dtype=bool)
+        self._order = np.zeros(0, dtype=np.intp)  # robot index of each native body record
+        self._get_buffer = pymunk.batch.Buffer()
+        self._set_buffer = pymunk.batch.Buffer()
+        for i, body in enumerate(self.bodies):
+            body.position = tuple(self._positions[i])
+        self._sync_membership(np.ones(self.n_robots, dtype=bool))
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Robot configurations, a fresh copy.
+
+        Returns
+        -------
+        positions : (n_robots, 2) float64
+        """
+        return self._positions.copy()
+
+    @property
+    def active(self) -> np.ndarray:
+        """Robots currently in the space (colliding and moving), a fresh copy.
+
+        Returns
+        -------
+        active : (n_robots,) bool
+        """
+        return self._in_space.copy()
+
+    def set_positions(self, positions) -> None:
+        """Teleport every robot (active or not); positions are clamped to the arena.
+
+        Parameters
+        ----------
+        positions : (n_robots, 2) float64
+        """
+        positions = _as_positions(positions, "positions")
+        if len(positions) != self.n_robots:
+            raise ValueError(f"positions must have shape ({self.n_robots}, 2), got {positions.shape}")
+        self._positions = np.clip(positions, self.arena[0], self.arena[1])
+        for i, body in enumerate(self.bodies):
+            body.position = tuple(self._positions[i])
+            body.velocity = (0.0, 0.0)
+
+    def remove(self, index) -> None:
+        """Take robot ``index`` out of the world for good (failure).
+
+        It no longer collides or moves; its position stays where it was.
+
+        Parameters
+        ----------
+        index : int
+            Robot index in ``0 .. n_robots - 1``.
+        """
+        index = int(index)
+        if not 0 <= index < self.n_robots:
+            raise ValueError(f"index must be in 0..{self.n_robots - 1}, got {index}")
+        self._removed[index] = True
+        self._sync_membership(self._in_space)
+
+    def step(self, velocities, duration, active=None) -> np.ndarray:
+        """Hold ``velocities`` for ``duration`` seconds and integrate.
+
+        Parameters
+        ----------
+        velocities : (n_robots, 2) float64
+            Velocity commands ``u[i]`` in m/s (rows of inactive robots are ignored).
+        duration : float
+            Time the commands are held, ``>= 0`` (the sample period ``Ts``).
+        active : (n_robots,) bool, optional
+            Robots taking part in this step. Inactive robots (and robots taken
+            out with :meth:`remove`) are removed from the space: they stay where
+            they are and block nobody. Default: all robots not removed.
+
+        Returns
+        -------
+        positions : (n_robots, 2) float64
+            New configurations, a fresh array, inside the arena, active robots
+            at least ``safety_radius`` apart.
+        """
+        velocities = _as_positions(velocities, "velocities")
+        if velocities.shape != (self.n_robots, 2):
+            raise ValueError(f"velocities must have shape ({self.n_robots}, 2), got {velocities.shape}")
+        duration = float(duration)
+        if not np.isfinite(duration) or duration < 0.0:
+            raise ValueError(f"duration must be finite and >= 0, got {duration}")
+        if active is None:
+            active = np.ones(self.n_robots, dtype=bool)
+        else:
+            active = np.asarray(active)
+            if active.shape != (self.n_robots,):
+                raise ValueError(f"active must have shape ({self.n_robots},), got {active.shape}")
+            active = active.astype(bool)
+        self._sync_membership(active)
+        if duration == 0.0 or len(self._order) == 0:
+            return self._positions.copy()
+
+        order = self._order
+        dt = duration / self.substeps
+        command = np.ascontiguousarray(velocities[order]).ravel()
+        current = self._positions[order]
+        for _ in range(self.substeps):
+            self._set_bodies(pymunk.batch.BodyFields.VELOCITY, command)
+            self.space.step(dt)  # eq. (8): c += u dt, with pymunk contacts
+            moved = np.clip(self._get_positions(), self.arena[0], self.arena[1])
+            if self.safety_radius > 0.0:
+                moved = _enforce_radius(moved, current, self.safety_radius, self.arena)
+            self._set_bodies(pymunk.batch.BodyFields.POSITION, np.ascontiguousarray(moved).ravel())
+            current = moved
+        self._positions[order] = current
+        return self._positions.copy()
+
+    def _sync_membership(self, active) -> None:
+        """Add/remove bodies so that the space holds exactly the active robots."""
+        wanted = np.asarray(active, dtype=bool) & ~self._removed
+        changed = np.flatnonzero(wanted != self._in_space)
+        if len(changed) == 0:
+            return
+        for i in changed:
+            objects = [self.bodies[i]] + ([self._shapes[i]] if self._shapes[i] is not None else [])
+            if wanted[i]:
+                self.bodies[i].position = tuple(self._positions[i])
+                self.bodies[i].velocity = (0.0, 0.0)
+                self.space.add(*objects)
+            else:
+                self.space.remove(*objects)
+        self._in_space = wanted
+        # native iteration order of the bodies, used by the batched get/set
+        self._get_buffer.clear()
+        pymunk.batch.get_space_bodies(self.space, pymunk.batch.BodyFields.BODY_ID, self._get_buffer)
+        ids = memoryview(self._get_buffer.int_buf()).cast("P").tolist()
+        self._order = np.array([self._id_to_index[body_id] for body_id in ids], dtype=np.intp)
+
+    def _get_positions(self) -> np.ndarray:
+        """Positions of the bodies in the space, in native order: (n_in_space, 2) float64."""
+        self._get_buffer.clear()
+        pymunk.batch.get_space_bodies(self.space, pymunk.batch.BodyFields.POSITION, self._get_buffer)
+        return np.frombuffer(self._get_buffer.float_buf(), dtype=np.float64).reshape(-1, 2).copy()
+
+    def _set_bodies(self, field, values) -> None:
+        """Write one vector field of every body in the space; values (2 * n_in_space,) in native order."""
+        self._set_buffer.set_float_buf(values)
+        pymunk.batch.set_space_bodies(self.space, field, self._set_buffer)
+
+
+def _as_positions(values, name) -> np.ndarray:
+    """Check an (n, 2) finite float array; returns a float64 copy."""
+    values = np.array(values, dtype=np.float64)
+    if values.ndim != 2 or values.shape[1] != 2:
+        raise ValueError(f"{name} must have shape (n_robots, 2), got {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"{name} must be finite")
+    return values
+
+
+def _pair_directions(delta, dist, i, j, n):
+    """Unit vectors from robot j to robot i: (n_pairs, 2) float64.
+
+    Coincident robots get a deterministic direction from their indices
+    (antisymmetric in i and j, so the two pushes stay opposite).
+    """
+    tiny = dist <= 1e-300
+    safe = np.where(tiny, 1.0, dist)
+    unit = delta / safe[:, None]
+    if np.any(tiny):
+        lo, hi = np.minimum(i[tiny], j[tiny]), np.maximum(i[tiny], j[tiny])
+        angle = _GOLDEN_ANGLE * (lo * n + hi)
+        sign = np.where(i[tiny] < j[tiny], 1.0, -1.0)
+        unit[tiny] = sign[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return unit
+
+
+def _square_distances(points):
+    """Squared pairwise distances, ``inf`` on the diagonal: (n, n) float64."""
+    dx = np.subtract.outer(points[:, 0], points[:, 0])
+    dy = np.subtract.outer(points[:, 1], points[:, 1])
+    dx *= dx
+    dy *= dy
+    dx += dy
+    np.fill_diagonal(dx, np.inf)
+    return dx
+
+
+def _pairs_below(square_distances, threshold):
+    """Pairs ``i < j`` closer than ``threshold``: two (n_pairs,) intp arrays."""
+    i, j = np.nonzero(square_distances < threshold * threshold)
+    upper = i < j
+    return i[upper], j[upper]
+
+
+def _enforce_radius(points, previous, radius, arena):
+    """Project ``points`` so that no two are closer than ``radius``, inside ``arena``.
+
+    Parameters
+    ----------
+    points : (n, 2) float64
+        Positions after the pymunk substep, already clamped to the arena.
+    previous : (n, 2) float64
+        Positions at the start of the substep (feasible by induction); robots
+        the projection cannot place return there.
+    radius : float
+        Safety radius, ``> 0``.
+    arena : (2, 2) float64
+
+    Returns
+    -------
+    points : (n, 2) float64
+        A new array.
+    """
+    n = len(points)
+    points = points.copy()
+    if n < 2:
+        return points
+    limit = radius - _TOLERANCE  # closer than this is a violation
+    push_to = radius * (1.0 + _PUSH_MARGIN)
+    for _ in range(_CANDIDATE_LISTS):
+        square = _square_distances(points)
+        if square.min() >= limit * limit:
+            return points
+        # candidate pairs: every pair this projection may bring into contact
+        ci, cj = _pairs_below(square, 2.0 * radius)
+        for _ in range(_SWEEPS):
+            delta = points[ci] - points[cj]
+            dist = np.sqrt(np.einsum("pk,pk->p", delta, delta))
+            hit = dist < limit
+            if not np.any(hit):
+                break
+            hi, hj = ci[hit], cj[hit]
+            unit = _pair_directions(delta[hit], dist[hit], hi, hj, n)
+            push = unit * (0.5 * (push_to - dist[hit]))[:, None]  # each robot takes half the overlap
+            shift = np.empty((n, 2))
+            for k in range(2):
+                shift[:, k] = np.bincount(hi, push[:, k], n) - np.bincount(hj, push[:, k], n)
+            np.clip(points + shift, arena[0], arena[1], out=points)
+    # fallback: robots still in a violating pair that was feasible go back
+    was_close = _square_distances(previous) < limit * limit
+    while True:
+        bad_i, bad_j = _pairs_below(_square_distances(points), limit)
+        keep = ~was_close[bad_i, bad_j]
+        if not np.any(keep):
+            return points
+        robots = np.union1d(bad_i[keep], bad_j[keep])
+        points[robots] = previous[robots]

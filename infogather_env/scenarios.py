@@ -1,0 +1,411 @@
+"""Scenarios: every parameter of a run, with presets from the paper's tables.
+
+``Scenario`` is a frozen dataclass (paper symbols in brackets); derived values are properties.
+Presets:
+
+``"indoor"``
+    Tables I-II: 10 hexagons 2 m wide in a strip about 10 m long, 5 robots with sensor radii
+    2.0-2.4 m and ``p_max`` 0.95 ... 0.75, ``n_x = n_y = 500``, ``n_pi = 3``, disk 3 m, safety
+    1 m, gain 10, ``U = [-0.1, 0.1]^2`` m/s, ``T_s = 2`` s, stay 0.99; deployed along the
+    bottom edge (one robot on the boundary, others just outside, Sec. V-B).
+``"outdoor"``
+    Table III: 58 Voronoi cells over a 150 m square, radii 30-40 m, disk 50 m, safety 10 m,
+    gain 5, ``U = [-3, 3]^2`` m/s, ``T_s = 1`` s, stay 0.95; deployed from outside the bottom edge.
+``"swarm100"``
+    Sec. V-D: 100 robots with sensors drawn from the indoor set, disk 1.5 m, no safety radius,
+    deployed from a single point outside the environment that sees one cell; the rest as indoor.
+``"swarm100_spread"``
+    As ``swarm100`` but started spread along the environment's bottom edge (see README: the
+    single-point release stalls once consensus makes the one visible cell known).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .consensus import RULES
+from .sensors import PROFILES
+from .world import Partition
+
+__all__ = ["Scenario", "get", "names", "NAMED_STARTS", "start_positions"]
+
+NAMED_STARTS = ("bottom_edge", "point", "spread", "center")
+_PER_ROBOT = ("sensor_radii", "max_accuracy")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """All parameters of one information-gathering run.
+
+    Parameters
+    ----------
+    partition : world.Partition
+        The environment's cells ``W``.
+    n_robots : int
+        ``n_r``.
+    sensor_radii : tuple of float
+        Footprint radius ``r[i]`` per robot (metres).
+    max_accuracy : tuple of float
+        ``p_max[i]``, the cell measurement probability under the robot (Table I).
+    min_accuracy : float
+        ``p_min``, at and beyond the footprint's edge (Table I: 0.5).
+    n_values : int
+        ``V = |X[m]|`` (Table I: 2).
+    n_state_samples, n_obs_samples : int
+        ``n_x``, ``n_y``.
+    n_consensus_rounds : int
+        ``n_pi``.
+    comm_radius : float
+        Ideal disk network radius.
+    safety_radius : float
+        Minimum distance between robots (0: none).
+    control_gain : float
+        ``gamma`` (eq. 13), applied to the gradient in nats per metre.
+    max_speed : float
+        ``U = [-max_speed, max_speed]^2`` (m/s).
+    sample_period : float
+        ``T_s`` (s).
+    stay_probability : float
+        The robots' transition model ``P(X[m]_{k+1} = X[m]_k)``; otherwise uniform.
+    truth_flip_probability : float
+        Per-step probability that a true cell changes (0: static).
+    start : str or sequence of (x, y)
+        A name in ``NAMED_STARTS`` or one position per robot.
+    arena : ((x_min, y_min), (x_max, y_max)) or None
+        Bounds of the configuration space; ``None``: the partition's box with a margin of the
+        largest sensor radius, grown to hold the starts.
+    sensor_profile : str
+        Quadratic fall-off ``g`` (see ``sensors``).
+    common_random_numbers : bool
+        Draw observation-sample indices with one shared uniform per ``l`` (DESIGN.md).
+    resample_threshold : float
+        Systematic resampling when ESS < threshold * ``n_x``.
+    consensus_rule : str
+        ``"floodmax"`` (the paper's) or ``"metropolis"``.
+    physics_substeps : int
+        pymunk substeps per sample period.
+    """
+
+    partition: Partition
+    n_robots: int
+    sensor_radii: tuple[float, ...]
+    max_accuracy: tuple[float, ...]
+    min_accuracy: float = 0.5
+    n_values: int = 2
+    n_state_samples: int = 500
+    n_obs_samples: int = 500
+    n_consensus_rounds: int = 3
+    comm_radius: float = 3.0
+    safety_radius: float = 1.0
+    control_gain: float = 10.0
+    max_speed: float = 0.1
+    sample_period: float = 2.0
+    stay_probability: float = 0.99
+    truth_flip_probability: float = 0.0
+    start: Any = "bottom_edge"
+    arena: Any = None
+    sensor_profile: str = "quadratic"
+    common_random_numbers: bool = False
+    resample_threshold: float = 0.5
+    consensus_rule: str = "floodmax"
+    physics_substeps: int = 10
+
+    def __post_init__(self):
+        _set = object.__setattr__
+        if not isinstance(self.partition, Partition):
+            raise ValueError("partition: must be a world.Partition")
+        _check_int(self, "n_robots", 1)
+        _check_int(self, "n_values", 2)
+        _check_int(self, "n_state_samples", 1)
+        _check_int(self, "n_obs_samples", 1)
+        _check_int(self, "n_consensus_rounds", 0)
+        _check_int(self, "physics_substeps", 1)
+        for name in _PER_ROBOT:
+            val = getattr(self, name)
+            try:
+                arr = np.asarray(val, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: must be a sequence of numbers") from None
+            if len(arr) != self.n_robots:
+                raise ValueError(
+                    f"{name}: needs one value per robot ({self.n_robots}), got {len(arr)}"
+                )
+            _set(self, name, tuple(float(v) for v in arr))
+        if not all(np.isfinite(r) and r > 0 for r in self.sensor_radii):
+            raise ValueError(f"sensor_radii: each must be > 0, got {self.sensor_radii}")
+        _check_float(self, "min_accuracy", 0.0, 1.0, open_low=True, open_high=True)
+        if not all(self.min_accuracy <= p < 1.0 for p in self.max_accuracy):
+            raise ValueError(
+                f"max_accuracy: each must be in [min_accuracy={self.min_accuracy}, 1), "
+                f"got {self.max_accuracy}"
+            )
+        _check_float(self, "comm_radius", 0.0, np.inf, allow_inf=True)
+        _check_float(self, "safety_radius", 0.0, np.inf)
+        _check_float(self, "control_gain", 0.0, np.inf)
+        _check_float(self, "max_speed", 0.0, np.inf, open_low=True)
+        _check_float(self, "sample_period", 0.0, np.inf, open_low=True)
+        _check_float(self, "stay_probability", 0.0, 1.0)
+        _check_float(self, "truth_flip_probability", 0.0, 1.0)
+        _check_float(self, "resample_threshold", 0.0, 1.0)
+        if self.sensor_profile not in PROFILES:
+            raise ValueError(f"sensor_profile: must be one of {PROFILES}, got {self.sensor_profile!r}")
+        if self.consensus_rule not in RULES:
+            raise ValueError(f"consensus_rule: must be one of {RULES}, got {self.consensus_rule!r}")
+        _set(self, "common_random_numbers", bool(self.common_random_numbers))
+        # start
+        if isinstance(self.start, str):
+            if self.start not in NAMED_STARTS:
+                raise ValueError(f"start: must be one of {NAMED_STARTS} or positions, got {self.start!r}")
+        else:
+            try:
+                pts = np.asarray(self.start, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError("start: must be a name or a sequence of (x, y)") from None
+            if pts.shape != (self.n_robots, 2) or not np.all(np.isfinite(pts)):
+                raise ValueError(
+                    f"start: needs one finite (x, y) per robot, shape ({self.n_robots}, 2), "
+                    f"got {pts.shape}"
+                )
+            _set(self, "start", tuple(tuple(map(float, p)) for p in pts))
+        # arena
+        if self.arena is not None:
+            try:
+                arena = np.asarray(self.arena, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError("arena: must be ((x_min, y_min), (x_max, y_max))") from None
+            if arena.shape != (2, 2) or not np.all(arena[1] > arena[0]):
+                raise ValueError(
+                    f"arena: must be ((x_min, y_min), (x_max, y_max)) with max > min, got {self.arena}"
+                )
+            _set(self, "arena", (tuple(map(float, arena[0])), tuple(map(float, arena[1]))))
+            pts = start_positions(self)
+            if np.any(pts < arena[0] - 1e-9) or np.any(pts > arena[1] + 1e-9):
+                raise ValueError("arena: the start positions must lie inside the arena")
+        if self.safety_radius > 0:
+            pts = start_positions(self)
+            d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
+            if d.min() < self.safety_radius - 1e-9:
+                raise ValueError(
+                    f"start: robots start {d.min():.3g} m apart, closer than "
+                    f"safety_radius={self.safety_radius}"
+                )
+
+    # ----------------------------------------------------------------- derived
+    @property
+    def n_cells(self) -> int:
+        """``n_w``."""
+        return self.partition.n_cells
+
+    @property
+    def bounds(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The arena in use: ``arena`` or the derived default."""
+        if self.arena is not None:
+            return self.arena
+        (x0, y0), (x1, y1) = self.partition.bounds
+        margin = max(self.sensor_radii)
+        lo = np.array([x0 - margin, y0 - margin])
+        hi = np.array([x1 + margin, y1 + margin])
+        pts = start_positions(self)
+        lo = np.minimum(lo, pts.min(axis=0) - self.safety_radius)
+        hi = np.maximum(hi, pts.max(axis=0) + self.safety_radius)
+        return (tuple(lo.tolist()), tuple(hi.tolist()))
+
+    @property
+    def max_step(self) -> float:
+        """Largest distance per step along one axis, ``max_speed * sample_period``."""
+        return self.max_speed * self.sample_period
+
+    def replace(self, **changes) -> Scenario:
+        """A copy with fields replaced (validated).
+
+        When ``n_robots`` changes without new per-robot tuples, the tuples repeat cyclically; a
+        named ``start`` adapts to the new count (explicit positions must be given anew).
+        """
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"unknown Scenario field(s): {sorted(unknown)}")
+        if "n_robots" in changes:
+            n = changes["n_robots"]
+            if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+                raise ValueError(f"n_robots: must be an integer >= 1, got {n!r}")
+            for name in _PER_ROBOT:
+                if name not in changes:
+                    old = getattr(self, name)
+                    changes[name] = tuple(old[i % len(old)] for i in range(int(n)))
+            if "start" not in changes and not isinstance(self.start, str) and n != self.n_robots:
+                raise ValueError("start: explicit start positions must be given for a new n_robots")
+        return dataclasses.replace(self, **changes)
+
+
+def _check_int(sc: Scenario, name: str, low: int) -> None:
+    val = getattr(sc, name)
+    if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < low:
+        raise ValueError(f"{name}: must be an integer >= {low}, got {val!r}")
+    object.__setattr__(sc, name, int(val))
+
+
+def _check_float(
+    sc: Scenario, name: str, low: float, high: float, open_low=False, open_high=False,
+    allow_inf=False,
+) -> None:
+    val = getattr(sc, name)
+    try:
+        f = float(val)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be a number, got {val!r}") from None
+    ok = bool(np.isfinite(f)) or (allow_inf and f == np.inf)
+    ok = ok and (f > low if open_low else f >= low) and (f < high if open_high else f <= high)
+    if not ok:
+        lb = "(" if open_low else "["
+        ub = ")" if open_high else "]"
+        raise ValueError(f"{name}: must be in {lb}{low}, {high}{ub}, got {val!r}")
+    object.__setattr__(sc, name, f)
+
+
+# --------------------------------------------------------------------- starts
+def start_positions(sc: Scenario) -> np.ndarray:
+    """Start configurations ``(n_robots, 2)`` float64 for the scenario's ``start``.
+
+    ``"bottom_edge"``: spread evenly along the partition's bottom edge, a quarter of the mean
+    sensor radius below it (rows further down if the safety radius needs them).
+    ``"spread"``: the same, on the bottom edge itself.
+    ``"point"``: a single location outside the environment, below the middle of the bottom edge,
+    that sees exactly the nearest cell (robots packed around it when the safety radius is > 0).
+    ``"center"``: packed around the centre of the environment.
+    """
+    if not isinstance(sc.start, str):
+        return np.array(sc.start, dtype=np.float64)
+    n = sc.n_robots
+    (x0, y0), (x1, y1) = sc.partition.bounds
+    radii = np.asarray(sc.sensor_radii)
+    if sc.start in ("bottom_edge", "spread"):
+        below = 0.25 * radii.mean() if sc.start == "bottom_edge" else 0.0
+        width = x1 - x0
+        per_row = n
+        if sc.safety_radius > 0:
+            per_row = max(1, min(n, int(np.floor(width / sc.safety_radius)) + 1))
+        rows = int(np.ceil(n / per_row))
+        pts = []
+        for r in range(rows):
+            k = min(per_row, n - r * per_row)
+            xs = x0 + (np.arange(k) + 0.5) * width / k
+            y = y0 - below - r * sc.safety_radius
+            pts.extend((x, y) for x in xs)
+        return np.array(pts[:n], dtype=np.float64)
+    centers = sc.partition.centers
+    if sc.start == "point":
+        # nearest cell to the middle of the bottom edge; stand below it at 0.8 of the
+        # smallest radius from its centre: only that cell is in reach
+        target = np.array([0.5 * (x0 + x1), y0])
+        m = np.argmin(np.linalg.norm(centers - target, axis=1))
+        anchor = centers[m] - [0.0, 0.8 * radii.min()]
+    else:
+        anchor = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)])
+    return anchor + _packing(n, sc.safety_radius)
+
+
+def _packing(n: int, spacing: float) -> np.ndarray:
+    """``n`` offsets in a hexagonal packing of the given spacing around the origin."""
+    if spacing <= 0 or n == 1:
+        return np.zeros((n, 2))
+    pts = [(0.0, 0.0)]
+    ring = 1
+    while len(pts) < n:
+        for k in range(6 * ring):
+            ang = 2 * np.pi * k / (6 * ring)
+            pts.append((ring * spacing * 1.01 * np.cos(ang), ring * spacing * 1.01 * np.sin(ang)))
+        ring += 1
+    return np.array(pts[:n])
+
+
+# --------------------------------------------------------------------- presets
+_INDOOR_RADII = (2.0, 2.1, 2.2, 2.3, 2.4)
+_INDOOR_PMAX = (0.95, 0.9, 0.85, 0.8, 0.75)
+
+
+def _indoor() -> Scenario:
+    return Scenario(
+        partition=Partition.hexagonal(5, 2, 2.0),
+        n_robots=5,
+        sensor_radii=_INDOOR_RADII,
+        max_accuracy=_INDOOR_PMAX,
+    )
+
+
+def _outdoor() -> Scenario:
+    return Scenario(
+        partition=Partition.voronoi(58, ((0.0, 0.0), (150.0, 150.0)), seed=2012, lloyd_iterations=1),
+        n_robots=5,
+        sensor_radii=(30.0, 32.5, 35.0, 37.5, 40.0),
+        max_accuracy=_INDOOR_PMAX,
+        comm_radius=50.0,
+        safety_radius=10.0,
+        control_gain=5.0,
+        max_speed=3.0,
+        sample_period=1.0,
+        stay_probability=0.95,
+    )
+
+
+def _swarm(start: str) -> Scenario:
+    rng = np.random.default_rng(100)
+    pick = rng.integers(0, len(_INDOOR_RADII), size=100)
+    return Scenario(
+        partition=Partition.hexagonal(5, 2, 2.0),
+        n_robots=100,
+        sensor_radii=tuple(_INDOOR_RADII[k] for k in pick),
+        max_accuracy=tuple(_INDOOR_PMAX[k] for k in pick),
+        comm_radius=1.5,
+        safety_radius=0.0,
+        start=start,
+    )
+
+
+_PRESETS = {
+    "indoor": _indoor,
+    "outdoor": _outdoor,
+    "swarm100": lambda: _swarm("point"),
+    "swarm100_spread": lambda: _swarm("spread"),
+}
+
+
+def names() -> list[str]:
+    """Names of the presets."""
+    return list(_PRESETS)
+
+
+def get(name: str, **overrides) -> Scenario:
+    """A preset by name, with optional field overrides (``get("indoor", n_robots=8)``)."""
+    if isinstance(name, Scenario):
+        sc = name
+    elif name not in _PRESETS:
+        raise ValueError(f"scenario: unknown preset {name!r}; choose from {names()}")
+    else:
+        sc = _PRESETS[name]()
+    return sc.replace(**overrides) if overrides else sc
+
+
+def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
+    """Parse ``FIELD=VALUE`` strings (the CLI's ``--set``) into typed overrides."""
+    import ast
+
+    fields = {f.name for f in dataclasses.fields(Scenario)}
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise ValueError(f"--set: expected FIELD=VALUE, got {pair!r}")
+        key, raw = pair.split("=", 1)
+        key = key.strip()
+        if key not in fields:
+            raise ValueError(f"--set: unknown Scenario field {key!r}")
+        try:
+            val = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            val = raw
+        out[key] = val
+    return out

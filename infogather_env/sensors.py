@@ -1,0 +1,222 @@
+"""Per-cell downward sensor model of Sec. V-A, batched over robots.
+
+Robot ``i`` at distance ``d`` from the centre of cell ``m`` observes the cell's true value with
+probability (the cell measurement probability, eq. 22 factors)::
+
+    q[i, m] = p_min + (p_max[i] - p_min) * g(d / r[i])    for d < r[i]
+    q[i, m] = p_min                                         beyond
+
+and each of the other ``V - 1`` values with probability ``(1 - q) / (V - 1)``. With
+``p_min = 1 / V`` a cell outside the footprint is uninformative. Remark 6 requires ``q`` in (0, 1).
+
+The fall-off ``g`` decreases quadratically from 1 at the centre to 0 at the footprint's edge
+("decreased quadratically ... to 0.5 at the edge of the robot's field of view", Sec. V-A). Two
+quadratics are offered:
+
+``"quadratic"`` (default)
+    ``g(s) = 1 - s**2``: smooth at the centre (the gradient vanishes when the robot hovers over
+    a cell's centre), full slope at the edge, so a robot feels a cell as soon as it enters the
+    footprint. ``dq/dd`` jumps from ``-2 (p_max - p_min) / r`` to 0 across the edge.
+``"smooth_edge"``
+    ``g(s) = (1 - s)**2``: continuous derivative across the edge (Theorem 2's continuity
+    assumption everywhere but the centre, where the gradient's direction is undefined).
+
+Both derivatives below are exact; tests compare them with finite differences.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "PROFILES",
+    "accuracy",
+    "accuracy_and_gradient",
+    "log_likelihood_tables",
+    "observation_log_likelihood",
+    "sample_observations",
+    "SensorArray",
+]
+
+PROFILES = ("quadratic", "smooth_edge")
+
+
+def _falloff(s: np.ndarray, profile: str) -> tuple[np.ndarray, np.ndarray]:
+    """``g(s)`` and ``g'(s)`` on ``s`` in [0, 1)."""
+    if profile == "quadratic":
+        return 1.0 - s * s, -2.0 * s
+    if profile == "smooth_edge":
+        return (1.0 - s) ** 2, -2.0 * (1.0 - s)
+    raise ValueError(f"sensor_profile: must be one of {PROFILES}, got {profile!r}")
+
+
+def accuracy_and_gradient(
+    positions: np.ndarray,
+    centers: np.ndarray,
+    radii: np.ndarray,
+    max_accuracy: np.ndarray,
+    min_accuracy: float,
+    profile: str = "quadratic",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cell measurement probabilities and their gradient with respect to robot positions.
+
+    Parameters
+    ----------
+    positions : (n_robots, 2) float64
+        Robot configurations ``c[i]``.
+    centers : (n_cells, 2) float64
+        Cell centres.
+    radii : (n_robots,) float64
+        Sensor footprint radii ``r[i]``.
+    max_accuracy : (n_robots,) float64
+        ``p_max[i]``.
+    min_accuracy : float
+        ``p_min``.
+    profile : str
+        ``"quadratic"`` or ``"smooth_edge"`` (module docstring).
+
+    Returns
+    -------
+    q : (n_robots, n_cells) float64
+        Probability of observing the cell's true value.
+    dq : (n_robots, n_cells, 2) float64
+        ``dq[i, m] = d q[i, m] / d c[i]``; zero outside the footprint.
+    """
+    offset = positions[:, None, :] - centers[None, :, :]  # (nr, nw, 2)
+    dist = np.sqrt((offset * offset).sum(axis=-1))  # (nr, nw)
+    r = np.asarray(radii, dtype=np.float64)[:, None]
+    amp = (np.asarray(max_accuracy, dtype=np.float64) - min_accuracy)[:, None]
+    s = dist / r
+    inside = s < 1.0
+    g, dg = _falloff(np.where(inside, s, 1.0), profile)
+    q = np.where(inside, min_accuracy + amp * g, min_accuracy)
+    # d q / d c = amp * g'(s) * (1 / r) * (c - center) / d ; d = 0 -> g'(0) * unit vector
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = np.where(dist[..., None] > 0, offset / dist[..., None], 0.0)
+    dq = np.where(inside[..., None], (amp * dg / r)[..., None] * unit, 0.0)
+    return q, dq
+
+
+def accuracy(
+    positions: np.ndarray,
+    centers: np.ndarray,
+    radii: np.ndarray,
+    max_accuracy: np.ndarray,
+    min_accuracy: float,
+    profile: str = "quadratic",
+) -> np.ndarray:
+    """Cell measurement probabilities ``q``: ``(n_robots, n_cells)`` (see accuracy_and_gradient)."""
+    return accuracy_and_gradient(positions, centers, radii, max_accuracy, min_accuracy, profile)[0]
+
+
+def log_likelihood_tables(q: np.ndarray, n_values: int) -> tuple[np.ndarray, np.ndarray]:
+    """Log-likelihoods of a matching and of a non-matching observed value.
+
+    Parameters
+    ----------
+    q : (..., n_cells) float64
+    n_values : int
+        ``V``.
+
+    Returns
+    -------
+    log_hit : (..., n_cells)
+        ``log P(Y = v | X = v) = log q``.
+    log_miss : (..., n_cells)
+        ``log P(Y = u | X = v), u != v, = log((1 - q) / (V - 1))``.
+    """
+    return np.log(q), np.log1p(-q) - np.log(n_values - 1)
+
+
+def observation_log_likelihood(observations: np.ndarray, q: np.ndarray, n_values: int) -> np.ndarray:
+    """Compressed log-likelihood of observations for every cell value (Sec. V-A, Remark 9).
+
+    Row ``m * V + v`` holds ``log P(Y[m] = y[m] | X[m] = v)``.
+
+    Parameters
+    ----------
+    observations : (n_robots, n_cells) or (n_robots, n_samples, n_cells) int
+        Observed (or sampled) values.
+    q : (n_robots, n_cells) float64
+
+    Returns
+    -------
+    (n_robots, n_cells * V) or (n_robots, n_cells * V, n_samples) float64
+        The observed belief vector or the sampled belief matrix ``log pi_0`` (Algorithm 3).
+    """
+    log_hit, log_miss = log_likelihood_tables(q, n_values)
+    values = np.arange(n_values)
+    if observations.ndim == 2:
+        match = observations[:, :, None] == values  # (nr, nw, V)
+        table = np.where(match, log_hit[:, :, None], log_miss[:, :, None])
+        return table.reshape(len(q), -1)
+    match = observations[:, :, :, None] == values  # (nr, ny, nw, V)
+    table = np.where(match, log_hit[:, None, :, None], log_miss[:, None, :, None])
+    nr, ny = observations.shape[:2]
+    return table.reshape(nr, ny, -1).transpose(0, 2, 1).copy()
+
+
+def sample_observations(
+    states: np.ndarray, q: np.ndarray, n_values: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Draw observations of the given cell values through the sensor model.
+
+    Parameters
+    ----------
+    states : (n_robots, ..., n_cells) int
+        The values observed (the ground truth broadcast per robot, or state samples).
+    q : (n_robots, n_cells) float64
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    (n_robots, ..., n_cells) int8
+        Each value kept with probability ``q``, else one of the other ``V - 1`` uniformly.
+    """
+    extra = states.ndim - 2
+    qb = q.reshape(q.shape[0], *([1] * extra), q.shape[1])
+    wrong = rng.random(states.shape) >= qb
+    if n_values == 2:
+        return np.where(wrong, 1 - states, states).astype(np.int8)
+    shift = rng.integers(1, n_values, size=states.shape)
+    return np.where(wrong, (states + shift) % n_values, states).astype(np.int8)
+
+
+class SensorArray:
+    """The robots' sensors over one partition, as stacked arrays (no per-robot objects).
+
+    Parameters
+    ----------
+    centers : (n_cells, 2) float64
+    radii : (n_robots,) float64
+    max_accuracy : (n_robots,) float64
+    min_accuracy : float
+    profile : str
+    """
+
+    def __init__(self, centers, radii, max_accuracy, min_accuracy, profile="quadratic"):
+        self.centers = np.asarray(centers, dtype=np.float64)
+        self.radii = np.asarray(radii, dtype=np.float64)
+        self.max_accuracy = np.asarray(max_accuracy, dtype=np.float64)
+        self.min_accuracy = float(min_accuracy)
+        self.profile = profile
+
+    def accuracy_and_gradient(
+        self, positions: np.ndarray, robots: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``q (n, n_cells)`` and ``dq (n, n_cells, 2)`` for ``robots`` (default: all) at ``positions``."""
+        sel = slice(None) if robots is None else robots
+        return accuracy_and_gradient(
+            positions, self.centers, self.radii[sel], self.max_accuracy[sel],
+            self.min_accuracy, self.profile,
+        )
+
+    def accuracy(self, positions: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
+        """``q (n, n_cells)`` for ``robots`` (default: all) at ``positions (n, 2)``."""
+        return self.accuracy_and_gradient(positions, robots)[0]
+
+    def in_reach(self, positions: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
+        """``(n, n_cells) bool``: cell centre strictly inside the footprint."""
+        sel = slice(None) if robots is None else robots
+        d = np.linalg.norm(positions[:, None, :] - self.centers[None], axis=-1)
+        return d < self.radii[sel][:, None]
