@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 LOG2E = 1.0 / np.log(2.0)
-_CHUNK_ELEMENTS = 1_000_000  # (robots in a chunk) * n_x * n_y
+_CHUNK_ELEMENTS = 262_144  # robots per chunk * n_x * n_y: (n_x, n_y) temporaries stay in cache
 
 
 def _chunks(n: int, nx: int, ny: int):
@@ -98,52 +98,72 @@ class UtilityField:
     n_values: int
 
 
-def _own_log_sampled(
-    states: np.ndarray,
-    obs_samples: np.ndarray,
-    q: np.ndarray,
-    reach: np.ndarray,
-    n_values: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Own sampled log measurement probabilities over footprint cells.
+_MAX_PATTERN_BITS = 16  # binary footprints up to this many cells use the pattern tables
 
-    Returns ``log P̌ (n, n_x, n_y)`` normalized over ``l``, the gathered cell indices ``(n, K)``,
-    the one-hot states on them ``(n, n_x, K V)`` and the one-hot samples ``(n, n_y, K V)``.
+
+class _Own:
+    """Robot-own sampled measurement probabilities ``P̌_i(y[l] | x[j]; c)`` on footprint cells.
+
+    ``prob`` (n, n_x, n_y) is normalized over ``l``; ``match(f)`` returns
+    ``sum_{j,l} f[j, l] [x[j, m] == y[l, m]]`` (n, K) for the gathered cells ``order`` (n, K).
     """
-    n = len(states)
-    k = max(1, int(reach.sum(axis=1).max()))
-    # footprint cells first (stable), padding cells masked out below
-    order = np.argsort(~reach, axis=1, kind="stable")[:, :k]
-    valid = np.take_along_axis(reach, order, axis=1)  # (n, K)
-    xs = np.take_along_axis(states, order[:, None, :], axis=2)  # (n, nx, K)
-    ys = np.take_along_axis(obs_samples, order[:, None, :], axis=2)  # (n, ny, K)
-    qk = np.take_along_axis(q, order, axis=1)
-    # padding cells get q = 1/V: an uninformative, l-constant row
-    qk = np.where(valid, qk, 1.0 / n_values)
-    hx = one_hot(xs, n_values)  # (n, nx, K V)
-    lam = observation_log_likelihood(ys, qk, n_values)  # (n, K V, ny)
-    g = hx @ lam  # G[j, l] = sum_{m in reach} log P(y[l, m] | x[j, m])
-    log_own = g - logsumexp(g, axis=2, keepdims=True)
-    return log_own, order, hx * valid.repeat(n_values, axis=1)[:, None, :], one_hot(ys, n_values)
 
+    def __init__(self, states, obs_samples, q, reach, n_values, fast=True):
+        n = len(states)
+        k = max(1, int(reach.sum(axis=1).max()))
+        # footprint cells first (stable); padding cells are masked out
+        self.order = np.argsort(~reach, axis=1, kind="stable")[:, :k]
+        valid = np.take_along_axis(reach, self.order, axis=1)  # (n, K)
+        xs = np.take_along_axis(states, self.order[:, None, :], axis=2)  # (n, nx, K)
+        ys = np.take_along_axis(obs_samples, self.order[:, None, :], axis=2)  # (n, ny, K)
+        qk = np.where(valid, np.take_along_axis(q, self.order, axis=1), 1.0 / n_values)
+        self.n_values = n_values
+        if fast and n_values == 2 and k <= _MAX_PATTERN_BITS:
+            # Binary cells: exp(G[j, l]) depends only on which footprint cells of x_j and y_l
+            # differ, so it is a lookup T[a_j XOR b_l] into a 2**K table of products of
+            # q (match) and 1 - q (mismatch) (eq. 22), no matmul or exp over (n_x, n_y).
+            bits = (valid * (1 << np.arange(k))).astype(np.int32)  # padding cells: bit 0
+            a = (xs.astype(np.int32) * bits[:, None, :]).sum(axis=2)  # (n, nx)
+            b = (ys.astype(np.int32) * bits[:, None, :]).sum(axis=2)  # (n, ny)
+            table = np.ones((n, 1))
+            for m in range(k):
+                table = np.concatenate([table * qk[:, m : m + 1], table * (1 - qk[:, m : m + 1])], 1)
+            code = a[:, :, None] ^ b[:, None, :]
+            prob = np.empty(code.shape)
+            for r in range(n):  # a plain take per table is much faster than take_along_axis
+                np.take(table[r], code[r], out=prob[r])
+            self._xs, self._ys = xs * valid[:, None, :], ys * valid[:, None, :]
+            self._binary = True
+        else:
+            # general V: G = H_x @ log-likelihood table on the footprint cells
+            hx = one_hot(xs, n_values)  # (n, nx, K V)
+            lam = observation_log_likelihood(ys, qk, n_values)  # (n, K V, ny)
+            g = hx @ lam
+            g -= g.max(axis=2, keepdims=True)
+            prob = np.exp(g, out=g)
+            self._hx = hx * valid.repeat(n_values, axis=1)[:, None, :]
+            self._hy = one_hot(ys, n_values)
+            self._binary = False
+        prob /= prob.sum(axis=2, keepdims=True)  # normalized over l (Sec. III-B)
+        self.prob = prob
 
-def _gradient(
-    f: np.ndarray,
-    hx: np.ndarray,
-    hy: np.ndarray,
-    order: np.ndarray,
-    q: np.ndarray,
-    dq: np.ndarray,
-    n_values: int,
-) -> np.ndarray:
-    """``sum_m dq_m/dc / (q_m (1 - q_m)) sum_{j,l} F[j,l] [x_jm == y_lm]`` for a chunk."""
-    n, nx, kv = hx.shape
-    t = (f @ hy) * hx  # (n, nx, K V): [x_jm = v] (F @ [y_.m = v])_jm
-    match = t.sum(axis=1).reshape(n, kv // n_values, n_values).sum(axis=2)  # (n, K)
-    qk = np.take_along_axis(q, order, axis=1)
-    dqk = np.take_along_axis(dq, order[:, :, None], axis=1)  # (n, K, 2)
-    scale = match / (qk * (1.0 - qk))
-    return (scale[:, :, None] * dqk).sum(axis=1)
+    def match(self, f: np.ndarray) -> np.ndarray:
+        """``sum_{j,l} f[j,l] [x_jm == y_lm]`` per gathered cell, for ``f`` with zero row sums."""
+        if self._binary:
+            # [x == y] = 1 - x - y + 2 x y; rows of f sum to zero, so the x term vanishes
+            y = self._ys.astype(np.float64)
+            fy = f @ y  # (n, nx, K)
+            return 2.0 * (self._xs * fy).sum(axis=1) - (f.sum(axis=1)[:, None, :] @ y)[:, 0, :]
+        n, nx, kv = self._hx.shape
+        t = (f @ self._hy) * self._hx  # [x_jm = v] (F @ [y_.m = v])_jm
+        return t.sum(axis=1).reshape(n, kv // self.n_values, self.n_values).sum(axis=2)
+
+    def gradient(self, f: np.ndarray, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """``sum_m dq_m/dc / (q_m (1 - q_m)) * match_m``: (n, 2)."""
+        qk = np.take_along_axis(q, self.order, axis=1)
+        dqk = np.take_along_axis(dq, self.order[:, :, None], axis=1)  # (n, K, 2)
+        scale = self.match(f) / (qk * (1.0 - qk))
+        return (scale[:, :, None] * dqk).sum(axis=1)
 
 
 def prepare(
@@ -155,6 +175,7 @@ def prepare(
     positions: np.ndarray,
     sensors: SensorArray,
     n_values: int,
+    fast: bool = True,
 ) -> tuple[UtilityField, np.ndarray, np.ndarray]:
     """Build the step's utility field and evaluate ``U`` and ``dU/dc`` at ``c_k``.
 
@@ -169,6 +190,8 @@ def prepare(
     positions : (n_robots, 2)
         ``c_k``, where the observation samples were drawn.
     sensors : SensorArray
+    fast : bool
+        Use the binary pattern tables where they apply (same numbers; tests compare both).
 
     Returns
     -------
@@ -187,20 +210,26 @@ def prepare(
     grad = np.empty((nr, 2))
     for sl in _chunks(nr, nx, ny):
         h = one_hot(states[sl], n_values)
-        log_p = sampled_log_probabilities(h, log_belief[sl], beta[sl])  # eq. (20)
-        p = np.exp(log_p)
+        # eq. (20): log p̌ = beta log pi - log sum_l pi^beta, with log pi = H @ log pi̯
+        x = h @ (beta[sl, None, None] * log_belief[sl])
+        x -= x.max(axis=2, keepdims=True)
+        p = np.exp(x)
+        s = p.sum(axis=2, keepdims=True)
+        x -= np.log(s)  # log p̌
+        p /= s  # p̌
         w = np.exp(log_weights[sl])
-        # m_l = sum_j' w_j' p̌_j'l, the sampled joint observation's predictive probability
-        log_m = np.log(np.einsum("rj,rjl->rl", w, p))
-        b = w[:, :, None] * p * (log_p - log_m[:, None, :])  # eq. (11) at c = c_k
-        log_own, order, hx, hy = _own_log_sampled(
-            states[sl], obs_samples[sl], q[sl], reach[sl], n_values
-        )
-        own = np.exp(log_own)
-        coeff[sl] = b / own
-        utility[sl] = b.sum(axis=(1, 2))
-        f = b - own * b.sum(axis=2, keepdims=True)
-        grad[sl] = _gradient(f, hx, hy, order, q[sl], dq[sl], n_values)
+        # m_l = sum_j' w_j' p̌_j'l: the sampled joint observation's predictive probability
+        m = w[:, None, :] @ p  # (n, 1, ny)
+        x -= np.log(m)  # log(p̌ / m)
+        p *= w[:, :, None]
+        b = p
+        b *= x  # B = w p̌ log(p̌ / m): eq. (11) at c = c_k, ratio 1
+        own = _Own(states[sl], obs_samples[sl], q[sl], reach[sl], n_values, fast)
+        coeff[sl] = b / own.prob
+        row = b.sum(axis=2)
+        utility[sl] = row.sum(axis=1)
+        f = np.subtract(b, own.prob * row[:, :, None], out=x)  # eq. (12): F = B - P̌ sum_l B
+        grad[sl] = own.gradient(f, q[sl], dq[sl])
     field = UtilityField(states, obs_samples, coeff, sensors, n_values)
     return field, utility, grad
 
@@ -210,6 +239,7 @@ def evaluate(
     positions: np.ndarray,
     robots: np.ndarray | None = None,
     gradient: bool = True,
+    fast: bool = True,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``U[i](c)`` (eq. 11) and ``dU[i]/dc`` (eq. 12) at new configurations.
 
@@ -222,6 +252,8 @@ def evaluate(
         Which robots (default all). Only each robot's own data is used.
     gradient : bool
         Also return the gradient.
+    fast : bool
+        Use the binary pattern tables where they apply.
 
     Returns
     -------
@@ -237,13 +269,11 @@ def evaluate(
     grad = np.empty((len(idx), 2)) if gradient else None
     for sl in _chunks(len(idx), nx, ny):
         rob = idx[sl]
-        log_own, order, hx, hy = _own_log_sampled(
-            field.states[rob], field.obs_samples[rob], q[sl], reach[sl], field.n_values
-        )
-        own = np.exp(log_own)
-        e = own * field.coeff[rob]  # ratio * B
-        utility[sl] = e.sum(axis=(1, 2))
+        own = _Own(field.states[rob], field.obs_samples[rob], q[sl], reach[sl], field.n_values, fast)
+        e = own.prob * field.coeff[rob]  # P̌(c) / P̌(c_k) * B, eq. (11)
+        row = e.sum(axis=2)
+        utility[sl] = row.sum(axis=1)
         if gradient:
-            f = e - own * e.sum(axis=2, keepdims=True)
-            grad[sl] = _gradient(f, hx, hy, order, q[sl], dq[sl], field.n_values)
+            f = np.subtract(e, own.prob * row[:, :, None], out=e)  # eq. (12)
+            grad[sl] = own.gradient(f, q[sl], dq[sl])
     return utility, grad

@@ -8,33 +8,41 @@ Each robot is a velocity-controlled point with the paper's integrator dynamics
     dc[i]/dt = u[i]
 
 The velocity command ``u[i]`` is held for one sample period ``duration`` (the
-paper's ``Ts``) and integrated in ``substeps`` equal substeps. Every substep:
+paper's ``Ts``) and integrated in ``substeps`` equal substeps of length ``dt``.
+Every substep:
 
-1. the commanded velocities are written into the pymunk bodies (batched);
-2. ``space.step(dt)`` integrates ``c += u * dt`` and resolves contacts between
-   the robots' circles (pymunk is the integrator and the collision engine);
-3. the positions are clamped to the arena box and an exact projection pass
-   pushes apart every pair of active robots closer than the safety radius
-   (Jacobi position projection over pairs, vectorised in numpy, re-clamping to
-   the arena after each sweep);
-4. should the projection not converge (an over-packed corner, say), the
+1. the commanded velocities are written into the pymunk bodies (batched API);
+2. ``space.step(dt)`` integrates ``c += u dt`` (pymunk is the integrator)
+   and detects and solves the contacts between the robots' circles (pymunk is
+   the collision engine); its penetration bias pushes touching circles apart
+   in the next substep, while the velocities its impulses leave behind are
+   replaced by the next commands, as for any velocity-controlled robot;
+3. positions are clamped to the arena box, and an exact projection pass pushes
+   apart every pair of active robots still closer than the safety radius:
+   Jacobi sweeps over pairs, vectorised in numpy, each robot of a pair taking
+   half the overlap along the line between them (so robots slide along each
+   other), over-relaxed after the first sweep for clusters, each sweep
+   followed by a re-clamp to the arena;
+4. should the projection not converge within its budget (a jammed crowd), the
    robots still in violation go back to where they were at the start of the
-   substep, which was feasible, so the guarantee below never depends on it.
+   substep, which was feasible; the guarantee never depends on convergence.
 
-Guarantee: after every :meth:`RobotPhysics.step`, provided the positions at the
-start of the step respected it, no two active robots are closer than
-``safety_radius`` (up to ``1e-9``) and every robot lies inside the arena.
-pymunk alone cannot promise this: its solver lets circles overlap by
-``collision_slop`` and corrects penetration only gradually.
+Guarantee: after every :meth:`RobotPhysics.step`, provided the active robots
+respected it at the start of the step, no two active robots are closer than
+``safety_radius - 1e-9`` and every robot lies inside the arena. pymunk alone
+cannot promise this: its solver lets circles overlap by ``collision_slop`` and
+corrects penetration only gradually. Starts that violate the radius (robots
+released at one point) are pushed apart by the projection, deterministically,
+but without the guarantee until they are feasible.
 
-A robot is a dynamic body with unit mass and a circle of radius
-``safety_radius / 2`` (so two circles touch exactly at the safety distance);
-friction and elasticity are zero, there is no gravity and no damping, so with
-no contacts the integration is exactly ``c + u * T`` (up to rounding). With
-``safety_radius == 0`` the bodies have no shapes: pure integration, clamped to
-the arena. Inactive (failed) robots are taken out of the space: they neither
-move nor block anyone. Everything is deterministic: the same inputs give the
-same outputs.
+A robot is a dynamic body of unit mass, with a circle's moment of inertia and a
+circle of radius ``safety_radius / 2`` (two circles touch exactly at the safety
+distance); friction and elasticity are zero, there is no gravity and no
+damping, so without contacts the integration is ``c + u T`` up to rounding.
+With ``safety_radius == 0`` the bodies have no shapes: pure integration,
+clamped to the arena. Inactive (failed) robots are taken out of the space: they
+neither move nor block anyone. Everything is deterministic: the same inputs
+give the same outputs.
 """
 
 from __future__ import annotations
@@ -48,12 +56,13 @@ __all__ = ["RobotPhysics"]
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 _TOLERANCE = 1e-10  # a pair closer than radius - _TOLERANCE is a violation
 _PUSH_MARGIN = 1e-7  # relative: pairs are pushed to radius * (1 + _PUSH_MARGIN)
-_SWEEPS = 50  # projection sweeps per candidate list
-_CANDIDATE_LISTS = 4  # candidate pair lists rebuilt before reverting
+_SWEEPS = 20  # projection sweeps per candidate list
+_OVER_RELAXATION = 1.7  # after the first sweep: clusters converge in a few sweeps
+_CANDIDATE_LISTS = 2  # candidate pair lists rebuilt before reverting
 
 
 class RobotPhysics:
-    """Integrator dynamics (paper eq. 8: dc/dt = u) with a safety radius, in a pymunk Space.
+    """Integrator dynamics (eq. 8: dc/dt = u) with a safety radius, in a pymunk Space.
 
     Parameters
     ----------
@@ -89,7 +98,9 @@ class RobotPhysics:
             raise ValueError(f"safety_radius must be finite and >= 0, got {safety_radius}")
         arena = np.array(arena, dtype=np.float64)
         if arena.shape != (2, 2) or not np.all(np.isfinite(arena)):
-            raise ValueError(f"arena must be ((x_min, y_min), (x_max, y_max)), got {arena.tolist()}")
+            raise ValueError(
+                f"arena must be ((x_min, y_min), (x_max, y_max)), got {arena.tolist()}"
+            )
         if not np.all(arena[0] < arena[1]):
             raise ValueError(f"arena needs x_min < x_max and y_min < y_max, got {arena.tolist()}")
         if int(substeps) != substeps or substeps < 1:
@@ -103,6 +114,7 @@ class RobotPhysics:
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
         self.space.damping = 1.0  # velocities are kept, not decayed
+        self.space.iterations = 20  # contact solver iterations (pymunk default 10)
         if safety_radius > 0.0:
             self.space.collision_slop = 1e-3 * safety_radius
 
@@ -161,7 +173,9 @@ class RobotPhysics:
         """
         positions = _as_positions(positions, "positions")
         if len(positions) != self.n_robots:
-            raise ValueError(f"positions must have shape ({self.n_robots}, 2), got {positions.shape}")
+            raise ValueError(
+                f"positions must have shape ({self.n_robots}, 2), got {positions.shape}"
+            )
         self._positions = np.clip(positions, self.arena[0], self.arena[1])
         for i, body in enumerate(self.bodies):
             body.position = tuple(self._positions[i])
@@ -205,7 +219,9 @@ class RobotPhysics:
         """
         velocities = _as_positions(velocities, "velocities")
         if velocities.shape != (self.n_robots, 2):
-            raise ValueError(f"velocities must have shape ({self.n_robots}, 2), got {velocities.shape}")
+            raise ValueError(
+                f"velocities must have shape ({self.n_robots}, 2), got {velocities.shape}"
+            )
         duration = float(duration)
         if not np.isfinite(duration) or duration < 0.0:
             raise ValueError(f"duration must be finite and >= 0, got {duration}")
@@ -256,20 +272,22 @@ class RobotPhysics:
         ids = memoryview(self._get_buffer.int_buf()).cast("P").tolist()
         self._order = np.array([self._id_to_index[body_id] for body_id in ids], dtype=np.intp)
 
-    def _get_positions(self) -> np.ndarray:
-        """Positions of the bodies in the space, in native order: (n_in_space, 2) float64."""
+    def _get_positions(self):
+        """Return the positions of the bodies in the space, native order: (m, 2)."""
         self._get_buffer.clear()
-        pymunk.batch.get_space_bodies(self.space, pymunk.batch.BodyFields.POSITION, self._get_buffer)
-        return np.frombuffer(self._get_buffer.float_buf(), dtype=np.float64).reshape(-1, 2).copy()
+        fields = pymunk.batch.BodyFields.POSITION
+        pymunk.batch.get_space_bodies(self.space, fields, self._get_buffer)
+        buffer = self._get_buffer.float_buf()
+        return np.frombuffer(buffer, dtype=np.float64).reshape(-1, 2).copy()
 
     def _set_bodies(self, field, values) -> None:
-        """Write one vector field of every body in the space; values (2 * n_in_space,) in native order."""
+        """Write one vector field of every body in the space, values (2 m,) natively."""
         self._set_buffer.set_float_buf(values)
         pymunk.batch.set_space_bodies(self.space, field, self._set_buffer)
 
 
 def _as_positions(values, name) -> np.ndarray:
-    """Check an (n, 2) finite float array; returns a float64 copy."""
+    """Check that ``values`` is a finite (n, 2) array; return a float64 copy."""
     values = np.array(values, dtype=np.float64)
     if values.ndim != 2 or values.shape[1] != 2:
         raise ValueError(f"{name} must have shape (n_robots, 2), got {values.shape}")
@@ -279,7 +297,7 @@ def _as_positions(values, name) -> np.ndarray:
 
 
 def _pair_directions(delta, dist, i, j, n):
-    """Unit vectors from robot j to robot i: (n_pairs, 2) float64.
+    """Return unit vectors from robot j to robot i: (n_pairs, 2) float64.
 
     Coincident robots get a deterministic direction from their indices
     (antisymmetric in i and j, so the two pushes stay opposite).
@@ -296,7 +314,7 @@ def _pair_directions(delta, dist, i, j, n):
 
 
 def _square_distances(points):
-    """Squared pairwise distances, ``inf`` on the diagonal: (n, n) float64."""
+    """Return squared pairwise distances, ``inf`` on the diagonal: (n, n) float64."""
     dx = np.subtract.outer(points[:, 0], points[:, 0])
     dy = np.subtract.outer(points[:, 1], points[:, 1])
     dx *= dx
@@ -307,7 +325,7 @@ def _square_distances(points):
 
 
 def _pairs_below(square_distances, threshold):
-    """Pairs ``i < j`` closer than ``threshold``: two (n_pairs,) intp arrays."""
+    """Return the pairs ``i < j`` closer than ``threshold``: two (n_pairs,) intp."""
     i, j = np.nonzero(square_distances < threshold * threshold)
     upper = i < j
     return i[upper], j[upper]
@@ -344,7 +362,7 @@ def _enforce_radius(points, previous, radius, arena):
             return points
         # candidate pairs: every pair this projection may bring into contact
         ci, cj = _pairs_below(square, 2.0 * radius)
-        for _ in range(_SWEEPS):
+        for sweep in range(_SWEEPS):
             delta = points[ci] - points[cj]
             dist = np.sqrt(np.einsum("pk,pk->p", delta, delta))
             hit = dist < limit
@@ -352,7 +370,10 @@ def _enforce_radius(points, previous, radius, arena):
                 break
             hi, hj = ci[hit], cj[hit]
             unit = _pair_directions(delta[hit], dist[hit], hi, hj, n)
-            push = unit * (0.5 * (push_to - dist[hit]))[:, None]  # each robot takes half the overlap
+            # each robot takes half the overlap (first sweep: exactly, so an
+            # isolated pair ends at the radius), then over-relaxed
+            factor = 0.5 if sweep == 0 else 0.5 * _OVER_RELAXATION
+            push = unit * (factor * (push_to - dist[hit]))[:, None]
             shift = np.empty((n, 2))
             for k in range(2):
                 shift[:, k] = np.bincount(hi, push[:, k], n) - np.bincount(hj, push[:, k], n)

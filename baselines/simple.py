@@ -1,0 +1,103 @@
+"""Non-information baselines: random, static and a boustrophedon (lawnmower) sweep."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from infogather_env.env import observation_layout
+
+__all__ = ["RandomPolicy", "StaticPolicy", "LawnmowerPolicy"]
+
+
+class RandomPolicy:
+    """Uniform random velocity commands in ``[-1, 1]^2``, seeded."""
+
+    def __init__(self, env, seed: int | None = None):
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        """Restart the random stream from the seed."""
+        self.rng = np.random.default_rng(self.seed)
+
+    def actions(self, observations: dict) -> dict:
+        """Independent uniform actions for every agent in ``observations``."""
+        agents = list(observations)
+        act = self.rng.uniform(-1.0, 1.0, size=(len(agents), 2)).astype(np.float32)
+        return {a: act[k] for k, a in enumerate(agents)}
+
+
+class StaticPolicy:
+    """Every robot stays where it started."""
+
+    def __init__(self, env):
+        pass
+
+    def reset(self) -> None:
+        """Stateless: nothing to reset."""
+
+    def actions(self, observations: dict) -> dict:
+        """Zero velocity for every agent."""
+        return {a: np.zeros(2, dtype=np.float32) for a in observations}
+
+
+class LawnmowerPolicy:
+    """A classical boustrophedon sweep, the non-information baseline.
+
+    The environment's bounding box is cut into one band per robot along its longer axis; each
+    robot sweeps its band in lanes one sensor radius apart, back and forth, at full speed,
+    whatever it believes. Waypoints are kept per robot in arrays.
+    """
+
+    def __init__(self, env):
+        sc = env.unwrapped.scenario
+        self.agents = list(env.unwrapped.possible_agents)
+        self._index = {a: i for i, a in enumerate(self.agents)}
+        self.max_step = sc.max_speed * sc.sample_period
+        self._pos = observation_layout(sc.n_cells, sc.n_values)["position"]
+        (x0, y0), (x1, y1) = sc.partition.bounds
+        n = sc.n_robots
+        long_x = (x1 - x0) >= (y1 - y0)
+        paths = []
+        for i in range(n):
+            r = sc.sensor_radii[i]
+            if long_x:
+                b0, b1 = x0 + (x1 - x0) * i / n, x0 + (x1 - x0) * (i + 1) / n
+                lanes = np.arange(b0 + r / 2, b1, r) if b1 - b0 > r else np.array([(b0 + b1) / 2])
+                pts = []
+                for k, lx in enumerate(lanes):
+                    ends = (y0, y1) if k % 2 == 0 else (y1, y0)
+                    pts += [(lx, ends[0]), (lx, ends[1])]
+            else:
+                b0, b1 = y0 + (y1 - y0) * i / n, y0 + (y1 - y0) * (i + 1) / n
+                lanes = np.arange(b0 + r / 2, b1, r) if b1 - b0 > r else np.array([(b0 + b1) / 2])
+                pts = []
+                for k, ly in enumerate(lanes):
+                    ends = (x0, x1) if k % 2 == 0 else (x1, x0)
+                    pts += [(ends[0], ly), (ends[1], ly)]
+            pts = np.array(pts)
+            paths.append(np.concatenate([pts, pts[::-1][1:-1]]) if len(pts) > 2 else pts)
+        self.n_wp = np.array([len(p) for p in paths])
+        self.waypoints = np.zeros((n, self.n_wp.max(), 2))
+        for i, p in enumerate(paths):
+            self.waypoints[i, : len(p)] = p
+        self.reset()
+
+    def reset(self) -> None:
+        """Start every robot at its first waypoint."""
+        self.target = np.zeros(len(self.n_wp), dtype=np.int64)
+
+    def actions(self, observations: dict) -> dict:
+        """Head for the current waypoint at full speed; advance when it is reached."""
+        agents = list(observations)
+        if not agents:
+            return {}
+        idx = np.array([self._index[a] for a in agents])
+        pos = np.stack([observations[a][self._pos] for a in agents]).astype(np.float64)
+        goal = self.waypoints[idx, self.target[idx]]
+        reached = np.linalg.norm(goal - pos, axis=1) <= 0.5 * self.max_step
+        self.target[idx] = np.where(reached, (self.target[idx] + 1) % self.n_wp[idx], self.target[idx])
+        goal = self.waypoints[idx, self.target[idx]]
+        delta = goal - pos
+        act = np.clip(delta / max(self.max_step, 1e-12), -1.0, 1.0).astype(np.float32)
+        return {a: act[k] for k, a in enumerate(agents)}

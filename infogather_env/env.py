@@ -1,0 +1,534 @@
+"""InfoGather: distributed robotic sensor networks (PettingZoo ParallelEnv).
+
+A PettingZoo ``ParallelEnv`` of the multi-robot information-gathering system of Julian,
+Angermann, Schwager & Rus, *Distributed robotic sensor networks: an information-theoretic
+approach* (IJRR 2012).
+
+| Import             | `from infogather_env import infogather_v0`                      |
+|--------------------|-----------------------------------------------------------------|
+| Actions            | Continuous                                                      |
+| Parallel API       | Yes                                                             |
+| Manual Control     | No                                                              |
+| Agents             | `agents = ["robot_0", ..., "robot_{n_r - 1}"]`                  |
+| Agents count       | `n_robots` (5 indoor/outdoor, 100 swarm)                        |
+| Action Shape       | `(2,)`                                                          |
+| Action Values      | `[-1, 1]` (fraction of `max_speed` per axis; clipped)           |
+| Observation Shape  | `(9 + n_cells * (V + 1),)`                                      |
+| Observation Values | see the table below                                             |
+| State Shape        | `(n_robots * (3 + n_cells * (V - 1)) + n_cells + 1,)`           |
+
+Robots with heterogeneous downward sensors fly over an environment split into cells of unknown
+state. Every step each robot (Fig. 5, Algorithm 1):
+
+1. has drawn observation samples from its particle belief and run belief consensus (sampled)
+   with its disk-graph neighbours, giving ``p̌`` (eq. 19-20) and its utility ``U[i]`` (eq. 11);
+2. moves with the commanded velocity for one sample period ``T_s`` (eq. 8; pymunk keeps robots
+   ``safety_radius`` apart);
+3. observes the ground truth and runs belief consensus (observed), giving ``p`` (eq. 21);
+4. updates its weighted sample set by sequential importance resampling (Algorithm 2);
+5. draws the next step's samples and runs the next sampled consensus, so a policy can act.
+
+### Observations
+
+One ``Box(float32)`` of the same shape for every agent; the layout is exported as named slices
+by :func:`observation_layout` (``OBS`` below is ``observation_layout(n_cells, V)``):
+
+| Slice              | Size         | Observation                                        | Min   | Max  |
+|--------------------|--------------|----------------------------------------------------|-------|------|
+| `position`         | 2            | own position ``c[i]`` (m)                          | arena | arena|
+| `sensor_radius`    | 1            | own footprint radius ``r[i]`` (m)                  | 0     | inf  |
+| `max_accuracy`     | 1            | own ``p_max[i]``                                   | 0     | 1    |
+| `marginals`        | n_w (V - 1)  | own ``P[i](X[m] = v)``, v = 1 .. V-1, cell-major   | 0     | 1    |
+| `cell_offsets`     | 2 n_w        | cell centre minus own position (m), cell-major     | -inf  | inf  |
+| `n_neighbors`      | 1            | ``|N[i]|`` in the disk graph                       | 0     | n_r  |
+| `beta`             | 1            | consensus exponent ``beta[i]``                     | 0     | n_r  |
+| `utility`          | 1            | ``U[i](c_k)`` (bits)                               | -inf  | inf  |
+| `utility_gradient` | 2            | ``dU[i]/dc[i]`` at ``c_k`` (bits / m, eq. 12)      | -inf  | inf  |
+| `time`             | 1            | ``k / max_cycles``                                 | 0     | 1    |
+
+Everything in a robot's observation is its own data or its neighbourhood's (the paper's
+knowledge model, Remark 1), so policies stay decentralized. ``state()`` gives the global state
+for centralized critics: every robot's position, alive flag, ``beta`` and marginals, the ground
+truth and the time.
+
+### Actions
+
+``Box(-1, 1, (2,), float32)``: the velocity command as a fraction of ``max_speed`` per axis
+(``U = [-max_speed, max_speed]^2``); out-of-range values are clipped. NaN, infinite or wrongly
+shaped actions and unknown agent ids raise ``ValueError`` before any state changes; a live agent
+missing from the action dict stands still.
+
+### Rewards
+
+``reward="utility"`` (default): ``U[i]`` in bits (eq. 11) at the configuration where the
+observation was taken. ``reward="entropy_drop"``: bits by which the robot's belief entropy
+(sum of cell-marginal entropies) fell this step. ``team_reward=True`` gives every robot the mean.
+
+### Infos
+
+``entropy_bits``, ``utility_bits``, ``n_neighbors``, ``beta``, ``position`` per agent, and
+``centralized_entropy_bits`` (cell-marginal entropy of the exact centralized posterior,
+``exact.py``) with ``centralized_reference=True``.
+
+### Arguments
+
+``InfoGatherEnv(scenario="indoor", max_cycles=200, render_mode=None, reward="utility",
+team_reward=False, centralized_reference=False, failures=None, **scenario_overrides)``:
+``scenario`` is a preset's name or a ``Scenario``; keyword overrides replace its fields.
+``failures={"robot_2": 5}`` makes robot_2 fail at step 5: it is terminated, leaves the network,
+and the others carry on. No other termination; truncation at ``max_cycles``.
+
+### Version History
+
+* v0: initial release.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.utils import EzPickle, seeding
+from pettingzoo import ParallelEnv
+
+from . import belief, consensus, information, sensors
+from ._blas import single_threaded
+from .exact import FactoredFilter
+from .physics import RobotPhysics
+from .scenarios import Scenario, get, start_positions
+from .world import evolve_truth, sample_truth
+
+__all__ = ["InfoGatherEnv", "observation_layout", "REWARDS"]
+
+REWARDS = ("utility", "entropy_drop")
+
+
+def observation_layout(n_cells: int, n_values: int = 2) -> dict[str, slice]:
+    """Named slices of an agent's observation vector (see the module docstring's table).
+
+    Returns
+    -------
+    dict of str -> slice
+        In order; the last slice's stop is the observation size.
+    """
+    sizes = [
+        ("position", 2),
+        ("sensor_radius", 1),
+        ("max_accuracy", 1),
+        ("marginals", n_cells * (n_values - 1)),
+        ("cell_offsets", 2 * n_cells),
+        ("n_neighbors", 1),
+        ("beta", 1),
+        ("utility", 1),
+        ("utility_gradient", 2),
+        ("time", 1),
+    ]
+    out, start = {}, 0
+    for name, size in sizes:
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+class InfoGatherEnv(ParallelEnv, EzPickle):
+    """Distributed information gathering (Julian et al. 2012) as a ParallelEnv.
+
+    See the module docstring for observations, actions, rewards and arguments.
+    """
+
+    metadata = {
+        "name": "infogather_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 4,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "indoor",
+        max_cycles: int = 200,
+        render_mode: str | None = None,
+        reward: str = "utility",
+        team_reward: bool = False,
+        centralized_reference: bool = False,
+        failures: dict[str, int] | None = None,
+        **scenario_overrides: Any,
+    ):
+        EzPickle.__init__(
+            self,
+            scenario=scenario,
+            max_cycles=max_cycles,
+            render_mode=render_mode,
+            reward=reward,
+            team_reward=team_reward,
+            centralized_reference=centralized_reference,
+            failures=failures,
+            **scenario_overrides,
+        )
+        if not isinstance(scenario, (str, Scenario)):
+            raise ValueError("scenario: must be a preset's name or a Scenario")
+        self.scenario: Scenario = get(scenario, **scenario_overrides)
+        if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
+            raise ValueError(f"max_cycles: must be an integer >= 1, got {max_cycles!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        if reward not in REWARDS:
+            raise ValueError(f"reward: must be one of {REWARDS}, got {reward!r}")
+        self.max_cycles = int(max_cycles)
+        self.render_mode = render_mode
+        self.reward_mode = reward
+        self.team_reward = bool(team_reward)
+        self.centralized_reference = bool(centralized_reference)
+
+        sc = self.scenario
+        self.possible_agents = [f"robot_{i}" for i in range(sc.n_robots)]
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self.failures = self._check_failures(failures)
+        self.agents: list[str] = []
+
+        self.sensors = sensors.SensorArray(
+            sc.partition.centers, sc.sensor_radii, sc.max_accuracy, sc.min_accuracy, sc.sensor_profile
+        )
+        self.layout = observation_layout(sc.n_cells, sc.n_values)
+        self._build_spaces()
+        self._renderer = None
+        self._initialized = False
+        self.np_random, self._np_random_seed = seeding.np_random(None)
+
+    # ------------------------------------------------------------------ spaces
+    def _check_failures(self, failures) -> dict[int, int]:
+        if failures is None:
+            return {}
+        if not isinstance(failures, dict):
+            raise ValueError("failures: must be a dict {agent: step}")
+        out = {}
+        for agent, step in failures.items():
+            if agent not in self._index:
+                raise ValueError(f"failures: unknown agent {agent!r}")
+            if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 1:
+                raise ValueError(f"failures: step for {agent!r} must be an integer >= 1, got {step!r}")
+            out[self._index[agent]] = int(step)
+        return out
+
+    def _build_spaces(self) -> None:
+        sc = self.scenario
+        (x0, y0), (x1, y1) = sc.bounds
+        n = self.layout["time"].stop
+        low = np.full(n, -np.inf, dtype=np.float32)
+        high = np.full(n, np.inf, dtype=np.float32)
+        lay = self.layout
+        low[lay["position"]], high[lay["position"]] = (x0, y0), (x1, y1)
+        low[lay["sensor_radius"]], low[lay["max_accuracy"]], high[lay["max_accuracy"]] = 0, 0, 1
+        low[lay["marginals"]], high[lay["marginals"]] = 0, 1
+        for key in ("n_neighbors", "beta"):
+            low[lay[key]], high[lay[key]] = 0, sc.n_robots
+        low[lay["time"]], high[lay["time"]] = 0, 1
+        obs_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
+        act_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
+        nr, nw, v = sc.n_robots, sc.n_cells, sc.n_values
+        state_n = nr * (3 + nw * (v - 1)) + nw + 1
+        s_low = np.full(state_n, -np.inf, dtype=np.float32)
+        s_high = np.full(state_n, np.inf, dtype=np.float32)
+        s_low[2 * nr :], s_high[2 * nr :] = 0.0, float(max(nr, v - 1, 1))
+        self.state_space = gymnasium.spaces.Box(s_low, s_high, dtype=np.float32)
+
+    def observation_space(self, agent: str) -> gymnasium.spaces.Box:
+        """The (shared) observation space."""
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.spaces.Box:
+        """``Box(-1, 1, (2,), float32)``."""
+        return self.action_spaces[agent]
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode: ground truth, uniform beliefs, start positions, step-0 consensus."""
+        with single_threaded():
+            return self._reset(seed)
+
+    def _reset(self, seed: int | None):
+        if seed is not None or not self._initialized:
+            self.np_random, self._np_random_seed = seeding.np_random(seed)
+        rng = self.np_random
+        sc = self.scenario
+        self._initialized = True
+        self.agents = list(self.possible_agents)
+        self.num_steps = 0
+        self.active = np.ones(sc.n_robots, dtype=bool)
+        self.truth = sample_truth(sc.n_cells, sc.n_values, rng)
+        self.states, self.log_weights = belief.init_samples(
+            sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values, rng
+        )
+        self.physics = RobotPhysics(
+            start_positions(sc), sc.safety_radius, sc.bounds, substeps=sc.physics_substeps
+        )
+        self.positions = self.physics.positions
+        self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
+        self.entropy = belief.entropy_bits(self.marginals)
+        self.reference = (
+            FactoredFilter(sc.n_cells, sc.n_values, sc.stay_probability)
+            if self.centralized_reference else None
+        )
+        self._sampled_consensus()
+        return self._observations(), self._infos()
+
+    def _validate_actions(self, actions: dict) -> np.ndarray:
+        if not isinstance(actions, dict):
+            raise ValueError("actions: must be a dict {agent: action}")
+        u = np.zeros((self.scenario.n_robots, 2))
+        for agent, act in actions.items():
+            if agent not in self._index:
+                raise ValueError(f"actions: unknown agent {agent!r}")
+            try:
+                a = np.asarray(act, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"actions[{agent!r}]: must be numeric, got {act!r}") from None
+            if a.shape != (2,):
+                raise ValueError(f"actions[{agent!r}]: must have shape (2,), got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"actions[{agent!r}]: must be finite, got {a}")
+            u[self._index[agent]] = np.clip(a, -1.0, 1.0)
+        return u
+
+    def step(self, actions: dict):
+        """Move, observe, observed consensus, SIR, next sampled consensus (Algorithm 1)."""
+        if not self.agents:
+            raise RuntimeError("step() called with no live agents: call reset() first")
+        u = self._validate_actions(actions)  # raises before any state changes
+        with single_threaded():
+            return self._step(u)
+
+    def _step(self, u: np.ndarray):
+        sc = self.scenario
+        rng = self.np_random
+        act = self.active
+        u[~act] = 0.0
+        # eq. (8): integrator dynamics for T_s, velocities in U = [-max_speed, max_speed]^2
+        self.positions = self.physics.step(u * sc.max_speed, sc.sample_period, active=act)
+        idx = np.flatnonzero(act)
+        # reward: U[i] (eq. 11) at the configuration where the observation is taken
+        utility_new, _ = information.evaluate(
+            self.field, self.positions[idx], self._field_index[idx], gradient=False
+        )
+        self.utility_bits = np.zeros(sc.n_robots)
+        self.utility_bits[idx] = utility_new * information.LOG2E
+        # observe the ground truth
+        q = self.sensors.accuracy(self.positions[idx], idx)
+        truth = np.broadcast_to(self.truth, (len(idx), sc.n_cells))
+        y = sensors.sample_observations(truth, q, sc.n_values, rng)
+        # belief consensus (observed), eq. (21)
+        adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
+        l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
+        lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
+        h = belief.one_hot(self.states[idx], sc.n_values)
+        log_p = beta[:, None] * np.einsum("rjk,rk->rj", h, lpi)  # [p]_j = [pi]^beta_xi
+        # sequential importance resampling (Algorithm 2)
+        new_states, new_lw, _ = belief.sir_update(
+            self.states[idx], self.log_weights[idx], log_p, sc.stay_probability, sc.n_values, rng,
+            sc.resample_threshold,
+        )
+        self.states[idx], self.log_weights[idx] = new_states, new_lw
+        if self.reference is not None:
+            self.reference.update(y, q)
+            self.reference.predict()
+        self.truth = evolve_truth(self.truth, sc.truth_flip_probability, sc.n_values, rng)
+        old_entropy = self.entropy
+        self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
+        self.entropy = belief.entropy_bits(self.marginals)
+        self.num_steps += 1
+
+        # rewards for the robots alive during this step
+        live = list(self.agents)
+        if self.reward_mode == "utility":
+            r = self.utility_bits.copy()
+        else:
+            r = old_entropy - self.entropy
+        if self.team_reward:
+            r = np.full_like(r, r[idx].mean())
+        rewards = {a: float(r[self._index[a]]) for a in live}
+
+        # failures: the robot is terminated and leaves the network
+        failed = [i for i, k in self.failures.items() if k == self.num_steps and self.active[i]]
+        for i in failed:
+            self.active[i] = False
+            self.physics.remove(i)
+        terminations = {a: self._index[a] in failed for a in live}
+        truncated = self.num_steps >= self.max_cycles
+        truncations = {a: truncated for a in live}
+
+        self._sampled_consensus()
+        observations = {a: o for a, o in self._observations().items() if a in live}
+        infos = {a: i for a, i in self._infos().items() if a in live}
+        self.agents = [a for a in live if not terminations[a] and not truncated]
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def _sampled_consensus(self) -> None:
+        """Observation samples + belief consensus (sampled) + utility field for the live robots."""
+        sc = self.scenario
+        idx = np.flatnonzero(self.active)
+        q = self.sensors.accuracy(self.positions[idx], idx)
+        y = belief.draw_observation_samples(
+            self.states[idx], self.log_weights[idx], q, sc.n_obs_samples, sc.n_values,
+            self.np_random, sc.common_random_numbers,
+        )
+        self.adjacency = np.zeros((sc.n_robots, sc.n_robots), dtype=np.int8)
+        adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
+        self.adjacency[np.ix_(idx, idx)] = adj
+        l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
+        lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
+        sub = sensors.SensorArray(
+            self.sensors.centers, self.sensors.radii[idx], self.sensors.max_accuracy[idx],
+            self.sensors.min_accuracy, self.sensors.profile,
+        )
+        field, utility, grad = information.prepare(
+            self.states[idx], self.log_weights[idx], y, lpi, beta, self.positions[idx], sub,
+            sc.n_values,
+        )
+        self.field = field
+        self._field_index = np.full(sc.n_robots, -1)
+        self._field_index[idx] = np.arange(len(idx))
+        self.beta = np.zeros(sc.n_robots)
+        self.beta[idx] = beta
+        self.utility_k = np.zeros(sc.n_robots)
+        self.utility_k[idx] = utility * information.LOG2E
+        self.gradient_k = np.zeros((sc.n_robots, 2))
+        self.gradient_k[idx] = grad * information.LOG2E
+        if self.num_steps == 0:
+            self.utility_bits = self.utility_k.copy()
+
+    # ------------------------------------------------------------------ outputs
+    def _observations(self) -> dict[str, np.ndarray]:
+        sc = self.scenario
+        lay = self.layout
+        nr = sc.n_robots
+        obs = np.zeros((nr, lay["time"].stop), dtype=np.float32)
+        obs[:, lay["position"]] = self.positions
+        obs[:, lay["sensor_radius"]] = self.sensors.radii[:, None]
+        obs[:, lay["max_accuracy"]] = self.sensors.max_accuracy[:, None]
+        obs[:, lay["marginals"]] = self.marginals[:, :, 1:].reshape(nr, -1)
+        offsets = sc.partition.centers[None] - self.positions[:, None]
+        obs[:, lay["cell_offsets"]] = offsets.reshape(nr, -1)
+        obs[:, lay["n_neighbors"]] = self.adjacency.sum(axis=1, keepdims=True)
+        obs[:, lay["beta"]] = self.beta[:, None]
+        obs[:, lay["utility"]] = self.utility_k[:, None]
+        obs[:, lay["utility_gradient"]] = self.gradient_k
+        obs[:, lay["time"]] = min(1.0, self.num_steps / self.max_cycles)
+        return {a: obs[self._index[a]].copy() for a in self.agents}
+
+    def _infos(self) -> dict[str, dict]:
+        central = None
+        if self.reference is not None:
+            central = self.reference.marginal_entropy_bits()
+        out = {}
+        deg = self.adjacency.sum(axis=1)
+        for a in self.agents:
+            i = self._index[a]
+            info = {
+                "entropy_bits": float(self.entropy[i]),
+                "utility_bits": float(self.utility_bits[i]),
+                "n_neighbors": int(deg[i]),
+                "beta": float(self.beta[i]),
+                "position": self.positions[i].copy(),
+            }
+            if central is not None:
+                info["centralized_entropy_bits"] = central
+            out[a] = info
+        return out
+
+    def state(self) -> np.ndarray:
+        """Global state for centralized critics: ``state_space``-shaped float32 vector.
+
+        Positions ``(n_r, 2)``, alive flags ``(n_r,)``, ``beta`` ``(n_r,)``, every robot's
+        marginals ``(n_r, n_w (V - 1))``, the ground truth ``(n_w,)`` and ``k / max_cycles``.
+        """
+        if not self._initialized:
+            raise RuntimeError("state() called before reset()")
+        sc = self.scenario
+        parts = [
+            self.positions.ravel(),
+            self.active.astype(np.float64),
+            self.beta,
+            self.marginals[:, :, 1:].ravel(),
+            self.truth.astype(np.float64),
+            [min(1.0, self.num_steps / self.max_cycles)],
+        ]
+        out = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts]).astype(np.float32)
+        assert out.shape == self.state_space.shape, (out.shape, sc)
+        return out
+
+    # ------------------------------------------------------------------ utility API
+    def _robot(self, agent: str) -> int:
+        if agent not in self._index:
+            raise ValueError(f"agent: unknown agent {agent!r}")
+        i = self._index[agent]
+        if not self._initialized:
+            raise RuntimeError("call reset() first")
+        if not self.active[i]:
+            raise ValueError(f"agent: {agent!r} has failed")
+        return i
+
+    def _position(self, i: int, position) -> np.ndarray:
+        if position is None:
+            return self.positions[i][None].copy()
+        p = np.asarray(position, dtype=np.float64)
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"position: must be a finite (x, y), got {position!r}")
+        return p[None]
+
+    def utility(self, agent: str, position=None) -> float:
+        """Robot ``agent``'s ``U[i]`` (eq. 11) in bits at ``position`` (default: where it is).
+
+        The step's samples, weights and ``p̌[i]`` are held fixed; only robot i's data is used.
+        """
+        i = self._robot(agent)
+        u, _ = information.evaluate(
+            self.field, self._position(i, position), [self._field_index[i]], gradient=False
+        )
+        return float(u[0] * information.LOG2E)
+
+    def utility_gradient(self, agent: str, position=None) -> np.ndarray:
+        """``dU[i]/dc[i]`` (eq. 12) in bits per metre at ``position`` (default: where it is)."""
+        i = self._robot(agent)
+        _, g = information.evaluate(self.field, self._position(i, position), [self._field_index[i]])
+        return g[0] * information.LOG2E
+
+    # ------------------------------------------------------------------ rendering
+    def render(self):
+        """Draw the scene (Fig. 10 style): ``rgb_array`` returns an (H, W, 3) uint8 array."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; nothing drawn")
+            return None
+        if not self._initialized:
+            raise RuntimeError("call reset() before render()")
+        from .render import Renderer
+
+        sc = self.scenario
+        if self._renderer is None:
+            self._renderer = Renderer(
+                sc.partition.polygons, sc.bounds, render_mode=self.render_mode,
+                fps=self.metadata["render_fps"],
+            )
+        marg = self.marginals[:, :, 1:] @ np.arange(1, sc.n_values) / (sc.n_values - 1)
+        return self._renderer.draw(
+            truth=self.truth,
+            positions=self.positions,
+            marginals=marg,
+            sensor_radii=self.sensors.radii,
+            adjacency=self.adjacency,
+            active=self.active,
+            step=self.num_steps,
+            entropy_bits=float(self.entropy[self.active].mean()),
+        )
+
+    def close(self) -> None:
+        """Close the renderer's window, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,184 @@
+"""Run an episode with a policy and keep what happened: ``run_episode(env, policy, seed)``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["EpisodeLog", "run_episode"]
+
+
+@dataclass
+class EpisodeLog:
+    """What one episode did; robots that failed hold NaN afterwards.
+
+    Attributes
+    ----------
+    entropy_bits : (T + 1, n_robots) float64
+        Each robot's belief entropy (sum of cell-marginal entropies), from the reset on.
+    positions : (T + 1, n_robots, 2) float64
+    rewards : (T, n_robots) float64
+    utilities : (T + 1, n_robots) float64
+        ``U[i]`` in bits at ``c_k`` (the value the controller ascends).
+    n_neighbors : (T + 1, n_robots) float64
+    beta : (T + 1, n_robots) float64
+    centralized_entropy_bits : (T + 1,) float64 or None
+        The exact centralized reference (env made with ``centralized_reference=True``).
+    truth : (T + 1, n_cells) int8
+    frames : list of (H, W, 3) uint8
+        Rendered frames when ``render`` was asked.
+    meta : dict
+        Scenario name, seed, policy name.
+    """
+
+    entropy_bits: np.ndarray
+    positions: np.ndarray
+    rewards: np.ndarray
+    utilities: np.ndarray
+    n_neighbors: np.ndarray
+    beta: np.ndarray
+    centralized_entropy_bits: np.ndarray | None
+    truth: np.ndarray
+    frames: list = field(default_factory=list, repr=False)
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of steps ``T``."""
+        return len(self.rewards)
+
+    @property
+    def mean_entropy_bits(self) -> np.ndarray:
+        """``(T + 1,)`` mean over the robots alive at each step."""
+        return np.nanmean(self.entropy_bits, axis=1)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the arrays to ``path`` (``.npz``); frames are not stored."""
+        path = Path(path)
+        arrays = {
+            k: getattr(self, k)
+            for k in ("entropy_bits", "positions", "rewards", "utilities", "n_neighbors", "beta", "truth")
+        }
+        if self.centralized_entropy_bits is not None:
+            arrays["centralized_entropy_bits"] = self.centralized_entropy_bits
+        meta = np.array([f"{k}={v}" for k, v in self.meta.items()])
+        np.savez_compressed(path, meta=meta, **arrays)
+        return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")
+
+    @classmethod
+    def load(cls, path: str | Path) -> EpisodeLog:
+        """Read a log written by :meth:`save`."""
+        with np.load(path, allow_pickle=False) as data:
+            meta = dict(s.split("=", 1) for s in data["meta"].tolist())
+            central = data["centralized_entropy_bits"] if "centralized_entropy_bits" in data else None
+            return cls(
+                entropy_bits=data["entropy_bits"],
+                positions=data["positions"],
+                rewards=data["rewards"],
+                utilities=data["utilities"],
+                n_neighbors=data["n_neighbors"],
+                beta=data["beta"],
+                centralized_entropy_bits=central,
+                truth=data["truth"],
+                meta=meta,
+            )
+
+
+def _policy_actions(policy, observations):
+    if hasattr(policy, "actions"):
+        return policy.actions(observations)
+    return policy(observations)
+
+
+def run_episode(
+    env,
+    policy,
+    seed: int | None = None,
+    render: bool = False,
+    progress=None,
+    max_steps: int | None = None,
+) -> EpisodeLog:
+    """Roll out ``policy`` in the parallel ``env`` until every agent is done.
+
+    Parameters
+    ----------
+    env : InfoGatherEnv (or a ParallelEnv wrapper of it)
+    policy : object with ``.actions(obs) -> actions`` (the baselines), or a callable
+    seed : int, optional
+        Passed to ``env.reset``.
+    render : bool
+        Keep ``env.render()`` frames (the env needs ``render_mode="rgb_array"``).
+    progress : callable, optional
+        Called with no argument after every step (a progress bar's ``update``).
+    max_steps : int, optional
+        Stop earlier than the env's truncation.
+
+    Returns
+    -------
+    EpisodeLog
+    """
+    base = env.unwrapped
+    agents = list(base.possible_agents)
+    nr = len(agents)
+    index = {a: i for i, a in enumerate(agents)}
+    if hasattr(policy, "reset"):
+        policy.reset()
+    observations, infos = env.reset(seed=seed)
+
+    def row(infos, key, shape=()):
+        out = np.full((nr, *shape), np.nan)
+        for a, info in infos.items():
+            out[index[a]] = info[key]
+        return out
+
+    ent, pos, util, nb, beta, rew, central, truth, frames = [], [], [], [], [], [], [], [], []
+
+    def record(infos):
+        ent.append(row(infos, "entropy_bits"))
+        pos.append(row(infos, "position", (2,)))
+        util.append(base.utility_k.copy())
+        util[-1][~base.active] = np.nan
+        nb.append(row(infos, "n_neighbors"))
+        beta.append(row(infos, "beta"))
+        truth.append(base.truth.copy())
+        if infos:
+            first = next(iter(infos.values()))
+            if "centralized_entropy_bits" in first:
+                central.append(first["centralized_entropy_bits"])
+        if render:
+            frames.append(env.render())
+
+    record(infos)
+    steps = 0
+    while env.agents and (max_steps is None or steps < max_steps):
+        actions = _policy_actions(policy, observations)
+        observations, rewards, terms, truncs, infos = env.step(actions)
+        r = np.full(nr, np.nan)
+        for a, v in rewards.items():
+            r[index[a]] = v
+        rew.append(r)
+        live = {a: infos[a] for a in infos if not terms.get(a, False)}
+        record(live)
+        steps += 1
+        if progress is not None:
+            progress()
+    sc = base.scenario
+    return EpisodeLog(
+        entropy_bits=np.array(ent),
+        positions=np.array(pos),
+        rewards=np.array(rew).reshape(-1, nr),
+        utilities=np.array(util),
+        n_neighbors=np.array(nb),
+        beta=np.array(beta),
+        centralized_entropy_bits=np.array(central) if len(central) == len(ent) else None,
+        truth=np.array(truth, dtype=np.int8),
+        frames=frames,
+        meta={
+            "seed": seed,
+            "policy": type(policy).__name__,
+            "n_robots": sc.n_robots,
+            "n_consensus_rounds": sc.n_consensus_rounds,
+        },
+    )

@@ -1,0 +1,139 @@
+import numpy as np
+import pytest
+
+from infogather_env import belief, sensors
+from infogather_env.exact import ExactFilter, FactoredFilter
+from infogather_env.world import Partition
+
+
+def test_systematic_resampling_is_unbiased():
+    rng = np.random.default_rng(0)
+    n = 50
+    w = rng.dirichlet(np.ones(n) * 0.5, size=1)
+    counts = np.zeros(n)
+    trials = 4000
+    for _ in range(trials):
+        idx = belief.systematic_resample(w, rng)[0]
+        c = np.bincount(idx, minlength=n)
+        # each count is floor(N w) or ceil(N w)
+        assert np.all(c >= np.floor(n * w[0]) - 1e-9) and np.all(c <= np.ceil(n * w[0]) + 1e-9)
+        counts += c
+    np.testing.assert_allclose(counts / trials, n * w[0], atol=0.03)
+
+
+def test_batched_resampling_equals_row_by_row():
+    rng = np.random.default_rng(1)
+    w = rng.dirichlet(np.ones(30), size=7)
+    idx = belief.systematic_resample(w, np.random.default_rng(5))
+    u = np.random.default_rng(5).random((7, 1))
+    for i in range(7):
+        ref = np.searchsorted(np.cumsum(w[i]) / w[i].sum(), (u[i] + np.arange(30)) / 30, side="right")
+        np.testing.assert_array_equal(idx[i], np.minimum(ref, 29))
+
+
+def test_draw_indices_frequencies_and_common_random_numbers():
+    rng = np.random.default_rng(2)
+    w = np.array([[0.1, 0.2, 0.7], [0.5, 0.25, 0.25]])
+    idx = belief.draw_indices(np.log(w), 100_000, rng)
+    for i in range(2):
+        np.testing.assert_allclose(np.bincount(idx[i], minlength=3) / 1e5, w[i], atol=0.01)
+    same = np.log(np.array([[0.3, 0.3, 0.4]] * 4))
+    idx = belief.draw_indices(same, 1000, rng, common=True)
+    assert all(np.array_equal(idx[0], idx[i]) for i in range(4))
+    idx = belief.draw_indices(same, 1000, rng, common=False)
+    assert not np.array_equal(idx[0], idx[1])
+
+
+def test_propagate_transition_model():
+    rng = np.random.default_rng(3)
+    states = np.zeros((2, 50_000, 2), dtype=np.int8)
+    out = belief.propagate(states, 0.9, 3, rng)
+    assert (out != 0).mean() == pytest.approx(0.1, abs=0.005)
+    assert (out == 1).mean() == pytest.approx(0.05, abs=0.005)  # uniform over the other values
+    assert np.array_equal(belief.propagate(states, 1.0, 3, rng), states)
+
+
+def test_marginals_and_entropy():
+    states = np.array([[[0, 1], [1, 1], [0, 0], [1, 0]]], dtype=np.int8)
+    lw = np.log(np.array([[0.1, 0.2, 0.3, 0.4]]))
+    m = belief.marginals(states, lw, 2)
+    np.testing.assert_allclose(m[0, :, 1], [0.6, 0.3])
+    np.testing.assert_allclose(m.sum(-1), 1.0)
+    h = belief.entropy_bits(m)
+    ref = sum(-p * np.log2(p) - (1 - p) * np.log2(1 - p) for p in (0.6, 0.3))
+    assert h[0] == pytest.approx(ref)
+    uniform = np.full((3, 10, 2), 0.5)
+    np.testing.assert_allclose(belief.entropy_bits(uniform), 10.0)
+
+
+def test_sir_weights_then_propagate_then_resample():
+    rng = np.random.default_rng(4)
+    states, lw = belief.init_samples(2, 200, 3, 2, rng)
+    log_p = rng.normal(size=(2, 200))
+    s1, w1, res = belief.sir_update(states, lw, log_p, 1.0, 2, rng, threshold=0.0)
+    assert not res.any()
+    np.testing.assert_allclose(np.exp(w1), np.exp(lw + log_p) / np.exp(lw + log_p).sum(1, keepdims=True))
+    np.testing.assert_array_equal(s1, states)
+    s2, w2, res = belief.sir_update(states, lw, 5 * log_p, 1.0, 2, rng, threshold=0.5)
+    assert res.all()
+    np.testing.assert_allclose(w2, -np.log(200))
+
+
+def test_particle_filter_tracks_exact_posterior():
+    """SIR with exact likelihoods follows the exact Bayes filter on a 4-cell world."""
+    rng = np.random.default_rng(5)
+    cells = [np.array([[x, 0], [x + 1, 0], [x + 1, 1], [x, 1]], float) for x in range(4)]
+    part = Partition.from_polygons(cells)
+    sens = sensors.SensorArray(part.centers, [1.5, 1.8], [0.9, 0.8], 0.5)
+    stay, nx, V = 0.95, 5000, 2
+    truth = np.array([1, 0, 1, 1], dtype=np.int8)
+    exact = ExactFilter(4, V, stay)
+    states, lw = belief.init_samples(1, nx, 4, V, rng)
+    errors = []
+    for k in range(25):
+        pos = np.array([[0.5 + 0.12 * k, 0.5], [3.5 - 0.12 * k, 0.5]])
+        q = sens.accuracy(pos)
+        y = sensors.sample_observations(np.broadcast_to(truth, (2, 4)), q, V, rng)
+        table = sensors.observation_log_likelihood(y, q, V).sum(0)  # centralized likelihood (eq. 6)
+        log_p = belief.one_hot(states, V) @ table
+        states, lw, _ = belief.sir_update(states, lw, log_p, stay, V, rng)
+        exact.update(y, q)
+        exact.predict()
+        m = belief.marginals(states, lw, V)[0]
+        errors.append(np.abs(m - exact.marginals()).mean())
+    assert np.mean(errors) < 0.05
+    assert max(errors) < 0.1
+
+
+def test_exact_and_factored_filters_agree():
+    rng = np.random.default_rng(6)
+    nw, V = 5, 3
+    ex, fa = ExactFilter(nw, V, 0.9), FactoredFilter(nw, V, 0.9)
+    assert ex.joint_entropy_bits() == pytest.approx(nw * np.log2(V))
+    for _ in range(6):
+        q = rng.uniform(1 / V, 0.95, size=(3, nw))
+        y = rng.integers(0, V, size=(3, nw))
+        ex.update(y, q)
+        fa.update(y, q)
+        np.testing.assert_allclose(ex.marginals(), fa.marginals(), atol=1e-12)
+        ex.predict()
+        fa.predict()
+        np.testing.assert_allclose(ex.marginals(), fa.marginals(), atol=1e-12)
+    # a product posterior: joint entropy equals the sum of the marginal entropies
+    assert ex.joint_entropy_bits() == pytest.approx(ex.marginal_entropy_bits())
+    assert ex.marginal_entropy_bits() == pytest.approx(fa.marginal_entropy_bits())
+
+
+def test_exact_filter_against_brute_force_bayes():
+    """Two binary cells, one observation: posterior from the joint table by hand."""
+    q = np.array([[0.9, 0.6]])
+    y = np.array([[1, 0]])
+    ex = ExactFilter(2, 2, 1.0)
+    ex.update(y, q)
+    lik = np.empty((2, 2))
+    for a in range(2):
+        for b in range(2):
+            lik[a, b] = (0.9 if a == 1 else 0.1) * (0.6 if b == 0 else 0.4)
+    np.testing.assert_allclose(ex.joint, lik / lik.sum())
+    with pytest.raises(ValueError, match="n_cells"):
+        ExactFilter(17, 2, 0.9)

@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+
+from infogather_env import sensors
+from infogather_env.world import Partition
+
+PART = Partition.hexagonal(5, 2, 2.0)
+
+
+@pytest.mark.parametrize("profile", sensors.PROFILES)
+def test_accuracy_values_center_edge_beyond(profile):
+    c = PART.centers[:1]
+    radii, pmax, pmin = np.array([2.0]), np.array([0.9]), 0.5
+    on = c.copy()
+    q, _ = sensors.accuracy_and_gradient(on, c, radii, pmax, pmin, profile)
+    assert q[0, 0] == pytest.approx(0.9)
+    edge = c + [[2.0 - 1e-12, 0.0]]
+    q, _ = sensors.accuracy_and_gradient(edge, c, radii, pmax, pmin, profile)
+    assert q[0, 0] == pytest.approx(0.5, abs=1e-9)
+    far = c + [[3.0, 0.0]]
+    q, dq = sensors.accuracy_and_gradient(far, c, radii, pmax, pmin, profile)
+    assert q[0, 0] == 0.5 and np.all(dq == 0)
+    # quadratic fall-off: halfway down the radius
+    half = c + [[1.0, 0.0]]
+    q, _ = sensors.accuracy_and_gradient(half, c, radii, pmax, pmin, profile)
+    g = 0.75 if profile == "quadratic" else 0.25
+    assert q[0, 0] == pytest.approx(0.5 + 0.4 * g)
+
+
+@pytest.mark.parametrize("profile", sensors.PROFILES)
+def test_derivative_matches_finite_differences(profile):
+    rng = np.random.default_rng(1)
+    nr = 6
+    radii = rng.uniform(1.5, 3.0, nr)
+    pmax = rng.uniform(0.6, 0.99, nr)
+    pos = rng.uniform([-1, -1], [12, 6], size=(nr, 2))
+    q, dq = sensors.accuracy_and_gradient(pos, PART.centers, radii, pmax, 0.5, profile)
+    d = np.linalg.norm(pos[:, None] - PART.centers[None], axis=-1)
+    h = 1e-6
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        qp, _ = sensors.accuracy_and_gradient(pos + e, PART.centers, radii, pmax, 0.5, profile)
+        qm, _ = sensors.accuracy_and_gradient(pos - e, PART.centers, radii, pmax, 0.5, profile)
+        fd = (qp - qm) / (2 * h)
+        ok = np.abs(d - radii[:, None]) > 1e-4  # away from the footprint's edge
+        ok &= d > 1e-4
+        np.testing.assert_allclose(dq[..., k][ok], fd[ok], rtol=1e-6, atol=1e-8)
+    assert np.all((q > 0) & (q < 1))  # Remark 6
+
+
+@pytest.mark.parametrize("n_values", [2, 3])
+def test_sampled_observation_frequencies_match_model(n_values):
+    rng = np.random.default_rng(2)
+    n = 200_000
+    q = np.array([[0.8, 0.6, 1.0 / n_values]])
+    states = np.broadcast_to(np.array([0, 1, n_values - 1], dtype=np.int8), (1, n, 3))
+    y = sensors.sample_observations(np.ascontiguousarray(states), q, n_values, rng)
+    for m in range(3):
+        hit = (y[0, :, m] == states[0, 0, m]).mean()
+        assert hit == pytest.approx(q[0, m], abs=4 * np.sqrt(0.25 / n))
+        # the other values share 1 - q uniformly
+        for v in range(n_values):
+            if v != states[0, 0, m]:
+                frac = (y[0, :, m] == v).mean()
+                assert frac == pytest.approx((1 - q[0, m]) / (n_values - 1), abs=4 * np.sqrt(0.25 / n))
+
+
+def test_observation_log_likelihood_layout():
+    q = np.array([[0.9, 0.7], [0.6, 0.5]])
+    y = np.array([[1, 0], [0, 2]])
+    table = sensors.observation_log_likelihood(y, q, 3)
+    assert table.shape == (2, 6)
+    # row m * V + v holds log P(Y[m] = y[m] | X[m] = v)
+    assert table[0, 0 * 3 + 1] == pytest.approx(np.log(0.9))
+    assert table[0, 0 * 3 + 0] == pytest.approx(np.log(0.1 / 2))
+    assert table[1, 1 * 3 + 2] == pytest.approx(np.log(0.5))
+    # sampled form: (n_robots, n_cells * V, n_samples), columns are samples
+    ys = np.stack([y, 1 - np.minimum(y, 1)], axis=1)  # (2, 2 samples, 2 cells)
+    mat = sensors.observation_log_likelihood(ys, q, 3)
+    assert mat.shape == (2, 6, 2)
+    np.testing.assert_allclose(mat[:, :, 0], table)
+
+
+def test_sensor_array_matches_functions():
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(0, 10, size=(4, 2))
+    arr = sensors.SensorArray(PART.centers, [2, 2.1, 2.2, 2.3], [0.95, 0.9, 0.85, 0.8], 0.5)
+    q = sensors.accuracy(pos, PART.centers, arr.radii, arr.max_accuracy, 0.5)
+    np.testing.assert_array_equal(arr.accuracy(pos), q)
+    np.testing.assert_array_equal(arr.accuracy(pos[1:3], np.array([1, 2])), q[1:3])
+    assert np.array_equal(arr.in_reach(pos), q > 0.5)
