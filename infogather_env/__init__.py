@@ -9,6 +9,7 @@ robotic sensor networks: an information-theoretic approach* (IJRR 2012).
 
 from . import infogather_v0, scenarios, world
 from .env import InfoGatherEnv, observation_layout
+from .gym_view import GYM_IDS  # noqa: F401  (import registers infogather/Indoor-v0 ...)
 from .scenarios import Scenario
 
 __all__ = [

@@ -175,13 +175,15 @@ def consensus_with_weights(
     lpi, psi = l0.copy(), psi0.copy()
     if n_rounds == 0:
         return lpi.reshape(shape), psi
-    a_sparse = sp.csr_matrix(a)
+    # dense BLAS for dense graphs, sparse products otherwise
+    a_op = a if a.sum() > 0.1 * nr * nr else sp.csr_matrix(a)
     if rule == "metropolis":
-        w = sp.csr_matrix(metropolis_weights(a))
+        w = metropolis_weights(a)
+        w_op = w if a_op is a else sp.csr_matrix(w)
         for _ in range(int(n_rounds)):
-            lpi = w @ lpi
-            psi = w @ psi
-        return np.asarray(lpi).reshape(shape), np.asarray(psi)
+            lpi = np.asarray(w_op @ lpi)
+            psi = np.asarray(w_op @ psi)
+        return lpi.reshape(shape), psi
     mask = a > 0
     deg = a.sum(axis=1)
     delta = deg + 1.0  # delta_0 = |N[i]| + 1
@@ -190,12 +192,18 @@ def consensus_with_weights(
         neigh = np.where(mask, delta[None, :], -np.inf).max(axis=1, initial=-np.inf)
         delta_new = np.maximum(delta, neigh)
         # eq. (17)/(18) weights
-        ca = ((delta_new - delta) / delta_new)[:, None]
+        ca = (delta_new - delta) / delta_new
         cb = ((delta - deg) / delta_new)[:, None]
         cc = (1.0 / delta_new)[:, None]
         # eq. (18), log form: log pi <- a log pi0 + b log pi + c sum_N log pi_v
-        lpi = ca * l0 + cb * lpi + cc * (a_sparse @ lpi)
+        nb = np.asarray(a_op @ lpi)
+        nb *= cc
+        lpi *= cb
+        lpi += nb
+        grown = np.flatnonzero(ca)  # a = 0 unless this round's FloodMax raised delta
+        if len(grown):
+            lpi[grown] += ca[grown, None] * l0[grown]
         # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v
-        psi = ca * psi0 + cb * psi + cc * (a_sparse @ psi)
+        psi = ca[:, None] * psi0 + cb * psi + cc * np.asarray(a_op @ psi)
         delta = delta_new
     return lpi.reshape(shape), psi

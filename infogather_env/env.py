@@ -270,6 +270,8 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.positions = self.physics.positions
         self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
         self.entropy = belief.entropy_bits(self.marginals)
+        # eq. (11)'s B for every robot, reused step after step (a large array: no page faults)
+        self._b_buffer = np.empty((sc.n_robots, sc.n_state_samples, sc.n_obs_samples))
         self.reference = (
             FactoredFilter(sc.n_cells, sc.n_values, sc.stay_probability)
             if self.centralized_reference else None
@@ -317,25 +319,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         )
         self.utility_bits = np.zeros(sc.n_robots)
         self.utility_bits[idx] = utility_new * information.LOG2E
-        # observe the ground truth
-        q = self.sensors.accuracy(self.positions[idx], idx)
-        truth = np.broadcast_to(self.truth, (len(idx), sc.n_cells))
-        y = sensors.sample_observations(truth, q, sc.n_values, rng)
-        # belief consensus (observed), eq. (21)
-        adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
-        l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
-        lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
-        h = belief.one_hot(self.states[idx], sc.n_values)
-        log_p = beta[:, None] * np.einsum("rjk,rk->rj", h, lpi)  # [p]_j = [pi]^beta_xi
-        # sequential importance resampling (Algorithm 2)
-        new_states, new_lw, _ = belief.sir_update(
-            self.states[idx], self.log_weights[idx], log_p, sc.stay_probability, sc.n_values, rng,
-            sc.resample_threshold,
-        )
-        self.states[idx], self.log_weights[idx] = new_states, new_lw
-        if self.reference is not None:
-            self.reference.update(y, q)
-            self.reference.predict()
+        self._observed_update()
         self.truth = evolve_truth(self.truth, sc.truth_flip_probability, sc.n_values, rng)
         old_entropy = self.entropy
         self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
@@ -369,6 +353,30 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             self.render()
         return observations, rewards, terminations, truncations, infos
 
+    def _observed_update(self) -> None:
+        """Observe the ground truth, belief consensus (observed), SIR, centralized reference."""
+        sc = self.scenario
+        rng = self.np_random
+        idx = np.flatnonzero(self.active)
+        q = self.sensors.accuracy(self.positions[idx], idx)
+        truth = np.broadcast_to(self.truth, (len(idx), sc.n_cells))
+        y = sensors.sample_observations(truth, q, sc.n_values, rng)
+        # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
+        adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
+        l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
+        lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
+        h = belief.one_hot(self.states[idx], sc.n_values)
+        log_p = beta[:, None] * (h @ lpi[:, :, None])[:, :, 0]  # log [p]_j = beta log [pi]_xi
+        # sequential importance resampling (Algorithm 2)
+        new_states, new_lw, _ = belief.sir_update(
+            self.states[idx], self.log_weights[idx], log_p, sc.stay_probability, sc.n_values, rng,
+            sc.resample_threshold,
+        )
+        self.states[idx], self.log_weights[idx] = new_states, new_lw
+        if self.reference is not None:
+            self.reference.update(y, q)
+            self.reference.predict()
+
     def _sampled_consensus(self) -> None:
         """Observation samples + belief consensus (sampled) + utility field for the live robots."""
         sc = self.scenario
@@ -389,7 +397,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         )
         field, utility, grad = information.prepare(
             self.states[idx], self.log_weights[idx], y, lpi, beta, self.positions[idx], sub,
-            sc.n_values,
+            sc.n_values, out=self._b_buffer,
         )
         self.field = field
         self._field_index = np.full(sc.n_robots, -1)
@@ -513,7 +521,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         if self._renderer is None:
             self._renderer = Renderer(
                 sc.partition.polygons, sc.bounds, render_mode=self.render_mode,
-                fps=self.metadata["render_fps"],
+                fps=self.metadata["render_fps"], n_values=sc.n_values,
             )
         marg = self.marginals[:, :, 1:] @ np.arange(1, sc.n_values) / (sc.n_values - 1)
         return self._renderer.draw(

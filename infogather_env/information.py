@@ -4,25 +4,29 @@ For robot ``i`` with weighted samples ``(x[i, j], w[i, j])``, its observation sa
 and its consensus approximation ``p̌[i]`` of the sampled joint measurement probabilities
 (eq. 20), the utility as a function of its own configuration ``c`` is::
 
-    U[i](c) = sum_{j, l} P̌_i(y[i,l] | x[i,j]; c) / P̌_i(y[i,l] | x[i,j]; c_k)
-                         * w[j] p̌[j, l] * log(p̌[j, l] / sum_j' w[j'] p̌[j', l])     (eq. 11)
+    U[i](c) = sum_{j, l} P̌_i(y[i,l] | x[i,j]; c) / P̌_i(y[i,l] | x[i,j]; c_k) * B[j, l]      (eq. 11)
+    B[j, l] = w[j] p̌[j, l] log(p̌[j, l] / m[l]),    m[l] = sum_j' w[j'] p̌[j', l]
 
 where ``P̌_i(. | x; c) = P(Y[i] = y[i,l] | x; c) / sum_l' P(Y[i] = y[i,l'] | x; c)`` are the
-robot's own *sampled* measurement probabilities (Sec. III-B), normalized over ``l``. Everything
-but the first factor is held fixed at the step's values; at ``c = c_k`` the ratio is 1 and
-``U[i]`` is the mutual information between ``X`` (weights ``w``) and the sample index ``l``
-(likelihoods ``p̌``). Its derivative (eq. 12) is exact for the function implemented here.
-
-Speed (DESIGN.md): with one-hot states ``H[i]`` (n_x, n_w V) the log belief is
-``log pi[i] = H[i] @ log_belief[i]``. The robot's own sampled probabilities only involve cells in
-its footprint (the others give factors constant in ``l`` that cancel in the normalization), so
-they are computed on that subset. Writing ``G = log P(y | x; c)`` and ``F = E - P̌(c) sum_l E``
-with ``E = ratio * B`` (rows of ``F`` sum to zero), the gradient collapses to::
+robot's own *sampled* measurement probabilities (Sec. III-B), normalized over ``l``. ``B`` is
+held fixed at the step's values; at ``c = c_k`` the ratio is 1 and ``U[i]`` is the mutual
+information between ``X`` (weights ``w``) and the sample index ``l`` (likelihoods ``p̌``). The
+gradient (eq. 12) is the exact derivative of this function; with ``E = ratio * B`` and
+``F = E - P̌(c) sum_l E`` (rows of ``F`` sum to zero) it collapses to::
 
     dU/dc = sum_m dq_m/dc / (q_m (1 - q_m)) * sum_{j,l} F[j, l] [x[j, m] == y[l, m]]
 
-one ``(n_x x n_y) @ (n_y x n_w V)`` reduction over footprint cells. Work is done in chunks of a
-few robots so the ``(n_x, n_y)`` temporaries stay in cache.
+Cost (DESIGN.md): with one-hot states ``H[i]`` (n_x, n_w V), ``log pi[i] = H[i] @ log_belief[i]``
+is the one dense product; everything else is a few passes over ``(n_x, n_y)``. Only cells whose
+measurement probability differs from ``1 / V`` enter ``P̌_i`` (the others give factors constant
+in ``l`` that cancel in the normalization), i.e. the cells in the robot's footprint when
+``p_min = 1 / V``. For binary cells the robot's own likelihood ``exp G[j, l]`` depends only on
+*which* footprint cells of ``x_j`` and ``y_l`` differ: it is ``T[a_j XOR b_l]`` for bit codes
+``a, b`` and a table ``T`` of ``2**K`` products of ``q`` and ``1 - q`` (eq. 22). Normalizers and
+the terms ``P̌ @ Y`` and ``s @ P̌`` of the gradient are then computed between the *distinct*
+codes only, so ``P̌_i`` is never formed at ``c_k``. Other alphabets (or footprints of more than
+``_MAX_PATTERN_BITS`` cells) use a one-hot product on the footprint cells. Work is done one
+chunk of robots at a time so the ``(n_x, n_y)`` temporaries stay in cache.
 
 Utilities are returned in nats (the paper's natural log); ``LOG2E`` converts to bits.
 """
@@ -32,7 +36,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
 from .belief import one_hot
 from .sensors import SensorArray, observation_log_likelihood
@@ -47,6 +50,8 @@ __all__ = [
 
 LOG2E = 1.0 / np.log(2.0)
 _CHUNK_ELEMENTS = 262_144  # robots per chunk * n_x * n_y: (n_x, n_y) temporaries stay in cache
+_MAX_PATTERN_BITS = 16  # binary footprints up to this many cells use the pattern tables
+_LOG_FLOOR = -600.0  # exp() of anything lower is < 1e-260 of the row's maximum: set to that
 
 
 def _chunks(n: int, nx: int, ny: int):
@@ -71,9 +76,30 @@ def sampled_log_probabilities(
     -------
     (n, n_x, n_y) float64
     """
-    log_pi = onehot @ log_belief  # log pi[i]_{jl} = sum_{m in M(x_j)} log pi̯[i]_{ml}
-    x = beta[:, None, None] * log_pi
-    return x - logsumexp(x, axis=2, keepdims=True)
+    x = onehot @ (beta[:, None, None] * log_belief)  # beta log pi[i]_{jl}
+    x -= x.max(axis=2, keepdims=True)
+    return x - np.log(np.exp(x).sum(axis=2, keepdims=True))
+
+
+def _log_pi(states: np.ndarray, log_belief: np.ndarray, n_values: int) -> np.ndarray:
+    """``H @ log_belief`` (n, n_x, n_y) through a reduced one-hot encoding.
+
+    ``sum_m L[(m, x_m)] = sum_m L[(m, 0)] + sum_m sum_{v >= 1} [x_m = v] (L[(m, v)] - L[(m, 0)])``:
+    the inner dimension is ``n_w (V - 1) + 1`` instead of ``n_w V``.
+    """
+    n, nx, nw = states.shape
+    ny = log_belief.shape[2]
+    lb = log_belief.reshape(n, nw, n_values, ny)
+    d = np.empty((n, nw * (n_values - 1) + 1, ny))
+    d[:, :-1] = (lb[:, :, 1:] - lb[:, :, :1]).reshape(n, -1, ny)
+    d[:, -1] = lb[:, :, 0].sum(axis=1)
+    h = np.empty((n, nx, nw * (n_values - 1) + 1))
+    if n_values == 2:
+        h[:, :, :-1] = states
+    else:
+        h[:, :, :-1] = one_hot(states, n_values).reshape(n, nx, nw, n_values)[..., 1:].reshape(n, nx, -1)
+    h[:, :, -1] = 1.0
+    return h @ d
 
 
 @dataclass(frozen=True)
@@ -85,87 +111,116 @@ class UtilityField:
     states : (n_robots, n_x, n_w) int8
     obs_samples : (n_robots, n_y, n_w) int8
         Each robot's own observation samples ``y[i, l]``.
-    coeff : (n_robots, n_x, n_y) float64
-        ``w p̌ log(p̌ / m) / P̌_i(c_k)``: the factor multiplying ``P̌_i(c)`` in eq. (11).
+    b : (n_robots, n_x, n_y) float64
+        ``B = w p̌ log(p̌ / m)`` of eq. (11).
+    positions : (n_robots, 2)
+        ``c_k``, where the samples were drawn.
     sensors : SensorArray
+        The robots' sensors (rows match the robots here).
     n_values : int
     """
 
     states: np.ndarray
     obs_samples: np.ndarray
-    coeff: np.ndarray
+    b: np.ndarray
+    positions: np.ndarray
     sensors: SensorArray
     n_values: int
 
 
-_MAX_PATTERN_BITS = 16  # binary footprints up to this many cells use the pattern tables
+# --------------------------------------------------------------------------- binary patterns
+def _table(q: np.ndarray) -> np.ndarray:
+    """``T[d] = prod_m (q_m if bit m of d is 0 else 1 - q_m)``: ``(2**K,)`` for ``q (K,)``."""
+    t = np.ones(1)
+    for qm in q:
+        t = np.concatenate([t * qm, t * (1.0 - qm)])  # new highest bit: mismatch on this cell
+    return t
 
 
-class _Own:
-    """Robot-own sampled measurement probabilities ``P̌_i(y[l] | x[j]; c)`` on footprint cells.
+def _codes(bits: np.ndarray) -> np.ndarray:
+    """Bit codes ``(n,) int64`` of binary rows ``(n, K)``."""
+    return bits.astype(np.int64) @ (1 << np.arange(bits.shape[1], dtype=np.int64))
 
-    ``prob`` (n, n_x, n_y) is normalized over ``l``; ``match(f)`` returns
-    ``sum_{j,l} f[j, l] [x[j, m] == y[l, m]]`` (n, K) for the gathered cells ``order`` (n, K).
+
+_MAX_GROUPS = 64  # distinct observation codes up to which columns are summed by code first
+
+
+class _Patterns:
+    """Distinct codes of one robot's state and observation samples on a cell subset.
+
+    Columns ``l`` with the same observation code ``b_l`` are interchangeable in every formula
+    of this module, so an ``(n_x, n_y)`` matrix ``E`` enters only through its column sums per
+    distinct code, ``E @ onehot(b)`` (``group``): one small product instead of several passes.
+    With many distinct codes the columns are kept as they are.
     """
 
-    def __init__(self, states, obs_samples, q, reach, n_values, fast=True):
-        n = len(states)
-        k = max(1, int(reach.sum(axis=1).max()))
-        # footprint cells first (stable); padding cells are masked out
-        self.order = np.argsort(~reach, axis=1, kind="stable")[:, :k]
-        valid = np.take_along_axis(reach, self.order, axis=1)  # (n, K)
-        xs = np.take_along_axis(states, self.order[:, None, :], axis=2)  # (n, nx, K)
-        ys = np.take_along_axis(obs_samples, self.order[:, None, :], axis=2)  # (n, ny, K)
-        qk = np.where(valid, np.take_along_axis(q, self.order, axis=1), 1.0 / n_values)
-        self.n_values = n_values
-        if fast and n_values == 2 and k <= _MAX_PATTERN_BITS:
-            # Binary cells: exp(G[j, l]) depends only on which footprint cells of x_j and y_l
-            # differ, so it is a lookup T[a_j XOR b_l] into a 2**K table of products of
-            # q (match) and 1 - q (mismatch) (eq. 22), no matmul or exp over (n_x, n_y).
-            bits = (valid * (1 << np.arange(k))).astype(np.int32)  # padding cells: bit 0
-            a = (xs.astype(np.int32) * bits[:, None, :]).sum(axis=2)  # (n, nx)
-            b = (ys.astype(np.int32) * bits[:, None, :]).sum(axis=2)  # (n, ny)
-            table = np.ones((n, 1))
-            for m in range(k):
-                table = np.concatenate([table * qk[:, m : m + 1], table * (1 - qk[:, m : m + 1])], 1)
-            code = a[:, :, None] ^ b[:, None, :]
-            prob = np.empty(code.shape)
-            for r in range(n):  # a plain take per table is much faster than take_along_axis
-                np.take(table[r], code[r], out=prob[r])
-            self._xs, self._ys = xs * valid[:, None, :], ys * valid[:, None, :]
-            self._binary = True
+    def __init__(self, xs: np.ndarray, ys: np.ndarray):
+        self.k = xs.shape[1]
+        self.a = _codes(xs)
+        b = _codes(ys)
+        self.ua, self.inv_a = np.unique(self.a, return_inverse=True)
+        ub, inv_b, cnt = np.unique(b, return_inverse=True, return_counts=True)
+        if len(ub) <= _MAX_GROUPS:
+            self.ub, self.cnt = ub, cnt.astype(np.float64)
+            self._onehot = (inv_b[:, None] == np.arange(len(ub))).astype(np.float64)  # (n_y, G)
         else:
-            # general V: G = H_x @ log-likelihood table on the footprint cells
-            hx = one_hot(xs, n_values)  # (n, nx, K V)
-            lam = observation_log_likelihood(ys, qk, n_values)  # (n, K V, ny)
-            g = hx @ lam
-            g -= g.max(axis=2, keepdims=True)
-            prob = np.exp(g, out=g)
-            self._hx = hx * valid.repeat(n_values, axis=1)[:, None, :]
-            self._hy = one_hot(ys, n_values)
-            self._binary = False
-        prob /= prob.sum(axis=2, keepdims=True)  # normalized over l (Sec. III-B)
-        self.prob = prob
+            self.ub, self.cnt, self._onehot = b, np.ones(len(b)), None
+        self.bits_ub = ((self.ub[:, None] >> np.arange(self.k)) & 1).astype(np.float64)
+        self.xor = self.ua[:, None] ^ self.ub[None, :]  # (n_a distinct, G)
 
-    def match(self, f: np.ndarray) -> np.ndarray:
-        """``sum_{j,l} f[j,l] [x_jm == y_lm]`` per gathered cell, for ``f`` with zero row sums."""
-        if self._binary:
-            # [x == y] = 1 - x - y + 2 x y; rows of f sum to zero, so the x term vanishes
-            y = self._ys.astype(np.float64)
-            fy = f @ y  # (n, nx, K)
-            return 2.0 * (self._xs * fy).sum(axis=1) - (f.sum(axis=1)[:, None, :] @ y)[:, 0, :]
-        n, nx, kv = self._hx.shape
-        t = (f @ self._hy) * self._hx  # [x_jm = v] (F @ [y_.m = v])_jm
-        return t.sum(axis=1).reshape(n, kv // self.n_values, self.n_values).sum(axis=2)
+    def group(self, e: np.ndarray) -> np.ndarray:
+        """``(n_x, G)`` column sums of ``e (n_x, n_y)`` per distinct observation code."""
+        return e if self._onehot is None else e @ self._onehot
 
-    def gradient(self, f: np.ndarray, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-        """``sum_m dq_m/dc / (q_m (1 - q_m)) * match_m``: (n, 2)."""
-        qk = np.take_along_axis(q, self.order, axis=1)
-        dqk = np.take_along_axis(dq, self.order[:, :, None], axis=1)  # (n, K, 2)
-        scale = self.match(f) / (qk * (1.0 - qk))
-        return (scale[:, :, None] * dqk).sum(axis=1)
+    def normalizer(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``M[u, v] = T[ua_u ^ ub_v]`` and ``Z_u = sum_l T[ua_u ^ b_l]``."""
+        m = t[self.xor]
+        return m, m @ self.cnt
 
 
+def _pattern_gradient(
+    pat: _Patterns,
+    m: np.ndarray,
+    z_u: np.ndarray,
+    eg: np.ndarray,
+    xs: np.ndarray,
+    q: np.ndarray,
+    dq: np.ndarray,
+) -> np.ndarray:
+    """Eq. (12) for one robot from ``E`` grouped by code (``eg``), without forming ``P̌``.
+
+    ``F = E - P̌ * rowsum(E)``; ``F @ Y = E @ Y - rowsum(E) * (P̌ @ Y)`` and
+    ``1 @ F = 1 @ E - rowsum(E) @ P̌``, with ``P̌`` known per distinct code pair.
+    """
+    row_e = eg.sum(axis=1)
+    own_y = (m @ (pat.cnt[:, None] * pat.bits_ub)) / z_u[:, None]  # P̌ @ Y per distinct a
+    fy = eg @ pat.bits_ub - row_e[:, None] * own_y[pat.inv_a]
+    s_u = np.bincount(pat.inv_a, weights=row_e / z_u[pat.inv_a], minlength=len(pat.ua))
+    col_f = eg.sum(axis=0) - pat.cnt * (s_u @ m)  # column sums of F per code
+    # [x == y] = 1 - x - y + 2 x y; rows of F sum to zero, so the x term vanishes
+    match = 2.0 * (xs * fy).sum(axis=0) - col_f @ pat.bits_ub
+    return (match / (q * (1.0 - q))) @ dq
+
+
+def _general_own(xs, ys, q, n_values):
+    """``P̌`` (n_x, n_y) on a cell subset through a one-hot product (any alphabet)."""
+    hx = one_hot(xs, n_values)
+    lam = observation_log_likelihood(ys[None], q[None], n_values)[0]  # (K V, n_y)
+    g = hx @ lam
+    g -= g.max(axis=1, keepdims=True)
+    p = np.exp(g, out=g)
+    p /= p.sum(axis=1, keepdims=True)
+    return p, hx, one_hot(ys, n_values)
+
+
+def _general_gradient(f, hx, hy, q, dq, n_values):
+    kv = hx.shape[1]
+    t = (f @ hy) * hx  # [x_jm = v] (F @ [y_.m = v])_jm
+    match = t.sum(axis=0).reshape(kv // n_values, n_values).sum(axis=1)
+    return (match / (q * (1.0 - q))) @ dq
+
+
+# --------------------------------------------------------------------------- public
 def prepare(
     states: np.ndarray,
     log_weights: np.ndarray,
@@ -176,6 +231,7 @@ def prepare(
     sensors: SensorArray,
     n_values: int,
     fast: bool = True,
+    out: np.ndarray | None = None,
 ) -> tuple[UtilityField, np.ndarray, np.ndarray]:
     """Build the step's utility field and evaluate ``U`` and ``dU/dc`` at ``c_k``.
 
@@ -192,6 +248,8 @@ def prepare(
     sensors : SensorArray
     fast : bool
         Use the binary pattern tables where they apply (same numbers; tests compare both).
+    out : (>= n_robots, n_x, n_y) float64, optional
+        Buffer for ``B`` (reused across steps to spare page faults on a large array).
 
     Returns
     -------
@@ -204,15 +262,17 @@ def prepare(
     nr, nx, _ = states.shape
     ny = obs_samples.shape[1]
     q, dq = sensors.accuracy_and_gradient(positions)
-    reach = sensors.in_reach(positions)
-    coeff = np.empty((nr, nx, ny))
+    informative = q != 1.0 / n_values
+    if out is None or out.shape[1:] != (nx, ny) or len(out) < nr:
+        out = np.empty((nr, nx, ny))
+    b_all = out[:nr]
     utility = np.empty(nr)
     grad = np.empty((nr, 2))
     for sl in _chunks(nr, nx, ny):
-        h = one_hot(states[sl], n_values)
         # eq. (20): log p̌ = beta log pi - log sum_l pi^beta, with log pi = H @ log pi̯
-        x = h @ (beta[sl, None, None] * log_belief[sl])
+        x = _log_pi(states[sl], beta[sl, None, None] * log_belief[sl], n_values)
         x -= x.max(axis=2, keepdims=True)
+        np.maximum(x, _LOG_FLOOR, out=x)  # no subnormal numbers downstream
         p = np.exp(x)
         s = p.sum(axis=2, keepdims=True)
         x -= np.log(s)  # log p̌
@@ -221,16 +281,25 @@ def prepare(
         # m_l = sum_j' w_j' p̌_j'l: the sampled joint observation's predictive probability
         m = w[:, None, :] @ p  # (n, 1, ny)
         x -= np.log(m)  # log(p̌ / m)
-        p *= w[:, :, None]
-        b = p
+        b = b_all[sl]
+        np.multiply(p, w[:, :, None], out=b)
         b *= x  # B = w p̌ log(p̌ / m): eq. (11) at c = c_k, ratio 1
-        own = _Own(states[sl], obs_samples[sl], q[sl], reach[sl], n_values, fast)
-        coeff[sl] = b / own.prob
-        row = b.sum(axis=2)
-        utility[sl] = row.sum(axis=1)
-        f = np.subtract(b, own.prob * row[:, :, None], out=x)  # eq. (12): F = B - P̌ sum_l B
-        grad[sl] = own.gradient(f, q[sl], dq[sl])
-    field = UtilityField(states, obs_samples, coeff, sensors, n_values)
+        for r, i in enumerate(range(sl.start, sl.stop)):
+            cells = np.flatnonzero(informative[i])
+            xs, ys = states[i][:, cells], obs_samples[i][:, cells]
+            bi = b[r]
+            utility[i] = bi.sum()
+            if len(cells) == 0:
+                grad[i] = 0.0
+            elif fast and n_values == 2 and len(cells) <= _MAX_PATTERN_BITS:
+                pat = _Patterns(xs, ys)
+                mm, z_u = pat.normalizer(_table(q[i, cells]))
+                grad[i] = _pattern_gradient(pat, mm, z_u, pat.group(bi), xs, q[i, cells], dq[i, cells])
+            else:
+                own, hx, hy = _general_own(xs, ys, q[i, cells], n_values)
+                f = bi - own * bi.sum(axis=1)[:, None]  # eq. (12): F = B - P̌ sum_l B
+                grad[i] = _general_gradient(f, hx, hy, q[i, cells], dq[i, cells], n_values)
+    field = UtilityField(states, obs_samples, b_all, positions.copy(), sensors, n_values)
     return field, utility, grad
 
 
@@ -249,7 +318,7 @@ def evaluate(
     positions : (n, 2)
         Configurations ``c`` for the selected robots.
     robots : (n,) int, optional
-        Which robots (default all). Only each robot's own data is used.
+        Which robots (rows of the field; default all). Only each robot's own data is used.
     gradient : bool
         Also return the gradient.
     fast : bool
@@ -262,18 +331,38 @@ def evaluate(
     """
     idx = np.arange(len(field.states)) if robots is None else np.asarray(robots, dtype=np.int64)
     positions = np.asarray(positions, dtype=np.float64).reshape(len(idx), 2)
+    v = field.n_values
     q, dq = field.sensors.accuracy_and_gradient(positions, idx)
-    reach = field.sensors.in_reach(positions, idx)
-    nx, ny = field.coeff.shape[1:]
+    q_k = field.sensors.accuracy(field.positions[idx], idx)
     utility = np.empty(len(idx))
-    grad = np.empty((len(idx), 2)) if gradient else None
-    for sl in _chunks(len(idx), nx, ny):
-        rob = idx[sl]
-        own = _Own(field.states[rob], field.obs_samples[rob], q[sl], reach[sl], field.n_values, fast)
-        e = own.prob * field.coeff[rob]  # P̌(c) / P̌(c_k) * B, eq. (11)
-        row = e.sum(axis=2)
-        utility[sl] = row.sum(axis=1)
-        if gradient:
-            f = np.subtract(e, own.prob * row[:, :, None], out=e)  # eq. (12)
-            grad[sl] = own.gradient(f, q[sl], dq[sl])
+    grad = np.zeros((len(idx), 2)) if gradient else None
+    for r, i in enumerate(idx):
+        # cells informative at c or at c_k: the others cancel in both normalizations
+        cells = np.flatnonzero((q[r] != 1.0 / v) | (q_k[r] != 1.0 / v))
+        bi = field.b[i]
+        if len(cells) == 0:
+            utility[r] = bi.sum()
+            continue
+        xs, ys = field.states[i][:, cells], field.obs_samples[i][:, cells]
+        qc, qk, dqc = q[r, cells], q_k[r, cells], dq[r, cells]
+        if fast and v == 2 and len(cells) <= _MAX_PATTERN_BITS:
+            pat = _Patterns(xs, ys)
+            t_c, t_k = _table(qc), _table(qk)
+            m_c, z_c = pat.normalizer(t_c)
+            m_k, z_k = pat.normalizer(t_k)
+            # ratio P̌(c) / P̌(c_k) = (Z_k / Z_c)_j * (T_c / T_k)[a_j ^ b_l], per code pair
+            ratio = (m_c / m_k) * (z_k / z_c)[:, None]  # (n_a distinct, G)
+            eg = pat.group(bi) * ratio[pat.inv_a]
+            utility[r] = eg.sum()
+            if gradient:
+                grad[r] = _pattern_gradient(pat, m_c, z_c, eg, xs, qc, dqc)
+        else:
+            own_c, hx, hy = _general_own(xs, ys, qc, v)
+            own_k, _, _ = _general_own(xs, ys, qk, v)
+            e = own_c / own_k * bi
+            row = e.sum(axis=1)
+            utility[r] = row.sum()
+            if gradient:
+                f = e - own_c * row[:, None]
+                grad[r] = _general_gradient(f, hx, hy, qc, dqc, v)
     return utility, grad

@@ -1,0 +1,166 @@
+"""baselines.ppo: SuperSuit + SB3 PPO with one shared policy, evaluation and the CLI."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("supersuit")
+
+from baselines import ppo  # noqa: E402
+from infogather_env import infogather_v0  # noqa: E402
+from infogather_env.cli import main  # noqa: E402
+
+# a tiny world: few samples, short episodes, one short rollout (2 envs x 5 robots x 32 steps)
+TINY = dict(max_cycles=10, n_state_samples=30, n_obs_samples=30)
+TINY_PPO = dict(n_steps=32, batch_size=80, n_epochs=2)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ppo")
+    model = ppo.train(
+        "indoor", total_timesteps=640, seed=0, out=out, n_envs=2, checkpoint_every=320,
+        ppo_kwargs=TINY_PPO, **TINY,
+    )
+    model.get_env().close()
+    return out, model
+
+
+def test_train_writes_model_curve_and_checkpoints(trained):
+    out, model = trained
+    assert model.num_timesteps == 640
+    for name in ("model.zip", "vecnormalize.pkl", "learning_curve.csv", "learning_curve.png",
+                 "train.json"):
+        assert (out / name).stat().st_size > 0, name
+    with open(out / "learning_curve.csv") as f:
+        rows = list(csv.DictReader(f))
+    # 64 env steps per copy = 6 finished 10-step episodes per copy, 2 copies
+    assert len(rows) == 12
+    assert all(0 <= float(r["final_entropy_bits"]) <= 10 for r in rows)
+    assert [int(r["timesteps"]) for r in rows] == sorted(int(r["timesteps"]) for r in rows)
+    assert sorted(p.name for p in (out / "checkpoints").glob("model_*_steps.zip")) == [
+        "model_320_steps.zip", "model_640_steps.zip"]
+    stats = json.loads((out / "train.json").read_text())
+    assert stats["total_timesteps"] == 640 and stats["env_steps"] == 128
+    assert stats["fps_agent_steps"] > 0
+
+
+def test_learning_curve_entropy_matches_the_env_infos():
+    """final_entropy_bits (from the terminal observation's marginals) equals the env's info."""
+    env = infogather_v0.parallel_env(scenario="indoor", **TINY)
+    obs, _ = env.reset(seed=5)
+    infos = {}
+    while env.agents:
+        obs, _, _, _, infos = env.step({a: np.ones(2, np.float32) for a in env.agents})
+    sc = env.unwrapped.scenario
+    for a, o in obs.items():
+        got = ppo.final_entropy_from_obs(o, sc.n_cells, sc.n_values)
+        assert got == pytest.approx(infos[a]["entropy_bits"], abs=1e-4)
+
+
+def test_saved_model_loads_and_acts_within_the_action_space(trained):
+    out, _ = trained
+    policy = ppo.load_policy(out / "model.zip")
+    assert policy.obs_rms is not None  # the VecNormalize statistics came along
+    env = infogather_v0.parallel_env(scenario="indoor", **TINY)
+    obs, _ = env.reset(seed=1)
+    space = env.action_space("robot_0")
+    for _ in range(3):
+        act = policy.actions(obs)
+        assert set(act) == set(obs)
+        assert all(space.contains(a) for a in act.values())
+        again = policy.actions(obs)  # deterministic
+        assert all(np.array_equal(act[a], again[a]) for a in act)
+        obs, *_ = env.step(act)
+    assert policy.actions({}) == {}
+
+
+def test_training_is_reproducible_with_a_seed():
+    kw = dict(total_timesteps=320, n_envs=2, ppo_kwargs=TINY_PPO, **TINY)
+    a = ppo.train("indoor", seed=3, **kw)
+    b = ppo.train("indoor", seed=3, **kw)
+    c = ppo.train("indoor", seed=4, **kw)
+    pa, pb, pc = (m.policy.parameters_to_vector() for m in (a, b, c))
+    np.testing.assert_array_equal(pa, pb)
+    assert a.learning_curve == b.learning_curve
+    assert not np.array_equal(pa, pc)
+    for m in (a, b, c):
+        m.get_env().close()
+
+
+def test_train_with_failures_uses_black_death():
+    model = ppo.train("indoor", total_timesteps=320, n_envs=1, ppo_kwargs=TINY_PPO,
+                      failures={"robot_2": 4}, **TINY)
+    assert model.num_timesteps == 320
+    model.get_env().close()
+
+
+def test_train_rejects_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="total_timesteps"):
+        ppo.train("indoor", total_timesteps=0)
+    with pytest.raises(ValueError, match="checkpoint_every"):
+        ppo.train("indoor", total_timesteps=320, checkpoint_every=10, ppo_kwargs=TINY_PPO,
+                  **TINY)
+    with pytest.raises(ValueError, match="scenario"):
+        ppo.train("nowhere", total_timesteps=320)
+
+
+def test_evaluate_reports_and_uses_the_same_seeds_for_every_policy(trained):
+    out, model = trained
+    kw = dict(scenario="indoor", episodes=2, seed=50, **TINY)
+    res = {p: ppo.evaluate(p, **kw) for p in (str(out / "model.zip"), "random", "static")}
+    for r in res.values():
+        for key in ("mean_reward", "std_reward", "mean_final_entropy_bits",
+                    "std_final_entropy_bits", "episodes", "episode_rewards", "final_entropy_bits"):
+            assert key in r
+        assert r["episodes"] == 2 and r["seeds"] == [50, 51]
+        assert len(r["final_entropy_bits"]) == 2 and len(r["entropy_curve"]) == 11
+        assert r["mean_final_entropy_bits"] == pytest.approx(np.mean(r["final_entropy_bits"]))
+    # same seeds -> the same worlds: every policy starts from the same entropy
+    starts = {round(r["entropy_curves"][0][0], 9) for r in res.values()}
+    assert len(starts) == 1
+    # reproducible, and a model in memory acts as the saved one
+    again = ppo.evaluate("random", **kw)
+    assert again["final_entropy_bits"] == res["random"]["final_entropy_bits"]
+    assert again["episode_rewards"] == res["random"]["episode_rewards"]
+    mem = ppo.evaluate(model, **kw)
+    assert mem["final_entropy_bits"] == res[str(out / "model.zip")]["final_entropy_bits"]
+    with pytest.raises(ValueError, match="policy"):
+        ppo.evaluate("nonexistent-baseline", **kw)
+
+
+def test_cli_train_and_eval(tmp_path, capsys):
+    out = tmp_path / "run"
+    sets = ["--set", "n_state_samples=30", "--set", "n_obs_samples=30"]
+    assert main(["train", "indoor", "--timesteps", "2560", "--out", str(out), "--envs", "1",
+                 "--max-cycles", "10", "--seed", "1", *sets]) == 0
+    assert (out / "model.zip").exists() and (out / "learning_curve.png").exists()
+    assert main(["eval", str(out / "model.zip"), "--against", "gradient,random",
+                 "--episodes", "2", "--max-cycles", "10", *sets]) == 0
+    text = capsys.readouterr().out
+    assert "ppo" in text and "gradient" in text and "random" in text and "±" in text
+    with open(out / "eval.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["policy"] for r in rows] == ["ppo", "gradient", "random"]
+    assert (out / "eval_entropy.png").stat().st_size > 0
+    assert main(["eval", "static", "--against", "lawnmower", "--episodes", "1",
+                 "--max-cycles", "5", "--out", str(tmp_path / "ev"), *sets]) == 0
+    assert (tmp_path / "ev" / "eval.csv").exists()
+    assert main(["eval", "static", "--against", "bogus", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_tensorboard_logs(tmp_path):
+    pytest.importorskip("tensorboard")
+    model = ppo.train("indoor", total_timesteps=320, out=tmp_path, n_envs=1, tensorboard=True,
+                      ppo_kwargs=TINY_PPO, **TINY)
+    model.get_env().close()
+    assert list(tmp_path.glob("ppo_*/events.out.tfevents.*"))
+
+
+@pytest.mark.slow
+def test_ppo_learns_to_beat_random_on_held_out_seeds():
+    """LEARNING TEST: see docs/TRAINING.md."""
+    raise NotImplementedError
