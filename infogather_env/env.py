@@ -13,9 +13,9 @@ approach* (IJRR 2012).
 | Agents count       | `n_robots` (5 indoor/outdoor, 100 swarm)                        |
 | Action Shape       | `(2,)`                                                          |
 | Action Values      | `[-1, 1]` (fraction of `max_speed` per axis; clipped)           |
-| Observation Shape  | `(9 + n_cells * (V + 1),)`                                      |
+| Observation Shape  | `(10 + n_cells * (V + 1),)`                                     |
 | Observation Values | see the table below                                             |
-| State Shape        | `(n_robots * (3 + n_cells * (V - 1)) + n_cells + 1,)`           |
+| State Shape        | `(n_robots * (4 + n_cells * (V - 1)) + n_cells + 1,)`           |
 
 Robots with heterogeneous downward sensors fly over an environment split into cells of unknown
 state. Every step each robot (Fig. 5, Algorithm 1):
@@ -177,6 +177,9 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             )
         if reward not in REWARDS:
             raise ValueError(f"reward: must be one of {REWARDS}, got {reward!r}")
+        for name, val in (("team_reward", team_reward), ("centralized_reference", centralized_reference)):
+            if not isinstance(val, (bool, np.bool_)):
+                raise ValueError(f"{name}: must be True or False, got {val!r}")
         self.max_cycles = int(max_cycles)
         self.render_mode = render_mode
         self.reward_mode = reward
@@ -231,7 +234,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
         nr, nw, v = sc.n_robots, sc.n_cells, sc.n_values
-        state_n = nr * (3 + nw * (v - 1)) + nw + 1
+        state_n = nr * (4 + nw * (v - 1)) + nw + 1
         s_low = np.full(state_n, -np.inf, dtype=np.float32)
         s_high = np.full(state_n, np.inf, dtype=np.float32)
         s_low[2 * nr :], s_high[2 * nr :] = 0.0, float(max(nr, v - 1, 1))
@@ -485,7 +488,10 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     def _position(self, i: int, position) -> np.ndarray:
         if position is None:
             return self.positions[i][None].copy()
-        p = np.asarray(position, dtype=np.float64)
+        try:
+            p = np.asarray(position, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"position: must be a finite (x, y), got {position!r}") from None
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise ValueError(f"position: must be a finite (x, y), got {position!r}")
         return p[None]

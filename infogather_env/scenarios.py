@@ -121,6 +121,8 @@ class Scenario:
             raise ValueError("partition: must be a world.Partition")
         _check_int(self, "n_robots", 1)
         _check_int(self, "n_values", 2)
+        if self.n_values > 127:
+            raise ValueError(f"n_values: must be at most 127 (int8 states), got {self.n_values}")
         _check_int(self, "n_state_samples", 1)
         _check_int(self, "n_obs_samples", 1)
         _check_int(self, "n_consensus_rounds", 0)
@@ -156,6 +158,10 @@ class Scenario:
             raise ValueError(f"sensor_profile: must be one of {PROFILES}, got {self.sensor_profile!r}")
         if self.consensus_rule not in RULES:
             raise ValueError(f"consensus_rule: must be one of {RULES}, got {self.consensus_rule!r}")
+        if not isinstance(self.common_random_numbers, (bool, np.bool_)):
+            raise ValueError(
+                f"common_random_numbers: must be True or False, got {self.common_random_numbers!r}"
+            )
         _set(self, "common_random_numbers", bool(self.common_random_numbers))
         # start
         if isinstance(self.start, str):
@@ -178,7 +184,7 @@ class Scenario:
                 arena = np.asarray(self.arena, dtype=np.float64)
             except (TypeError, ValueError):
                 raise ValueError("arena: must be ((x_min, y_min), (x_max, y_max))") from None
-            if arena.shape != (2, 2) or not np.all(arena[1] > arena[0]):
+            if arena.shape != (2, 2) or not np.all(np.isfinite(arena)) or not np.all(arena[1] > arena[0]):
                 raise ValueError(
                     f"arena: must be ((x_min, y_min), (x_max, y_max)) with max > min, got {self.arena}"
                 )
@@ -288,7 +294,7 @@ def start_positions(sc: Scenario) -> np.ndarray:
         width = x1 - x0
         per_row = n
         if sc.safety_radius > 0:
-            per_row = max(1, min(n, int(np.floor(width / sc.safety_radius)) + 1))
+            per_row = max(1, min(n, int(np.floor(width / sc.safety_radius))))
         rows = int(np.ceil(n / per_row))
         pts = []
         for r in range(rows):
@@ -403,9 +409,12 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
         key = key.strip()
         if key not in fields:
             raise ValueError(f"--set: unknown Scenario field {key!r}")
-        try:
-            val = ast.literal_eval(raw)
-        except (ValueError, SyntaxError):
-            val = raw
+        if raw.strip().lower() in ("true", "false"):
+            val = raw.strip().lower() == "true"
+        else:
+            try:
+                val = ast.literal_eval(raw)
+            except (ValueError, SyntaxError):
+                val = raw
         out[key] = val
     return out

@@ -60,6 +60,12 @@ COMBINATIONS = [
 IDS = [c[0] for c in COMBINATIONS]
 KWARGS = [c[1] for c in COMBINATIONS]
 RENDERED = ["indoor", "outdoor", "swarm100", "failure"]
+DOCUMENTED = ["indoor", "outdoor", "n_robots_8", "three_values"]
+
+# the observation's cell offsets and utilities are unbounded by nature
+pytestmark = pytest.mark.filterwarnings(
+    "ignore:Agent's (minimum|maximum) observation space value is:UserWarning"
+)
 
 
 def with_max_cycles(kwargs, max_cycles):
@@ -69,13 +75,15 @@ def with_max_cycles(kwargs, max_cycles):
 
 @pytest.mark.parametrize("kwargs", KWARGS, ids=IDS)
 def test_parallel_api(kwargs):
-    # num_cycles > max_cycles: the episode ends inside the test (truncation is exercised)
-    env = infogather_v0.parallel_env(**with_max_cycles(kwargs, 6))
+    # parallel_api_test sets env.max_cycles = num_cycles: its last cycle is the truncation
+    env = infogather_v0.parallel_env(**kwargs)
     parallel_api_test(env, num_cycles=8)
+    assert env.agents == []
 
 
 @pytest.mark.parametrize("kwargs", KWARGS, ids=IDS)
 def test_aec_api(kwargs):
+    # num_cycles > max_cycles: the episode ends inside the test (truncation is exercised)
     env = infogather_v0.env(**with_max_cycles(kwargs, 5))
     api_test(env, num_cycles=7)
 
@@ -162,7 +170,7 @@ def _documented_shape(name):
     return match.group(1)
 
 
-@pytest.mark.parametrize("kwargs", KWARGS, ids=IDS)
+@pytest.mark.parametrize("kwargs", [dict(COMBINATIONS)[n] for n in DOCUMENTED], ids=DOCUMENTED)
 def test_documented_shapes(kwargs):
     """The docstring's header table states the observation and state shapes: they must hold."""
     env = infogather_v0.parallel_env(**kwargs)

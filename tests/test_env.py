@@ -790,3 +790,24 @@ def test_n_robots_override_repeats_tuples_and_adapts_start(make_env):
     # fewer robots: tuples are cut
     sc2 = base.replace(n_robots=2)
     assert sc2.sensor_radii == (2.0, 2.1) and sc2.max_accuracy == (0.95, 0.9)
+
+
+def test_centralized_reference_info(make_env):
+    env = make_env(centralized_reference=True, max_cycles=6)
+    plain = make_env(max_cycles=6)
+    nw = env.unwrapped.scenario.n_cells
+    _, infos = env.reset(seed=0)
+    _, plain_infos = plain.reset(seed=0)
+    assert all("centralized_entropy_bits" not in i for i in plain_infos.values())
+    for info in infos.values():
+        np.testing.assert_allclose(info["centralized_entropy_bits"], nw, atol=1e-9)  # exact prior
+    rng = np.random.default_rng(0)
+    previous = nw
+    while env.agents:
+        _, _, _, _, infos = env.step(random_actions(env, rng))
+        values = {i["centralized_entropy_bits"] for i in infos.values()}
+        assert len(values) == 1  # one centralized posterior, the same for everybody
+        (h,) = values
+        assert isinstance(h, float) and 0 <= h <= nw + 1e-9
+        previous = h
+    assert previous < nw  # it learned something
