@@ -42,7 +42,6 @@ import contextlib
 import csv
 import json
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +57,11 @@ __all__ = [
     "evaluate",
     "load_policy",
     "compare",
+    "format_table",
+    "plot_learning_curve",
+    "plot_entropy_curves",
     "SharedPPOPolicy",
+    "final_entropy_from_obs",
     "train_command",
     "eval_command",
 ]
@@ -430,15 +433,21 @@ def _smooth(y: np.ndarray, k: int) -> np.ndarray:
     return np.concatenate([head, (c[k:] - c[:-k]) / k])
 
 
-def plot_learning_curve(rows: Sequence[dict], path: str | Path | None = None, title: str = ""):
+def plot_learning_curve(rows, path: str | Path | None = None, title: str = "",
+                        references: dict[str, dict] | None = None):
     """Episode reward and final entropy against agent-steps (raw dots, running mean).
 
     Parameters
     ----------
-    rows : sequence of dict
-        ``model.learning_curve`` or the rows of ``learning_curve.csv``.
+    rows : sequence of dict, or dict of str -> sequence of dict
+        ``model.learning_curve`` or the rows of ``learning_curve.csv``; a dict of them
+        (``{label: rows}``) draws several runs.
     path : str or Path, optional
         Save the figure there.
+    title : str
+    references : dict of str -> dict, optional
+        :func:`evaluate` results (same env settings), drawn on the entropy panel as dashed
+        lines at their ``mean_final_entropy_bits``.
 
     Returns
     -------
@@ -446,16 +455,23 @@ def plot_learning_curve(rows: Sequence[dict], path: str | Path | None = None, ti
     """
     import matplotlib.pyplot as plt
 
-    t = np.array([float(r["timesteps"]) for r in rows])
+    runs = rows if isinstance(rows, dict) else {"": rows}
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, key, label in (
-        (axes[0], "mean_reward", "episode reward per robot"),
-        (axes[1], "final_entropy_bits", "final belief entropy (bits)"),
-    ):
-        y = np.array([float(r[key]) for r in rows])
-        if len(y):
-            ax.plot(t, y, ".", ms=3, alpha=0.35, color="tab:blue")
-            ax.plot(t, _smooth(y, max(len(y) // 20, 1)), color="tab:blue", lw=2)
+    for n, (run, run_rows) in enumerate(runs.items()):
+        t = np.array([float(r["timesteps"]) for r in run_rows])
+        for ax, key in ((axes[0], "mean_reward"), (axes[1], "final_entropy_bits")):
+            y = np.array([float(r[key]) for r in run_rows])
+            if len(y):
+                ax.plot(t, y, ".", ms=2.5, alpha=0.25, color=f"C{n}")
+                ax.plot(t, _smooth(y, max(len(y) // 20, 1)), color=f"C{n}", lw=2,
+                        label=run or None)
+    for k, (name, res) in enumerate((references or {}).items()):
+        axes[1].axhline(res["mean_final_entropy_bits"], ls="--", lw=1.2,
+                        color=f"C{len(runs) + k}", label=f"{name} (eval)")
+    for ax, label in ((axes[0], "episode reward per robot"),
+                      (axes[1], "final belief entropy (bits)")):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
         ax.set_xlabel("agent-steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -687,6 +703,19 @@ def write_results_csv(results: dict[str, dict], path: str | Path) -> None:
                         r["wall_time_s"]])
 
 
+def write_curves_csv(results: dict[str, dict], path: str | Path) -> None:
+    """``eval_curves.csv``: a row per step, the mean and std of the entropy for every policy."""
+    labels = list(results)
+    curves = {k: np.array(results[k]["entropy_curves"], dtype=np.float64) for k in labels}
+    n = min(c.shape[1] for c in curves.values())
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", *[f"{k}_{stat}" for k in labels for stat in ("mean", "std")]])
+        for t in range(n):
+            w.writerow([t, *[v for k in labels for v in (curves[k][:, t].mean(),
+                                                        curves[k][:, t].std())]])
+
+
 # --------------------------------------------------------------------------- command line
 def _overrides(args) -> dict:
     from infogather_env.scenarios import parse_overrides
@@ -695,7 +724,10 @@ def _overrides(args) -> dict:
 
 
 def train_command(args) -> int:
-    """``infogather train SCENARIO --timesteps N --out DIR [...]``."""
+    """``infogather train SCENARIO --timesteps N --out DIR [...]``.
+
+    Reads ``args.reward`` and ``args.checkpoint_every`` too when the parser defines them.
+    """
     overrides = _overrides(args)
     reward = getattr(args, "reward", None)
     if reward:
@@ -706,7 +738,8 @@ def train_command(args) -> int:
     model = train(
         args.scenario, total_timesteps=args.timesteps, seed=args.seed, out=out,
         n_envs=args.envs, max_cycles=args.max_cycles, tensorboard=args.tensorboard,
-        progress_bar=True, **overrides,
+        checkpoint_every=getattr(args, "checkpoint_every", None), progress_bar=True,
+        **overrides,
     )
     st = model.train_stats
     rows = model.learning_curve
@@ -721,8 +754,13 @@ def train_command(args) -> int:
 
 
 def eval_command(args) -> int:
-    """``infogather eval DIR/model.zip --against gradient,random,lawnmower [...]``."""
+    """``infogather eval DIR/model.zip --against gradient,random,lawnmower [...]``.
+
+    Reads ``args.reward`` too when the parser defines it.
+    """
     overrides = _overrides(args)
+    if getattr(args, "reward", None):
+        overrides["reward"] = args.reward
     against = [a.strip() for a in args.against.split(",") if a.strip()]
     for a in against:
         if a not in BASELINES:
@@ -750,6 +788,7 @@ def eval_command(args) -> int:
           f"{args.seed + args.episodes - 1}, {args.max_cycles} steps")
     print(format_table(results))
     write_results_csv(results, out / "eval.csv")
+    write_curves_csv(results, out / "eval_curves.csv")
     plot_entropy_curves(results, out / "eval_entropy.png")
-    print(f"wrote {out / 'eval.csv'} and {out / 'eval_entropy.png'}")
+    print(f"wrote {out / 'eval.csv'}, {out / 'eval_curves.csv'} and {out / 'eval_entropy.png'}")
     return 0

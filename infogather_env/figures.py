@@ -109,7 +109,7 @@ def plot_entropy(log_or_logs, path=None, title: str | None = None) -> Figure:
     ax.set_xlim(0, horizon - 1)
     ax.set_ylim(bottom=0)
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="best", fontsize=8)
     if title:
         ax.set_title(title)
     return _save(fig, path)
@@ -230,6 +230,7 @@ def plot_snapshots(
         Draw each sensor footprint as a dashed red circle.
     trails : bool
         Draw each robot's path up to the step (blue).
+        A common start (all robots released at one point, as in Fig. 13) is marked by a red x.
     title : str, optional
 
     Returns
@@ -252,6 +253,8 @@ def plot_snapshots(
     if not ks or any(k >= horizon for k in ks):
         raise ValueError(f"steps: must be non-empty and below {horizon}, got {list(steps)}")
     truth_arr = None if truth is None else np.asarray(truth)
+    start = positions[0][np.isfinite(positions[0]).all(axis=1)]
+    point_start = len(start) > 1 and float(np.ptp(start, axis=0).max()) < 1e-6
     polys = partition.polygons
     allv = np.concatenate([np.asarray(p) for p in polys] + [positions.reshape(-1, 2)[
         np.isfinite(positions.reshape(-1, 2)).all(axis=1)]])
@@ -289,7 +292,8 @@ def plot_snapshots(
                                     ec="tab:red", alpha=0.7))
         ax.scatter(pos[alive, 0], pos[alive, 1], s=36 if len(pos) <= 20 else 14,
                    facecolors="0.55", edgecolors="k", lw=0.6, zorder=4)
-        ax.plot(*positions[0][alive].mean(axis=0), marker="x", color="tab:red", ms=6, zorder=5)
+        if point_start:
+            ax.plot(*start[0], marker="x", color="tab:red", ms=7, zorder=5)
         ax.set_xlim(lo[0] - pad, hi[0] + pad)
         ax.set_ylim(lo[1] - pad, hi[1] + pad)
         ax.set_aspect("equal")
@@ -449,7 +453,7 @@ def fig13(
     -------
     dict
         ``summary`` (rows), ``paths``, ``table`` (``{n_pi: {k: mean entropy}}`` at
-        ``k = 50, 100, 200`` where within the episode), ``wall_time_s`` of the sweep.
+        ``k = 50, 100, 200`` where within the episode, and at ``k = steps``), ``wall_time_s`` of the sweep.
     """
     import time
 
@@ -474,6 +478,6 @@ def fig13(
                        title=f"{scenario}, $n_\\pi = {snapshot_rounds}$")
     table = {}
     for row in summary:
-        if row["step"] in (50, 100, 200):
+        if row["step"] in (50, 100, 200, steps):
             table.setdefault(row["n_consensus_rounds"], {})[row["step"]] = row["mean_entropy_bits"]
     return {"summary": summary, "paths": paths, "table": table, "wall_time_s": wall}

@@ -161,7 +161,7 @@ def run_command(args) -> int:
     int
         0 on success.
     """
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     from baselines import make_policy  # the CLI may import the baselines
 

@@ -396,7 +396,7 @@ def run_sweep(
         Invalid arguments, or ``out`` holding a sweep with other parameters (``jobs``,
         ``backend`` and ``address`` may change).
     """
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     from .figures import plot_sweep
 

@@ -119,3 +119,15 @@ def test_terminated_when_every_robot_fails():
     obs, _, term, trunc, info = env.step(np.zeros(10, np.float32))
     assert term and not trunc
     assert not info["alive"].any() and np.all(obs == 0)
+
+
+def test_a_single_agent_algorithm_trains_on_the_view():
+    sb3 = pytest.importorskip("stable_baselines3")
+    env = gymnasium.make("infogather/Indoor-v0", max_cycles=8, **SMALL)
+    model = sb3.PPO("MlpPolicy", env, n_steps=16, batch_size=16, n_epochs=1, seed=0,
+                    device="cpu")
+    model.learn(32)
+    obs, _ = env.reset(seed=1)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action)
+    env.close()

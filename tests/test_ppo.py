@@ -91,10 +91,13 @@ def test_training_is_reproducible_with_a_seed():
         m.get_env().close()
 
 
-def test_train_with_failures_uses_black_death():
+def test_train_with_failures_keeps_every_robots_slot():
     model = ppo.train("indoor", total_timesteps=320, n_envs=1, ppo_kwargs=TINY_PPO,
                       failures={"robot_2": 4}, **TINY)
     assert model.num_timesteps == 320
+    rows = model.learning_curve
+    assert len(rows) == 6  # 64 env steps: six 10-step episodes, each ended at max_cycles
+    assert all(np.isfinite(r["final_entropy_bits"]) for r in rows)
     model.get_env().close()
 
 
@@ -146,6 +149,10 @@ def test_cli_train_and_eval(tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert [r["policy"] for r in rows] == ["ppo", "gradient", "random"]
     assert (out / "eval_entropy.png").stat().st_size > 0
+    with open(out / "eval_curves.csv") as f:
+        curves = list(csv.DictReader(f))
+    assert len(curves) == 11 and float(curves[0]["ppo_mean"]) == pytest.approx(
+        float(curves[0]["random_mean"]))  # the same seeds: the same start
     assert main(["eval", "static", "--against", "lawnmower", "--episodes", "1",
                  "--max-cycles", "5", "--out", str(tmp_path / "ev"), *sets]) == 0
     assert (tmp_path / "ev" / "eval.csv").exists()
@@ -160,7 +167,23 @@ def test_tensorboard_logs(tmp_path):
     assert list(tmp_path.glob("ppo_*/events.out.tfevents.*"))
 
 
+#: the learning test's world: indoor with n_x = n_y = 100 and 50-step episodes, the paper's
+#: utility reward; 20480 agent-steps = 8 PPO rollouts of 2 copies x 5 robots x 256 steps
+#: (~20-40 s on 2 cores). Across training seeds 0-3 PPO ends at 4.5-4.7 bits, random at 8.2.
+LEARN = dict(max_cycles=50, n_state_samples=100, n_obs_samples=100, reward="utility")
+
+
 @pytest.mark.slow
 def test_ppo_learns_to_beat_random_on_held_out_seeds():
-    """LEARNING TEST: see docs/TRAINING.md."""
-    raise NotImplementedError
+    """LEARNING TEST: after a small budget PPO ends with less entropy than RandomPolicy."""
+    model = ppo.train("indoor", total_timesteps=20480, seed=0, n_envs=2, **LEARN)
+    model.get_env().close()
+    # held out: training resets used seeds 0 and 1 (and the streams they started)
+    kw = dict(scenario="indoor", episodes=5, seed=1000, **LEARN)
+    trained = ppo.evaluate(model, **kw)
+    random = ppo.evaluate("random", **kw)
+    assert trained["seeds"] == random["seeds"]
+    assert trained["mean_final_entropy_bits"] < random["mean_final_entropy_bits"] - 1.0, (
+        trained["final_entropy_bits"], random["final_entropy_bits"])
+    # and it learned from the robots' own utility: more reward than random too
+    assert trained["mean_reward"] > random["mean_reward"]
