@@ -384,6 +384,12 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         """Observation samples + belief consensus (sampled) + utility field for the live robots."""
         sc = self.scenario
         idx = np.flatnonzero(self.active)
+        if len(idx) == 0:  # every robot has failed: nothing left to compute
+            self.adjacency = np.zeros((sc.n_robots, sc.n_robots), dtype=np.int8)
+            self.beta = np.zeros(sc.n_robots)
+            self.utility_k = np.zeros(sc.n_robots)
+            self.gradient_k = np.zeros((sc.n_robots, 2))
+            return
         q = self.sensors.accuracy(self.positions[idx], idx)
         y = belief.draw_observation_samples(
             self.states[idx], self.log_weights[idx], q, sc.n_obs_samples, sc.n_values,

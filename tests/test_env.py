@@ -811,3 +811,18 @@ def test_centralized_reference_info(make_env):
         assert isinstance(h, float) and 0 <= h <= nw + 1e-9
         previous = h
     assert previous < nw  # it learned something
+
+
+def test_every_robot_failing_ends_the_episode_cleanly():
+    from infogather_env import infogather_v0
+
+    env = infogather_v0.parallel_env(
+        scenario="indoor", max_cycles=10, n_state_samples=32, n_obs_samples=32,
+        failures={f"robot_{i}": 2 for i in range(5)},
+    )
+    env.reset(seed=0)
+    env.step({a: [0.0, 0.0] for a in env.agents})
+    obs, rew, term, trunc, infos = env.step({a: [0.0, 0.0] for a in env.agents})
+    assert all(term.values()) and env.agents == []
+    assert all(np.isfinite(r) for r in rew.values())
+    assert env.state().shape == env.state_space.shape

@@ -106,11 +106,6 @@ def test_failed_robots_keep_zero_slots_and_the_shape():
     assert trunc and not term
 
 
-@pytest.mark.xfail(
-    raises=ValueError,
-    reason="InfoGatherEnv.step crashes when its last robot fails: _sampled_consensus() runs "
-    "with no live robot (env.py); the view itself handles it",
-)
 def test_terminated_when_every_robot_fails():
     env = make(max_cycles=10, failures={f"robot_{i}": 2 for i in range(5)})
     env.reset(seed=0)
