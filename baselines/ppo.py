@@ -652,12 +652,13 @@ def compare(policies: dict, **kwargs) -> dict[str, dict]:
 
 def format_table(results: dict[str, dict]) -> str:
     """A plain-text table: policy, mean reward +- std, final entropy +- std (bits)."""
-    head = f"{'policy':<12} {'mean reward':>20} {'final entropy (bits)':>22} {'episodes':>9}"
+    w = max([12, *map(len, results)])
+    head = f"{'policy':<{w}} {'mean reward':>20} {'final entropy (bits)':>22} {'episodes':>9}"
     lines = [head, "-" * len(head)]
     for label, r in results.items():
         rew = f"{r['mean_reward']:.4f} ± {r['std_reward']:.4f}"
         ent = f"{r['mean_final_entropy_bits']:.3f} ± {r['std_final_entropy_bits']:.3f}"
-        lines.append(f"{label:<12} {rew:>20} {ent:>22} {r['episodes']:>9}")
+        lines.append(f"{label:<{w}} {rew:>20} {ent:>22} {r['episodes']:>9}")
     return "\n".join(lines)
 
 
@@ -671,7 +672,7 @@ def plot_entropy_curves(results: dict[str, dict], path: str | Path | None = None
     """
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = plt.subplots(figsize=(8.6, 4.0))
     for label, r in results.items():
         c = np.array(r["entropy_curves"], dtype=np.float64)
         m, s = c.mean(axis=0), c.std(axis=0)
@@ -682,7 +683,7 @@ def plot_entropy_curves(results: dict[str, dict], path: str | Path | None = None
     ax.set_ylabel("mean robot belief entropy (bits)")
     ax.set_title(title or "Entropy over the episode (same seeds for every policy)")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9)
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=120)

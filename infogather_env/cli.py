@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
     sweep.add_argument("--policy", default="gradient")
     sweep.add_argument("--seed", type=int, default=0, help="first seed; run r uses seed + r")
+    sweep.add_argument("--centralized", action=argparse.BooleanOptionalAction, default=False,
+                       help="also track and store the exact centralized reference")
     sweep.add_argument("--out", default="runs/sweep")
 
     train = sub.add_parser("train", help="train PPO with one shared policy (SuperSuit + SB3)")

@@ -99,6 +99,8 @@ def _log_pi(states: np.ndarray, log_belief: np.ndarray, n_values: int) -> np.nda
     else:
         h[:, :, :-1] = one_hot(states, n_values).reshape(n, nx, nw, n_values)[..., 1:].reshape(n, nx, -1)
     h[:, :, -1] = 1.0
+    if n == 1:  # a plain 2-D product is faster than numpy's batched one
+        return (h[0] @ d[0])[None]
     return h @ d
 
 
@@ -270,32 +272,39 @@ def prepare(
     grad = np.empty((nr, 2))
     for sl in _chunks(nr, nx, ny):
         # eq. (20): log p̌ = beta log pi - log sum_l pi^beta, with log pi = H @ log pi̯
-        x = _log_pi(states[sl], beta[sl, None, None] * log_belief[sl], n_values)
+        lb = beta[sl, None, None] * log_belief[sl]
+        x = _log_pi(states[sl], lb, n_values)
         x -= x.max(axis=2, keepdims=True)
-        np.maximum(x, _LOG_FLOOR, out=x)  # no subnormal numbers downstream
-        p = np.exp(x)
-        s = p.sum(axis=2, keepdims=True)
-        x -= np.log(s)  # log p̌
-        p /= s  # p̌
+        # rows spanning more than |_LOG_FLOOR| would give subnormal numbers downstream: the span
+        # of a row is at most the sum over cells of the spans of log pi̯ over l
+        span = np.ptp(lb, axis=2).reshape(len(lb), -1, n_values).max(axis=2).sum(axis=1)
+        if span.max() > -_LOG_FLOOR:
+            np.maximum(x, _LOG_FLOOR, out=x)
+        e = np.exp(x)  # pi^beta up to a row factor
+        s = e.sum(axis=2)  # p̌ = e / s
         w = np.exp(log_weights[sl])
         # m_l = sum_j' w_j' p̌_j'l: the sampled joint observation's predictive probability
-        m = w[:, None, :] @ p  # (n, 1, ny)
-        x -= np.log(m)  # log(p̌ / m)
+        m = (w / s)[:, None, :] @ e  # (n, 1, ny)
+        x -= np.log(m)
+        x -= np.log(s)[:, :, None]  # log(p̌ / m)
         b = b_all[sl]
-        np.multiply(p, w[:, :, None], out=b)
-        b *= x  # B = w p̌ log(p̌ / m): eq. (11) at c = c_k, ratio 1
+        np.multiply(e, x, out=b)
+        b *= (w / s)[:, :, None]  # B = w p̌ log(p̌ / m): eq. (11) at c = c_k, ratio 1
         for r, i in enumerate(range(sl.start, sl.stop)):
             cells = np.flatnonzero(informative[i])
             xs, ys = states[i][:, cells], obs_samples[i][:, cells]
             bi = b[r]
-            utility[i] = bi.sum()
             if len(cells) == 0:
+                utility[i] = bi.sum()
                 grad[i] = 0.0
             elif fast and n_values == 2 and len(cells) <= _MAX_PATTERN_BITS:
                 pat = _Patterns(xs, ys)
                 mm, z_u = pat.normalizer(_table(q[i, cells]))
-                grad[i] = _pattern_gradient(pat, mm, z_u, pat.group(bi), xs, q[i, cells], dq[i, cells])
+                bg = pat.group(bi)
+                utility[i] = bg.sum()  # grouping keeps the total
+                grad[i] = _pattern_gradient(pat, mm, z_u, bg, xs, q[i, cells], dq[i, cells])
             else:
+                utility[i] = bi.sum()
                 own, hx, hy = _general_own(xs, ys, q[i, cells], n_values)
                 f = bi - own * bi.sum(axis=1)[:, None]  # eq. (12): F = B - P̌ sum_l B
                 grad[i] = _general_gradient(f, hx, hy, q[i, cells], dq[i, cells], n_values)
