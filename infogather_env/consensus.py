@@ -38,6 +38,7 @@ __all__ = [
     "metropolis_weights",
     "belief_consensus",
     "consensus_with_weights",
+    "consensus_weights",
 ]
 
 RULES = ("floodmax", "metropolis")
@@ -158,6 +159,46 @@ def belief_consensus(
     return log_pi, 1.0 / psi.max(axis=1)
 
 
+def consensus_weights(adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax") -> np.ndarray:
+    """Every robot's consensus weights ``psi`` after ``n_rounds`` (eq. 15 then eq. 17 each round).
+
+    Parameters
+    ----------
+    adjacency : (n_robots, n_robots)
+        Validated 0/1 adjacency (float).
+    n_rounds : int
+    rule : str
+
+    Returns
+    -------
+    (n_robots, n_robots) float64
+        Row ``i`` is robot ``i``'s indexed vector ``psi[i]`` (started at ``e_i``).
+    """
+    a = np.asarray(adjacency, dtype=np.float64)
+    nr = len(a)
+    psi0 = np.eye(nr)
+    psi = psi0.copy()
+    if rule == "metropolis":
+        w = metropolis_weights(a)
+        for _ in range(int(n_rounds)):
+            psi = w @ psi
+        return psi
+    mask = a > 0
+    deg = a.sum(axis=1)
+    delta = deg + 1.0  # delta_0 = |N[i]| + 1
+    for _ in range(int(n_rounds)):
+        # eq. (15), first (Remark 8): FloodMax over the neighbours
+        neigh = np.where(mask, delta[None, :], -np.inf).max(axis=1, initial=-np.inf)
+        delta_new = np.maximum(delta, neigh)
+        # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v
+        ca = ((delta_new - delta) / delta_new)[:, None]
+        cb = ((delta - deg) / delta_new)[:, None]
+        cc = (1.0 / delta_new)[:, None]
+        psi = ca * psi0 + cb * psi + cc * (a @ psi)
+        delta = delta_new
+    return psi
+
+
 def consensus_with_weights(
     log_pi0: np.ndarray, adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax"
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -171,39 +212,12 @@ def consensus_with_weights(
     a = validate_adjacency(adjacency, nr)
     if not np.all(np.isfinite(l0)):
         raise ValueError("log_pi0: must be finite")
-    psi0 = np.eye(nr)
-    lpi, psi = l0.copy(), psi0.copy()
-    if n_rounds == 0:
-        return lpi.reshape(shape), psi
-    # dense BLAS for dense graphs, sparse products otherwise
-    a_op = a if a.sum() > 0.1 * nr * nr else sp.csr_matrix(a)
-    if rule == "metropolis":
-        w = metropolis_weights(a)
-        w_op = w if a_op is a else sp.csr_matrix(w)
-        for _ in range(int(n_rounds)):
-            lpi = np.asarray(w_op @ lpi)
-            psi = np.asarray(w_op @ psi)
-        return lpi.reshape(shape), psi
-    mask = a > 0
-    deg = a.sum(axis=1)
-    delta = deg + 1.0  # delta_0 = |N[i]| + 1
-    for _ in range(int(n_rounds)):
-        # eq. (15), first (Remark 8): FloodMax over the neighbours
-        neigh = np.where(mask, delta[None, :], -np.inf).max(axis=1, initial=-np.inf)
-        delta_new = np.maximum(delta, neigh)
-        # eq. (17)/(18) weights
-        ca = (delta_new - delta) / delta_new
-        cb = ((delta - deg) / delta_new)[:, None]
-        cc = (1.0 / delta_new)[:, None]
-        # eq. (18), log form: log pi <- a log pi0 + b log pi + c sum_N log pi_v
-        nb = np.asarray(a_op @ lpi)
-        nb *= cc
-        lpi *= cb
-        lpi += nb
-        grown = np.flatnonzero(ca)  # a = 0 unless this round's FloodMax raised delta
-        if len(grown):
-            lpi[grown] += ca[grown, None] * l0[grown]
-        # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v
-        psi = ca[:, None] * psi0 + cb * psi + cc * np.asarray(a_op @ psi)
-        delta = delta_new
+    psi = consensus_weights(a, n_rounds, rule)
+    # Eq. (18) in log form is the same linear recursion as eq. (17) on psi, started at each
+    # robot's own log pi_0 instead of e_i, so after n_rounds log pi[i] = sum_v psi[i, v] log pi_0[v]
+    # exactly: one product with the final weights replaces n_rounds products over the beliefs.
+    # psi[i, v] is zero for robots more than n_rounds hops away, so each robot's result still
+    # depends on its n_rounds-hop neighbourhood only.
+    psi_op = psi if np.count_nonzero(psi) > 0.25 * nr * nr else sp.csr_matrix(psi)
+    lpi = np.asarray(psi_op @ l0)
     return lpi.reshape(shape), psi
