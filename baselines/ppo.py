@@ -262,10 +262,10 @@ def _callbacks(out: Path | None, checkpoint_every: int | None, num_envs: int, n_
             return True
 
     class TqdmBar(BaseCallback):
-        """A tqdm bar over agent-steps (SB3's own bar needs ``rich``)."""
+        """A tqdm bar over agent-steps, rounded up to whole rollouts (SB3's bar needs rich)."""
 
         def _on_training_start(self) -> None:
-            from tqdm.auto import tqdm
+            from tqdm import tqdm
 
             self.bar = tqdm(total=total, unit="step", desc="PPO", smoothing=0.05)
 
@@ -339,7 +339,10 @@ def train(
         Save ``out/checkpoints/model_<steps>_steps.zip`` every that many agent-steps.
     n_cpus : int
         SuperSuit ``num_cpus``: 0 or 1 steps the copies in this process (reproducible);
-        2 or more uses worker processes.
+        2 or more uses worker processes (SuperSuit then seeds worker ``w``'s copy ``j`` with
+        ``seed + w + j``, so copies share seeds when ``n_envs > n_cpus``). On a 2-core
+        machine the main process's PPO update competes with the workers; in-process was
+        faster here.
     ppo_kwargs : dict, optional
         Replace entries of :data:`PPO_DEFAULTS` (or add any ``PPO`` argument).
     normalize : bool
@@ -384,8 +387,10 @@ def train(
         "MlpPolicy", vec, seed=int(seed), verbose=verbose, device="cpu",
         tensorboard_log=str(out) if tensorboard else None, **hp,
     )
+    rollout = hp["n_steps"] * num_envs  # SB3 learns in whole rollouts
+    planned = -(-int(total_timesteps) // rollout) * rollout
     curve, callbacks, sb3_bar = _callbacks(
-        out, checkpoint_every, num_envs, sc.n_robots, int(total_timesteps), progress_bar
+        out, checkpoint_every, num_envs, sc.n_robots, planned, progress_bar
     )
     t0 = time.perf_counter()
     with _torch_threads(torch_threads):
@@ -781,7 +786,7 @@ def eval_command(args) -> int:
     kw = dict(scenario=args.scenario, episodes=args.episodes, seed=args.seed,
               max_cycles=args.max_cycles, **overrides)
     results = {}
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     for lab, pol in tqdm(policies.items(), desc="eval", unit="policy"):
         results[lab] = evaluate(pol, **kw)

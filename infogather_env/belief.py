@@ -30,14 +30,20 @@ __all__ = [
 def init_samples(
     n_robots: int, n_state_samples: int, n_cells: int, n_values: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Uniform prior: independent uniform states, equal weights.
+    """Uniform prior: independent uniform cells, equal weights.
+
+    Each cell's values are stratified: the sample set holds every value equally often (up to
+    one when ``V`` does not divide ``n_state_samples``), in an independent random order per robot
+    and cell, so every marginal starts at ``1 / V`` and the entropy at ``n_cells log2 V`` bits.
 
     Returns
     -------
     states : (n_robots, n_state_samples, n_cells) int8
     log_weights : (n_robots, n_state_samples) float64
     """
-    states = rng.integers(0, n_values, size=(n_robots, n_state_samples, n_cells)).astype(np.int8)
+    offsets = rng.integers(0, n_values, size=(n_robots, 1, n_cells))
+    balanced = (np.arange(n_state_samples)[None, :, None] + offsets) % n_values
+    states = rng.permuted(balanced, axis=1).astype(np.int8)
     log_weights = np.full((n_robots, n_state_samples), -np.log(n_state_samples))
     return states, log_weights
 

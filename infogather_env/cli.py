@@ -59,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--max-cycles", type=int, default=100)
     train.add_argument("--envs", type=int, default=2, help="vectorized env copies")
     train.add_argument("--tensorboard", action="store_true")
+    train.add_argument("--reward", choices=("utility", "entropy_drop"), default="utility")
+    train.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS",
+                       help="save a checkpoint every STEPS agent-steps")
 
     ev = sub.add_parser("eval", help="evaluate a saved model against baselines")
     _add_common(ev, scenario=False)
@@ -69,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=1000)
     ev.add_argument("--max-cycles", type=int, default=100)
     ev.add_argument("--out", default=None, help="directory for the table and the plot")
+    ev.add_argument("--reward", choices=("utility", "entropy_drop"), default="utility")
 
     bench = sub.add_parser("bench", help="time the inference step and the env step vs the floor")
     _add_common(bench, scenario=False)

@@ -137,3 +137,16 @@ def test_exact_filter_against_brute_force_bayes():
     np.testing.assert_allclose(ex.joint, lik / lik.sum())
     with pytest.raises(ValueError, match="n_cells"):
         ExactFilter(17, 2, 0.9)
+
+
+def test_uniform_prior_is_stratified_and_starts_at_n_cells_bits():
+    rng = np.random.default_rng(7)
+    states, lw = belief.init_samples(4, 600, 10, 3, rng)
+    m = belief.marginals(states, lw, 3)
+    np.testing.assert_allclose(m, 1.0 / 3.0)  # every value equally often in every cell
+    np.testing.assert_allclose(belief.entropy_bits(m), 10 * np.log2(3))
+    # cells are drawn independently: pairs of cells are (close to) uniform over the 9 pairs
+    pairs = np.bincount((states[0, :, 0] * 3 + states[0, :, 1]).astype(int), minlength=9) / 600
+    assert np.all(np.abs(pairs - 1 / 9) < 0.05)
+    # and robots differ
+    assert not np.array_equal(states[0], states[1])
