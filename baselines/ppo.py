@@ -51,6 +51,14 @@ from infogather_env import infogather_v0
 from infogather_env.belief import entropy_bits
 from infogather_env.env import observation_layout
 
+from .ppo_plots import (  # re-exported: ppo.plot_learning_curve(...) etc.
+    format_table,
+    plot_entropy_curves,
+    plot_learning_curve,
+    write_curves_csv,
+    write_results_csv,
+)
+
 __all__ = [
     "PPO_DEFAULTS",
     "train",
@@ -62,8 +70,8 @@ __all__ = [
     "plot_entropy_curves",
     "SharedPPOPolicy",
     "final_entropy_from_obs",
-    "train_command",
-    "eval_command",
+    "write_results_csv",
+    "write_curves_csv",
 ]
 
 BASELINES = ("gradient", "random", "static", "lawnmower")
@@ -429,66 +437,6 @@ def _write_curve(rows: list[dict], out: Path) -> None:
     plot_learning_curve(rows, out / "learning_curve.png")
 
 
-def _smooth(y: np.ndarray, k: int) -> np.ndarray:
-    if len(y) < 2 or k < 2:
-        return y
-    k = min(k, len(y))
-    c = np.cumsum(np.insert(y, 0, 0.0))
-    head = c[1:k] / np.arange(1, k)
-    return np.concatenate([head, (c[k:] - c[:-k]) / k])
-
-
-def plot_learning_curve(rows, path: str | Path | None = None, title: str = "",
-                        references: dict[str, dict] | None = None):
-    """Episode reward and final entropy against agent-steps (raw dots, running mean).
-
-    Parameters
-    ----------
-    rows : sequence of dict, or dict of str -> sequence of dict
-        ``model.learning_curve`` or the rows of ``learning_curve.csv``; a dict of them
-        (``{label: rows}``) draws several runs.
-    path : str or Path, optional
-        Save the figure there.
-    title : str
-    references : dict of str -> dict, optional
-        :func:`evaluate` results (same env settings), drawn on the entropy panel as dashed
-        lines at their ``mean_final_entropy_bits``.
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
-    import matplotlib.pyplot as plt
-
-    runs = rows if isinstance(rows, dict) else {"": rows}
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for n, (run, run_rows) in enumerate(runs.items()):
-        t = np.array([float(r["timesteps"]) for r in run_rows])
-        for ax, key in ((axes[0], "mean_reward"), (axes[1], "final_entropy_bits")):
-            y = np.array([float(r[key]) for r in run_rows])
-            if len(y):
-                ax.plot(t, y, ".", ms=2.5, alpha=0.25, color=f"C{n}")
-                ax.plot(t, _smooth(y, max(len(y) // 20, 1)), color=f"C{n}", lw=2,
-                        label=run or None)
-    for k, (name, res) in enumerate((references or {}).items()):
-        axes[1].axhline(res["mean_final_entropy_bits"], ls="--", lw=1.2,
-                        color=f"C{len(runs) + k}", label=f"{name} (eval)")
-    for ax, label in ((axes[0], "episode reward per robot"),
-                      (axes[1], "final belief entropy (bits)")):
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-        ax.set_xlabel("agent-steps")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    fig.suptitle(title or "PPO (shared policy) learning curve")
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-    return fig
-
-
-# --------------------------------------------------------------------------- evaluation
 class SharedPPOPolicy:
     """A trained shared PPO model acting for every robot: ``.actions(observations)``.
 
@@ -653,148 +601,3 @@ def evaluate(
 def compare(policies: dict, **kwargs) -> dict[str, dict]:
     """:func:`evaluate` every ``{label: policy}`` with the same arguments (and so seeds)."""
     return {label: evaluate(p, **kwargs) for label, p in policies.items()}
-
-
-def format_table(results: dict[str, dict]) -> str:
-    """A plain-text table: policy, mean reward +- std, final entropy +- std (bits)."""
-    w = max([12, *map(len, results)])
-    head = f"{'policy':<{w}} {'mean reward':>20} {'final entropy (bits)':>22} {'episodes':>9}"
-    lines = [head, "-" * len(head)]
-    for label, r in results.items():
-        rew = f"{r['mean_reward']:.4f} ± {r['std_reward']:.4f}"
-        ent = f"{r['mean_final_entropy_bits']:.3f} ± {r['std_final_entropy_bits']:.3f}"
-        lines.append(f"{label:<{w}} {rew:>20} {ent:>22} {r['episodes']:>9}")
-    return "\n".join(lines)
-
-
-def plot_entropy_curves(results: dict[str, dict], path: str | Path | None = None,
-                        title: str = ""):
-    """Mean belief entropy over steps for every policy on one plot (+- one std band).
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8.6, 4.0))
-    for label, r in results.items():
-        c = np.array(r["entropy_curves"], dtype=np.float64)
-        m, s = c.mean(axis=0), c.std(axis=0)
-        k = np.arange(len(m))
-        (line,) = ax.plot(k, m, lw=2, label=f"{label} ({m[-1]:.2f} bits)")
-        ax.fill_between(k, m - s, m + s, color=line.get_color(), alpha=0.15)
-    ax.set_xlabel("step")
-    ax.set_ylabel("mean robot belief entropy (bits)")
-    ax.set_title(title or "Entropy over the episode (same seeds for every policy)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9)
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-    return fig
-
-
-def write_results_csv(results: dict[str, dict], path: str | Path) -> None:
-    """``eval.csv``: a row per policy (means, stds, episodes, seeds, wall time)."""
-    keys = ("policy", "mean_reward", "std_reward", "mean_final_entropy_bits",
-            "std_final_entropy_bits", "episodes", "first_seed", "wall_time_s")
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(keys)
-        for label, r in results.items():
-            w.writerow([label, r["mean_reward"], r["std_reward"], r["mean_final_entropy_bits"],
-                        r["std_final_entropy_bits"], r["episodes"], r["seeds"][0],
-                        r["wall_time_s"]])
-
-
-def write_curves_csv(results: dict[str, dict], path: str | Path) -> None:
-    """``eval_curves.csv``: a row per step, the mean and std of the entropy for every policy."""
-    labels = list(results)
-    curves = {k: np.array(results[k]["entropy_curves"], dtype=np.float64) for k in labels}
-    n = min(c.shape[1] for c in curves.values())
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["step", *[f"{k}_{stat}" for k in labels for stat in ("mean", "std")]])
-        for t in range(n):
-            w.writerow([t, *[v for k in labels for v in (curves[k][:, t].mean(),
-                                                        curves[k][:, t].std())]])
-
-
-# --------------------------------------------------------------------------- command line
-def _overrides(args) -> dict:
-    from infogather_env.scenarios import parse_overrides
-
-    return parse_overrides(getattr(args, "overrides", None) or [])
-
-
-def train_command(args) -> int:
-    """``infogather train SCENARIO --timesteps N --out DIR [...]``.
-
-    Reads ``args.reward`` and ``args.checkpoint_every`` too when the parser defines them.
-    """
-    overrides = _overrides(args)
-    reward = getattr(args, "reward", None)
-    if reward:
-        overrides["reward"] = reward
-    out = Path(args.out)
-    print(f"training PPO (shared policy) on {args.scenario}: {args.timesteps} agent-steps, "
-          f"{args.envs} env copies, seed {args.seed} -> {out}")
-    model = train(
-        args.scenario, total_timesteps=args.timesteps, seed=args.seed, out=out,
-        n_envs=args.envs, max_cycles=args.max_cycles, tensorboard=args.tensorboard,
-        checkpoint_every=getattr(args, "checkpoint_every", None), progress_bar=True,
-        **overrides,
-    )
-    st = model.train_stats
-    rows = model.learning_curve
-    tail = rows[-max(len(rows) // 10, 1):] if rows else []
-    print(f"done in {st['wall_time_s']:.1f} s ({st['fps_agent_steps']:.0f} agent-steps/s)")
-    if tail:
-        print(f"last {len(tail)} episodes: reward {np.mean([r['mean_reward'] for r in tail]):.4f}, "
-              f"final entropy {np.mean([r['final_entropy_bits'] for r in tail]):.3f} bits")
-    print(f"model: {out / 'model.zip'}; learning curve: {out / 'learning_curve.png'}")
-    model.get_env().close()
-    return 0
-
-
-def eval_command(args) -> int:
-    """``infogather eval DIR/model.zip --against gradient,random,lawnmower [...]``.
-
-    Reads ``args.reward`` too when the parser defines it.
-    """
-    overrides = _overrides(args)
-    if getattr(args, "reward", None):
-        overrides["reward"] = args.reward
-    against = [a.strip() for a in args.against.split(",") if a.strip()]
-    for a in against:
-        if a not in BASELINES:
-            raise ValueError(f"--against: unknown baseline {a!r}; choose from {list(BASELINES)}")
-    model = args.model
-    is_baseline = model in BASELINES
-    label = model if is_baseline else "ppo"
-    policies = {label: model, **{a: a for a in against if a != label}}
-    if args.out is not None:
-        out = Path(args.out)
-    elif not is_baseline:
-        p = Path(model)
-        out = p if p.is_dir() else p.parent
-    else:
-        out = Path("runs/eval")
-    out.mkdir(parents=True, exist_ok=True)
-    kw = dict(scenario=args.scenario, episodes=args.episodes, seed=args.seed,
-              max_cycles=args.max_cycles, **overrides)
-    results = {}
-    from tqdm import tqdm
-
-    for lab, pol in tqdm(policies.items(), desc="eval", unit="policy"):
-        results[lab] = evaluate(pol, **kw)
-    print(f"{args.scenario}: {args.episodes} episodes, seeds {args.seed}..."
-          f"{args.seed + args.episodes - 1}, {args.max_cycles} steps")
-    print(format_table(results))
-    write_results_csv(results, out / "eval.csv")
-    write_curves_csv(results, out / "eval_curves.csv")
-    plot_entropy_curves(results, out / "eval_entropy.png")
-    print(f"wrote {out / 'eval.csv'}, {out / 'eval_curves.csv'} and {out / 'eval_entropy.png'}")
-    return 0

@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
             from .bench import bench_command
 
             return bench_command(args)
-        from baselines.ppo import eval_command, train_command
+        from baselines.ppo_cli import eval_command, train_command
 
         return train_command(args) if args.command == "train" else eval_command(args)
     except ValueError as err:

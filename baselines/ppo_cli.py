@@ -1,0 +1,89 @@
+"""``infogather train`` and ``infogather eval``: the command line of :mod:`baselines.ppo`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import ppo
+from .ppo_plots import format_table, plot_entropy_curves, write_curves_csv, write_results_csv
+
+__all__ = ["train_command", "eval_command"]
+
+
+def _overrides(args) -> dict:
+    from infogather_env.scenarios import parse_overrides
+
+    return parse_overrides(getattr(args, "overrides", None) or [])
+
+
+def train_command(args) -> int:
+    """``infogather train SCENARIO --timesteps N --out DIR [...]``.
+
+    Reads ``args.reward`` and ``args.checkpoint_every`` too when the parser defines them.
+    """
+    overrides = _overrides(args)
+    reward = getattr(args, "reward", None)
+    if reward:
+        overrides["reward"] = reward
+    out = Path(args.out)
+    print(f"training PPO (shared policy) on {args.scenario}: {args.timesteps} agent-steps, "
+          f"{args.envs} env copies, seed {args.seed} -> {out}")
+    model = ppo.train(
+        args.scenario, total_timesteps=args.timesteps, seed=args.seed, out=out,
+        n_envs=args.envs, max_cycles=args.max_cycles, tensorboard=args.tensorboard,
+        checkpoint_every=getattr(args, "checkpoint_every", None), progress_bar=True,
+        **overrides,
+    )
+    st = model.train_stats
+    rows = model.learning_curve
+    tail = rows[-max(len(rows) // 10, 1):] if rows else []
+    print(f"done in {st['wall_time_s']:.1f} s ({st['fps_agent_steps']:.0f} agent-steps/s)")
+    if tail:
+        print(f"last {len(tail)} episodes: reward {np.mean([r['mean_reward'] for r in tail]):.4f}, "
+              f"final entropy {np.mean([r['final_entropy_bits'] for r in tail]):.3f} bits")
+    print(f"model: {out / 'model.zip'}; learning curve: {out / 'learning_curve.png'}")
+    model.get_env().close()
+    return 0
+
+
+def eval_command(args) -> int:
+    """``infogather eval DIR/model.zip --against gradient,random,lawnmower [...]``.
+
+    Reads ``args.reward`` too when the parser defines it.
+    """
+    overrides = _overrides(args)
+    if getattr(args, "reward", None):
+        overrides["reward"] = args.reward
+    against = [a.strip() for a in args.against.split(",") if a.strip()]
+    for a in against:
+        if a not in ppo.BASELINES:
+            raise ValueError(f"--against: unknown baseline {a!r}; choose from {list(ppo.BASELINES)}")
+    model = args.model
+    is_baseline = model in ppo.BASELINES
+    label = model if is_baseline else "ppo"
+    policies = {label: model, **{a: a for a in against if a != label}}
+    if args.out is not None:
+        out = Path(args.out)
+    elif not is_baseline:
+        p = Path(model)
+        out = p if p.is_dir() else p.parent
+    else:
+        out = Path("runs/eval")
+    out.mkdir(parents=True, exist_ok=True)
+    kw = dict(scenario=args.scenario, episodes=args.episodes, seed=args.seed,
+              max_cycles=args.max_cycles, **overrides)
+    results = {}
+    from tqdm import tqdm
+
+    for lab, pol in tqdm(policies.items(), desc="eval", unit="policy"):
+        results[lab] = ppo.evaluate(pol, **kw)
+    print(f"{args.scenario}: {args.episodes} episodes, seeds {args.seed}..."
+          f"{args.seed + args.episodes - 1}, {args.max_cycles} steps")
+    print(format_table(results))
+    write_results_csv(results, out / "eval.csv")
+    write_curves_csv(results, out / "eval_curves.csv")
+    plot_entropy_curves(results, out / "eval_entropy.png")
+    print(f"wrote {out / 'eval.csv'}, {out / 'eval_curves.csv'} and {out / 'eval_entropy.png'}")
+    return 0
