@@ -310,6 +310,35 @@ def _work_dir(work, name: str) -> Path:
     return Path("runs") / "figures" / name if work is None else Path(work) / name
 
 
+def _episode_figure(scenario, name, snapshot_file, title, out, runs, steps, jobs, seed, overrides,
+                    work, backend, progress, trails) -> dict:
+    """Fig. 10/11: seeded runs of one scenario with the centralized reference, two PNGs."""
+    from .scenarios import get
+    from .sweep import load_runs, run_sweep
+
+    overrides = dict(overrides or {})
+    nr = int(overrides.pop("n_consensus_rounds", get(scenario).n_consensus_rounds))
+    sc = get(scenario, **overrides)
+    wdir = _work_dir(work, name)
+    summary = run_sweep(scenario, [nr], runs, steps, wdir, jobs=jobs, backend=backend, seed=seed,
+                        overrides=overrides, progress=progress, centralized=True)
+    logs = load_runs(wdir)[nr]
+    out = Path(out)
+    paths = [out / f"{name}.png", out / snapshot_file]
+    plot_entropy(logs, paths[0], title=title.format(nr=nr, n_cells=sc.n_cells, runs=len(logs)))
+    plot_snapshots(logs[0], sc.partition, [0, steps // 2, steps], paths[1],
+                   comm_radius=sc.comm_radius, sensor_radii=sc.sensor_radii, trails=trails)
+    return {
+        "logs": logs,
+        "summary": summary,
+        "paths": paths,
+        "final_mean_entropy_bits": float(np.mean([lg.mean_entropy_bits[-1] for lg in logs])),
+        "final_centralized_entropy_bits": float(
+            np.mean([lg.centralized_entropy_bits[-1] for lg in logs])
+        ),
+    }
+
+
 def fig10(
     out="docs/figures",
     runs: int = 10,
@@ -346,30 +375,9 @@ def fig10(
         ``logs`` (list of EpisodeLog), ``summary`` (rows), ``paths`` (written PNGs),
         ``final_mean_entropy_bits``, ``final_centralized_entropy_bits`` (means over runs).
     """
-    from .scenarios import get
-    from .sweep import load_runs, run_sweep
-
-    overrides = dict(overrides or {})
-    nr = int(overrides.pop("n_consensus_rounds", 3))
-    wdir = _work_dir(work, "fig10_indoor")
-    summary = run_sweep("indoor", [nr], runs, steps, wdir, jobs=jobs, backend=backend, seed=seed,
-                        overrides=overrides, progress=progress, centralized=True)
-    logs = load_runs(wdir)[nr]
-    out = Path(out)
-    sc = get("indoor", **overrides)
-    paths = [out / "fig10_indoor.png", out / "fig10_snapshots.png"]
-    plot_entropy(logs, paths[0], title=f"indoor, $n_\\pi = {nr}$, {len(logs)} runs")
-    plot_snapshots(logs[0], sc.partition, [0, steps // 2, steps], paths[1],
-                   comm_radius=sc.comm_radius, sensor_radii=sc.sensor_radii)
-    return {
-        "logs": logs,
-        "summary": summary,
-        "paths": paths,
-        "final_mean_entropy_bits": float(np.mean([lg.mean_entropy_bits[-1] for lg in logs])),
-        "final_centralized_entropy_bits": float(
-            np.mean([lg.centralized_entropy_bits[-1] for lg in logs])
-        ),
-    }
+    return _episode_figure("indoor", "fig10_indoor", "fig10_snapshots.png",
+                           "indoor, $n_\\pi = {nr}$, {runs} runs", out, runs, steps, jobs, seed,
+                           overrides, work, backend, progress, trails=False)
 
 
 def fig11(
@@ -391,31 +399,9 @@ def fig11(
 
     Parameters and returns as :func:`fig10`.
     """
-    from .scenarios import get
-    from .sweep import load_runs, run_sweep
-
-    overrides = dict(overrides or {})
-    sc = get("outdoor", **overrides)
-    wdir = _work_dir(work, "fig11_outdoor")
-    summary = run_sweep("outdoor", [sc.n_consensus_rounds], runs, steps, wdir, jobs=jobs,
-                        backend=backend, seed=seed,
-                        overrides={k: v for k, v in overrides.items() if k != "n_consensus_rounds"},
-                        progress=progress, centralized=True)
-    logs = load_runs(wdir)[sc.n_consensus_rounds]
-    out = Path(out)
-    paths = [out / "fig11_outdoor.png", out / "fig11_snapshots.png"]
-    plot_entropy(logs, paths[0], title=f"outdoor, {sc.n_cells} cells, {len(logs)} runs")
-    plot_snapshots(logs[0], sc.partition, [0, steps // 2, steps], paths[1],
-                   comm_radius=sc.comm_radius, sensor_radii=sc.sensor_radii, trails=True)
-    return {
-        "logs": logs,
-        "summary": summary,
-        "paths": paths,
-        "final_mean_entropy_bits": float(np.mean([lg.mean_entropy_bits[-1] for lg in logs])),
-        "final_centralized_entropy_bits": float(
-            np.mean([lg.centralized_entropy_bits[-1] for lg in logs])
-        ),
-    }
+    return _episode_figure("outdoor", "fig11_outdoor", "fig11_snapshots.png",
+                           "outdoor, {n_cells} cells, {runs} runs", out, runs, steps, jobs, seed,
+                           overrides, work, backend, progress, trails=True)
 
 
 def fig13(
