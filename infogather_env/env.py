@@ -280,6 +280,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             if self.centralized_reference else None
         )
         self._sampled_consensus()
+        self.utility_bits = self.utility_k.copy()  # before any move, U at c_0
         return self._observations(), self._infos()
 
     def _validate_actions(self, actions: dict) -> np.ndarray:
@@ -400,12 +401,9 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.adjacency[np.ix_(idx, idx)] = adj
         l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
         lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
-        sub = sensors.SensorArray(
-            self.sensors.centers, self.sensors.radii[idx], self.sensors.max_accuracy[idx],
-            self.sensors.min_accuracy, self.sensors.profile,
-        )
         field, utility, grad = information.prepare(
-            self.states[idx], self.log_weights[idx], y, lpi, beta, self.positions[idx], sub,
+            self.states[idx], self.log_weights[idx], y, lpi, beta, self.positions[idx],
+            self.sensors.subset(idx),
             sc.n_values, out=self._b_buffer,
         )
         self.field = field
@@ -417,8 +415,6 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.utility_k[idx] = utility * information.LOG2E
         self.gradient_k = np.zeros((sc.n_robots, 2))
         self.gradient_k[idx] = grad * information.LOG2E
-        if self.num_steps == 0:
-            self.utility_bits = self.utility_k.copy()
 
     # ------------------------------------------------------------------ outputs
     def _observations(self) -> dict[str, np.ndarray]:

@@ -61,22 +61,25 @@ def _chunks(n: int, nx: int, ny: int):
 
 
 def sampled_log_probabilities(
-    onehot: np.ndarray, log_belief: np.ndarray, beta: np.ndarray
+    states: np.ndarray, log_belief: np.ndarray, beta: np.ndarray, n_values: int
 ) -> np.ndarray:
     """``log p̌[i]`` (eq. 20): the consensus belief raised to ``beta``, normalized over ``l``.
 
+    ``prepare`` computes the same quantity fused with the rest of eq. (11).
+
     Parameters
     ----------
-    onehot : (n, n_x, n_w V)
+    states : (n, n_x, n_w) int8
     log_belief : (n, n_w V, n_y)
         Compressed log belief matrices ``log pi̯`` after consensus (Sec. V-A).
     beta : (n,)
+    n_values : int
 
     Returns
     -------
     (n, n_x, n_y) float64
     """
-    x = onehot @ (beta[:, None, None] * log_belief)  # beta log pi[i]_{jl}
+    x = _log_pi(states, beta[:, None, None] * log_belief, n_values)  # beta log pi[i]_{jl}
     x -= x.max(axis=2, keepdims=True)
     return x - np.log(np.exp(x).sum(axis=2, keepdims=True))
 
@@ -158,9 +161,8 @@ class _Patterns:
 
     def __init__(self, xs: np.ndarray, ys: np.ndarray):
         self.k = xs.shape[1]
-        self.a = _codes(xs)
+        self.ua, self.inv_a = np.unique(_codes(xs), return_inverse=True)
         b = _codes(ys)
-        self.ua, self.inv_a = np.unique(self.a, return_inverse=True)
         ub, inv_b, cnt = np.unique(b, return_inverse=True, return_counts=True)
         if len(ub) <= _MAX_GROUPS:
             self.ub, self.cnt = ub, cnt.astype(np.float64)
@@ -220,6 +222,46 @@ def _general_gradient(f, hx, hy, q, dq, n_values):
     t = (f @ hy) * hx  # [x_jm = v] (F @ [y_.m = v])_jm
     match = t.sum(axis=0).reshape(kv // n_values, n_values).sum(axis=1)
     return (match / (q * (1.0 - q))) @ dq
+
+
+def _robot_terms(b, xs, ys, q, dq, n_values, fast, gradient, q_k=None):
+    """One robot's ``U(c)`` (eq. 11) and ``dU/dc`` (eq. 12) on its informative cells.
+
+    Parameters
+    ----------
+    b : (n_x, n_y)
+        ``B`` of eq. (11).
+    xs, ys : (n_x, K), (n_y, K) int
+        State and observation samples on the ``K`` cells informative at ``c`` or ``c_k``.
+    q, dq : (K,), (K, 2)
+        Measurement probabilities at ``c`` and their gradient.
+    q_k : (K,), optional
+        Measurement probabilities at ``c_k``; ``None`` when ``c = c_k`` (the ratio is 1).
+
+    Returns
+    -------
+    utility : float
+    grad : (2,) float64 or None
+    """
+    if len(q) == 0:
+        return b.sum(), np.zeros(2)
+    if fast and n_values == 2 and len(q) <= _MAX_PATTERN_BITS:
+        pat = _Patterns(xs, ys)
+        m_c, z_c = pat.normalizer(_table(q))
+        eg = pat.group(b)
+        if q_k is not None:
+            m_k, z_k = pat.normalizer(_table(q_k))
+            # ratio P̌(c) / P̌(c_k) = (Z_k / Z_c)_j * (T_c / T_k)[a_j ^ b_l], per code pair
+            eg = eg * ((m_c / m_k) * (z_k / z_c)[:, None])[pat.inv_a]
+        utility = eg.sum()  # grouping keeps the total
+        return utility, _pattern_gradient(pat, m_c, z_c, eg, xs, q, dq) if gradient else None
+    own, hx, hy = _general_own(xs, ys, q, n_values)
+    e = b if q_k is None else own / _general_own(xs, ys, q_k, n_values)[0] * b
+    row = e.sum(axis=1)
+    if not gradient:
+        return row.sum(), None
+    f = e - own * row[:, None]  # eq. (12): F = E - P̌ sum_l E
+    return row.sum(), _general_gradient(f, hx, hy, q, dq, n_values)
 
 
 # --------------------------------------------------------------------------- public
@@ -292,22 +334,10 @@ def prepare(
         b *= (w / s)[:, :, None]  # B = w p̌ log(p̌ / m): eq. (11) at c = c_k, ratio 1
         for r, i in enumerate(range(sl.start, sl.stop)):
             cells = np.flatnonzero(informative[i])
-            xs, ys = states[i][:, cells], obs_samples[i][:, cells]
-            bi = b[r]
-            if len(cells) == 0:
-                utility[i] = bi.sum()
-                grad[i] = 0.0
-            elif fast and n_values == 2 and len(cells) <= _MAX_PATTERN_BITS:
-                pat = _Patterns(xs, ys)
-                mm, z_u = pat.normalizer(_table(q[i, cells]))
-                bg = pat.group(bi)
-                utility[i] = bg.sum()  # grouping keeps the total
-                grad[i] = _pattern_gradient(pat, mm, z_u, bg, xs, q[i, cells], dq[i, cells])
-            else:
-                utility[i] = bi.sum()
-                own, hx, hy = _general_own(xs, ys, q[i, cells], n_values)
-                f = bi - own * bi.sum(axis=1)[:, None]  # eq. (12): F = B - P̌ sum_l B
-                grad[i] = _general_gradient(f, hx, hy, q[i, cells], dq[i, cells], n_values)
+            utility[i], grad[i] = _robot_terms(
+                b[r], states[i][:, cells], obs_samples[i][:, cells], q[i, cells], dq[i, cells],
+                n_values, fast, gradient=True,
+            )
     field = UtilityField(states, obs_samples, b_all, positions.copy(), sensors, n_values)
     return field, utility, grad
 
@@ -348,30 +378,11 @@ def evaluate(
     for r, i in enumerate(idx):
         # cells informative at c or at c_k: the others cancel in both normalizations
         cells = np.flatnonzero((q[r] != 1.0 / v) | (q_k[r] != 1.0 / v))
-        bi = field.b[i]
-        if len(cells) == 0:
-            utility[r] = bi.sum()
-            continue
-        xs, ys = field.states[i][:, cells], field.obs_samples[i][:, cells]
-        qc, qk, dqc = q[r, cells], q_k[r, cells], dq[r, cells]
-        if fast and v == 2 and len(cells) <= _MAX_PATTERN_BITS:
-            pat = _Patterns(xs, ys)
-            t_c, t_k = _table(qc), _table(qk)
-            m_c, z_c = pat.normalizer(t_c)
-            m_k, z_k = pat.normalizer(t_k)
-            # ratio P̌(c) / P̌(c_k) = (Z_k / Z_c)_j * (T_c / T_k)[a_j ^ b_l], per code pair
-            ratio = (m_c / m_k) * (z_k / z_c)[:, None]  # (n_a distinct, G)
-            eg = pat.group(bi) * ratio[pat.inv_a]
-            utility[r] = eg.sum()
-            if gradient:
-                grad[r] = _pattern_gradient(pat, m_c, z_c, eg, xs, qc, dqc)
-        else:
-            own_c, hx, hy = _general_own(xs, ys, qc, v)
-            own_k, _, _ = _general_own(xs, ys, qk, v)
-            e = own_c / own_k * bi
-            row = e.sum(axis=1)
-            utility[r] = row.sum()
-            if gradient:
-                f = e - own_c * row[:, None]
-                grad[r] = _general_gradient(f, hx, hy, qc, dqc, v)
+        u, g = _robot_terms(
+            field.b[i], field.states[i][:, cells], field.obs_samples[i][:, cells], q[r, cells],
+            dq[r, cells], v, fast, gradient, q_k=q_k[r, cells],
+        )
+        utility[r] = u
+        if gradient:
+            grad[r] = g
     return utility, grad

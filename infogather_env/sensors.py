@@ -201,6 +201,13 @@ class SensorArray:
         self.min_accuracy = float(min_accuracy)
         self.profile = profile
 
+    def subset(self, robots: np.ndarray) -> SensorArray:
+        """The sensors of ``robots`` (indices), in that order."""
+        return SensorArray(
+            self.centers, self.radii[robots], self.max_accuracy[robots], self.min_accuracy,
+            self.profile,
+        )
+
     def accuracy_and_gradient(
         self, positions: np.ndarray, robots: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
