@@ -183,19 +183,15 @@ def consensus_weights(adjacency: np.ndarray, n_rounds: int, rule: str = "floodma
         for _ in range(int(n_rounds)):
             psi = w @ psi
         return psi
-    mask = a > 0
     deg = a.sum(axis=1)
-    delta = deg + 1.0  # delta_0 = |N[i]| + 1
-    for _ in range(int(n_rounds)):
-        # eq. (15), first (Remark 8): FloodMax over the neighbours
-        neigh = np.where(mask, delta[None, :], -np.inf).max(axis=1, initial=-np.inf)
-        delta_new = np.maximum(delta, neigh)
+    # eq. (15) runs first in every round (Remark 8): delta before and after round k
+    deltas = floodmax(a, n_rounds)
+    for delta, delta_new in zip(deltas[:-1], deltas[1:]):
         # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v
         ca = ((delta_new - delta) / delta_new)[:, None]
         cb = ((delta - deg) / delta_new)[:, None]
         cc = (1.0 / delta_new)[:, None]
         psi = ca * psi0 + cb * psi + cc * (a @ psi)
-        delta = delta_new
     return psi
 
 
