@@ -99,6 +99,7 @@ def run_episode(
     render: bool = False,
     progress=None,
     max_steps: int | None = None,
+    render_every: int = 1,
 ) -> EpisodeLog:
     """Roll out ``policy`` in the parallel ``env`` until every agent is done.
 
@@ -114,6 +115,8 @@ def run_episode(
         Called with no argument after every step (a progress bar's ``update``).
     max_steps : int, optional
         Stop earlier than the env's truncation.
+    render_every : int
+        With ``render``, keep the frame of every ``render_every``-th step (and of the last).
 
     Returns
     -------
@@ -135,7 +138,10 @@ def run_episode(
 
     ent, pos, util, nb, beta, rew, central, truth, frames = [], [], [], [], [], [], [], [], []
 
-    def record(infos):
+    if int(render_every) < 1:
+        raise ValueError(f"render_every: must be an integer >= 1, got {render_every!r}")
+
+    def record(infos, last):
         ent.append(row(infos, "entropy_bits"))
         pos.append(row(infos, "position", (2,)))
         util.append(base.utility_k.copy())
@@ -147,10 +153,10 @@ def run_episode(
             first = next(iter(infos.values()))
             if "centralized_entropy_bits" in first:
                 central.append(first["centralized_entropy_bits"])
-        if render:
+        if render and ((len(ent) - 1) % render_every == 0 or last):
             frames.append(env.render())
 
-    record(infos)
+    record(infos, last=False)
     steps = 0
     while env.agents and (max_steps is None or steps < max_steps):
         actions = _policy_actions(policy, observations)
@@ -160,8 +166,8 @@ def run_episode(
             r[index[a]] = v
         rew.append(r)
         live = {a: infos[a] for a in infos if not terms.get(a, False)}
-        record(live)
         steps += 1
+        record(live, last=not env.agents or (max_steps is not None and steps >= max_steps))
         if progress is not None:
             progress()
     sc = base.scenario

@@ -33,31 +33,6 @@ MAX_GIF_FRAMES = 100
 _GIF_FRAME_MS = 100
 
 
-class _FrameRecorder:
-    """Wrap a policy: render the env before every ``every``-th step's actions."""
-
-    def __init__(self, env, policy, every: int):
-        self.env, self.policy, self.every = env, policy, every
-        self.frames: list[np.ndarray] = []
-        self.steps: list[int] = []
-
-    def reset(self) -> None:
-        self.frames, self.steps = [], []
-        if hasattr(self.policy, "reset"):
-            self.policy.reset()
-
-    def capture(self) -> None:
-        k = self.env.unwrapped.num_steps
-        if not self.steps or self.steps[-1] != k:
-            self.frames.append(self.env.render())
-            self.steps.append(k)
-
-    def actions(self, observations: dict) -> dict:
-        if self.env.unwrapped.num_steps % self.every == 0:
-            self.capture()
-        return self.policy.actions(observations)
-
-
 def write_csv(log, path) -> Path:
     """Write an episode's numbers, a row a step (see the module docstring).
 
@@ -182,30 +157,27 @@ def run_command(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     policy = make_policy(args.policy, env, seed=args.seed)
-    recorder = None
-    if gif:
-        recorder = _FrameRecorder(env, policy, every=math.ceil((args.steps + 1) / MAX_GIF_FRAMES))
     sc = env.scenario
     desc = f"{args.scenario} {args.policy} n_pi={sc.n_consensus_rounds}"
     try:
         with tqdm(total=args.steps, desc=desc, unit="step") as bar:
             t0 = time.perf_counter()
-            log = run_episode(env, recorder or policy, seed=args.seed, progress=bar.update)
+            log = run_episode(
+                env, policy, seed=args.seed, progress=bar.update, render=gif,
+                render_every=math.ceil((args.steps + 1) / MAX_GIF_FRAMES),
+            )
             wall = time.perf_counter() - t0
-        log.meta["policy"] = type(policy).__name__
         log.meta["scenario"] = args.scenario
-        if recorder is not None:
-            recorder.capture()  # the last configuration
         print(_summary_table(log, wall))
         title = f"{args.scenario}, {type(policy).__name__}, $n_\\pi = {sc.n_consensus_rounds}$"
         plot_entropy(log, out / "entropy.png", title=title)
         written = [out / "entropy.png", write_csv(log, out / "episode.csv"),
                    log.save(out / "episode.npz")]
-        if recorder is not None:
+        if gif:
             from PIL import Image
 
-            written.append(write_gif(recorder.frames, out / "episode.gif"))
-            Image.fromarray(recorder.frames[-1]).save(out / "frame.png")
+            written.append(write_gif(log.frames, out / "episode.gif"))
+            Image.fromarray(log.frames[-1]).save(out / "frame.png")
             written.append(out / "frame.png")
     finally:
         env.close()
