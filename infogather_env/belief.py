@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import logsumexp
 
+from .sensors import sample_observations
+
 __all__ = [
     "init_samples",
     "one_hot",
@@ -114,8 +116,6 @@ def draw_observation_samples(
     -------
     (n_robots, n_obs_samples, n_cells) int8
     """
-    from .sensors import sample_observations
-
     idx = draw_indices(log_weights, n_obs_samples, rng, common)
     drawn = np.take_along_axis(states, idx[:, :, None], axis=1)
     return sample_observations(drawn, q, n_values, rng)

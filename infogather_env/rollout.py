@@ -54,15 +54,18 @@ class EpisodeLog:
         """``(T + 1,)`` mean over the robots alive at each step."""
         return np.nanmean(self.entropy_bits, axis=1)
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The per-step arrays by name (``centralized_entropy_bits`` only when tracked)."""
+        keys = ("entropy_bits", "positions", "rewards", "utilities", "n_neighbors", "beta", "truth")
+        out = {k: np.asarray(getattr(self, k)) for k in keys}
+        if self.centralized_entropy_bits is not None:
+            out["centralized_entropy_bits"] = self.centralized_entropy_bits
+        return out
+
     def save(self, path: str | Path) -> Path:
         """Write the arrays to ``path`` (``.npz``); frames are not stored."""
         path = Path(path)
-        arrays = {
-            k: getattr(self, k)
-            for k in ("entropy_bits", "positions", "rewards", "utilities", "n_neighbors", "beta", "truth")
-        }
-        if self.centralized_entropy_bits is not None:
-            arrays["centralized_entropy_bits"] = self.centralized_entropy_bits
+        arrays = self.arrays()
         meta = np.array([f"{k}={v}" for k, v in self.meta.items()])
         np.savez_compressed(path, meta=meta, **arrays)
         return path if path.suffix == ".npz" else path.with_suffix(path.suffix + ".npz")

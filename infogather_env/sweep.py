@@ -110,14 +110,8 @@ def simulate_run(
             log = run_episode(env, make_policy(policy, env, seed=seed), seed=seed)
         finally:
             env.close()
-    arrays = {
-        k: np.asarray(getattr(log, k))
-        for k in ("entropy_bits", "positions", "rewards", "utilities", "n_neighbors", "beta",
-                  "truth")
-    }
+    arrays = log.arrays()
     arrays["mean_entropy_bits"] = log.mean_entropy_bits
-    if log.centralized_entropy_bits is not None:
-        arrays["centralized_entropy_bits"] = log.centralized_entropy_bits
     meta = dict(log.meta, scenario=scenario, policy=policy, steps=steps)
     arrays["meta"] = np.array([f"{k}={v}" for k, v in meta.items()])
     arrays["wall_time_s"] = np.float64(time.perf_counter() - t0)
