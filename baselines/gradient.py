@@ -22,11 +22,13 @@ class GradientPolicy:
     Parameters
     ----------
     env : InfoGatherEnv or a wrapper of it
+    seed : int, optional
+        Unused (the controller is deterministic); every baseline takes ``(env, seed=None)``.
     gain : float, optional
         Overrides the scenario's ``control_gain``.
     """
 
-    def __init__(self, env, gain: float | None = None):
+    def __init__(self, env, seed: int | None = None, *, gain: float | None = None):
         sc = env.unwrapped.scenario
         self.gain = sc.control_gain if gain is None else float(gain)
         self.max_speed = sc.max_speed

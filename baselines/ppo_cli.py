@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from . import ppo
+from .callbacks import check_checkpoint_every
 from .ppo_plots import format_table, plot_entropy_curves, write_curves_csv, write_results_csv
 
 __all__ = ["train_command", "eval_command"]
@@ -23,6 +24,8 @@ def train_command(args) -> int:
 
     Reads ``args.reward`` and ``args.checkpoint_every`` too when the parser defines them.
     """
+    # refuse bad arguments before anything is built or trained
+    checkpoint_every = check_checkpoint_every(getattr(args, "checkpoint_every", None))
     overrides = _overrides(args)
     reward = getattr(args, "reward", None)
     if reward:
@@ -33,7 +36,7 @@ def train_command(args) -> int:
     model = ppo.train(
         args.scenario, total_timesteps=args.timesteps, seed=args.seed, out=out,
         n_envs=args.envs, max_cycles=args.max_cycles, tensorboard=args.tensorboard,
-        checkpoint_every=getattr(args, "checkpoint_every", None), progress_bar=True,
+        checkpoint_every=checkpoint_every, progress_bar=True,
         **overrides,
     )
     st = model.train_stats
@@ -43,15 +46,18 @@ def train_command(args) -> int:
     if tail:
         print(f"last {len(tail)} episodes: reward {np.mean([r['mean_reward'] for r in tail]):.4f}, "
               f"final entropy {np.mean([r['final_entropy_bits'] for r in tail]):.3f} bits")
-    print(f"model: {out / 'model.zip'}; learning curve: {out / 'learning_curve.png'}")
+    print(f"policy (data only, to evaluate and share): {out / ppo.POLICY_FILE}; SB3 model (to "
+          f"resume training): {out / 'model.zip'}; learning curve: {out / 'learning_curve.png'}")
     model.get_env().close()
     return 0
 
 
 def eval_command(args) -> int:
-    """``infogather eval DIR/model.zip --against gradient,random,lawnmower [...]``.
+    """``infogather eval DIR/policy.npz --against gradient,random,lawnmower [...]``.
 
-    Reads ``args.reward`` too when the parser defines it.
+    ``DIR/policy.npz`` (or ``DIR``, whose ``policy.npz`` is preferred) is read without pickle;
+    SB3's ``model.zip`` is accepted too, for your own runs. Reads ``args.reward`` too when
+    the parser defines it.
     """
     overrides = _overrides(args)
     if getattr(args, "reward", None):

@@ -28,9 +28,9 @@ class RandomPolicy:
 
 
 class StaticPolicy:
-    """Every robot stays where it started."""
+    """Every robot stays where it started (``seed`` is unused)."""
 
-    def __init__(self, env):
+    def __init__(self, env, seed: int | None = None):
         pass
 
     def reset(self) -> None:
@@ -46,10 +46,11 @@ class LawnmowerPolicy:
 
     The environment's bounding box is cut into one band per robot along its longer axis; each
     robot sweeps its band in lanes one sensor radius apart, back and forth, at full speed,
-    whatever it believes. Waypoints are kept per robot in arrays.
+    whatever it believes. Waypoints are kept per robot in arrays. ``seed`` is unused (the sweep
+    is deterministic).
     """
 
-    def __init__(self, env):
+    def __init__(self, env, seed: int | None = None):
         sc = env.unwrapped.scenario
         self.agents = list(env.unwrapped.possible_agents)
         self._index = {a: i for i, a in enumerate(self.agents)}

@@ -61,11 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--tensorboard", action="store_true")
     train.add_argument("--reward", choices=("utility", "entropy_drop"), default="utility")
     train.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS",
-                       help="save a checkpoint every STEPS agent-steps")
+                       help="save a checkpoint every STEPS agent-steps (a positive integer)")
 
     ev = sub.add_parser("eval", help="evaluate a saved model against baselines")
     _add_common(ev, scenario=False)
-    ev.add_argument("model", help="path to model.zip, or a baseline name")
+    ev.add_argument("model", help="a trained policy (DIR/policy.npz, read without pickle; or "
+                    "its folder; or SB3's model.zip, for your own runs only), or a baseline name")
     ev.add_argument("--scenario", default="indoor")
     ev.add_argument("--against", default="gradient,random,lawnmower")
     ev.add_argument("--episodes", type=int, default=5)

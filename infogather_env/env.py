@@ -302,9 +302,15 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         return u
 
     def step(self, actions: dict):
-        """Move, observe, observed consensus, SIR, next sampled consensus (Algorithm 1)."""
+        """Move, observe, observed consensus, SIR, next sampled consensus (Algorithm 1).
+
+        After the episode has ended (no live agents) it returns five empty dicts, as
+        PettingZoo's own environments do; before the first ``reset`` it raises.
+        """
         if not self.agents:
-            raise RuntimeError("step() called with no live agents: call reset() first")
+            if not self._initialized:
+                raise RuntimeError("step() called before reset()")
+            return {}, {}, {}, {}, {}
         u = self._validate_actions(actions)  # raises before any state changes
         with single_threaded():
             return self._step(u)

@@ -1,13 +1,19 @@
-"""Run an episode with a policy and keep what happened: ``run_episode(env, policy, seed)``."""
+"""Run an episode with a policy and keep what happened: ``run_episode(env, policy, seed)``.
+
+``evaluate(policy_factory, scenario, episodes, seed)`` rolls a policy out on seeded episodes
+and summarises them (stable-baselines3's ``evaluate_policy`` is the model).
+"""
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EpisodeLog", "run_episode"]
+__all__ = ["EpisodeLog", "run_episode", "evaluate"]
 
 
 @dataclass
@@ -191,3 +197,86 @@ def run_episode(
             "n_consensus_rounds": sc.n_consensus_rounds,
         },
     )
+
+
+def evaluate(
+    policy_factory: Callable,
+    scenario="indoor",
+    episodes: int = 5,
+    seed: int = 0,
+    name: str | None = None,
+    **overrides,
+) -> dict:
+    """Roll a policy out on ``episodes`` seeded episodes and summarise them.
+
+    Episode ``e`` resets with seed ``seed + e`` and gets a fresh policy
+    ``policy_factory(env, seed + e)``, so every policy evaluated with the same arguments meets
+    the same worlds, and a seeded random policy is reproducible.
+
+    Parameters
+    ----------
+    policy_factory : callable ``(env, seed) -> policy``
+        E.g. a ``baselines.POLICIES`` class; the policy is anything :func:`run_episode` takes.
+    scenario : str or Scenario
+    episodes : int
+    seed : int
+        The first episode's seed (``>= 0``).
+    name : str, optional
+        The ``policy`` entry of the result (default: the first policy's class name).
+    **overrides
+        Env options (``max_cycles``, ``reward``, ``failures``, ...) and Scenario fields,
+        passed to ``infogather_v0.parallel_env``.
+
+    Returns
+    -------
+    dict
+        ``policy``, ``episodes``, ``seeds``; ``mean_reward`` / ``std_reward`` (the per-robot
+        episode return, averaged over robots, then its mean and standard deviation over
+        episodes), ``mean_final_entropy_bits`` / ``std_final_entropy_bits`` (the robots' mean
+        belief entropy after the last step); per episode ``episode_rewards``,
+        ``final_entropy_bits``, ``episode_lengths`` and ``entropy_curves``
+        (episodes x (T + 1)), their mean ``entropy_curve``; ``wall_time_s``.
+    """
+    from . import infogather_v0
+
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)) or episodes < 1:
+        raise ValueError(f"episodes: must be a positive integer, got {episodes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
+    if not callable(policy_factory):
+        raise ValueError(f"policy_factory: must be a callable (env, seed) -> policy, "
+                         f"got {policy_factory!r}")
+    env = infogather_v0.parallel_env(scenario=scenario, **overrides)
+    seeds = [int(seed) + e for e in range(int(episodes))]
+    t0 = time.perf_counter()
+    try:
+        logs = []
+        for s in seeds:
+            policy = policy_factory(env, s)
+            if name is None:
+                name = type(policy).__name__
+            logs.append(run_episode(env, policy, seed=s))
+    finally:
+        env.close()
+    # per-robot return (NaN-free over the steps a robot lived), mean over robots
+    rewards = np.array([np.nanmean(np.nansum(log.rewards, axis=0)) for log in logs])
+    curves = [log.mean_entropy_bits for log in logs]
+    finals = np.array([c[-1] for c in curves])
+    lengths = [log.n_steps for log in logs]
+    mean_curve = (np.mean(np.stack(curves), axis=0).tolist()
+                  if len(set(lengths)) == 1 else None)
+    return {
+        "policy": name,
+        "episodes": int(episodes),
+        "seeds": seeds,
+        "mean_reward": float(np.mean(rewards)),
+        "std_reward": float(np.std(rewards)),
+        "mean_final_entropy_bits": float(np.mean(finals)),
+        "std_final_entropy_bits": float(np.std(finals)),
+        "episode_rewards": rewards.tolist(),
+        "final_entropy_bits": finals.tolist(),
+        "episode_lengths": lengths,
+        "entropy_curves": [c.tolist() for c in curves],
+        "entropy_curve": mean_curve,
+        "wall_time_s": time.perf_counter() - t0,
+    }

@@ -612,8 +612,7 @@ def test_truncation_at_max_cycles(make_env):
         assert not any(terms.values())
         assert all(truncs.values()) == (k == 7) and any(truncs.values()) == (k == 7)
     assert env.agents == []
-    with pytest.raises(RuntimeError):
-        env.step({})
+    assert env.step({}) == ({}, {}, {}, {}, {})  # after the end: five empty dicts
     obs, _ = env.reset(seed=0)  # a new episode after the end
     assert env.agents == env.possible_agents and set(obs) == set(env.possible_agents)
 

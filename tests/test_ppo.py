@@ -96,9 +96,78 @@ def test_train_with_failures_keeps_every_robots_slot():
                       failures={"robot_2": 4}, **TINY)
     assert model.num_timesteps == 320
     rows = model.learning_curve
-    assert len(rows) == 6  # 64 env steps: six 10-step episodes, each ended at max_cycles
-    assert all(np.isfinite(r["final_entropy_bits"]) for r in rows)
+    # black_death_v3 ends an episode one step after max_cycles: 64 env steps hold five
+    # 11-step episodes (ended at 11, 22, ..., 55)
+    assert [r["timesteps"] for r in rows] == [5 * 11 * k for k in range(1, 6)]
+    # the four robots alive at the end report their entropy (taken from the step before the
+    # closing step of zeros); at most 10 cells x log2(2) = 10 bits
+    assert all(0 <= r["final_entropy_bits"] <= 10 for r in rows)
     model.get_env().close()
+
+
+def _step_all(env, actions):
+    return env.step({a: actions[a] for a in env.agents})
+
+
+@pytest.mark.parametrize("failures", [None, {"robot_2": 4}, {f"robot_{i}": 3 for i in range(5)}])
+def test_black_death_wraps_plain_and_failing_episodes(failures):
+    """SuperSuit's black_death_v3 on the env: the unwrapped env is the oracle for live slots."""
+    import supersuit as ss
+
+    kw = dict(scenario="indoor", max_cycles=6, failures=failures, **{
+        k: v for k, v in TINY.items() if k != "max_cycles"})
+    plain = infogather_v0.parallel_env(**kw)
+    wrapped = ss.black_death_v3(infogather_v0.parallel_env(**kw))
+    agents = wrapped.unwrapped.possible_agents
+    zero = np.zeros(wrapped.observation_space(agents[0]).shape, np.float32)
+    rng = np.random.default_rng(0)
+    plain.reset(seed=3)
+    wrapped.reset(seed=3)
+    steps = 0
+    while wrapped.agents:
+        act = {a: rng.uniform(-1, 1, 2).astype(np.float32) for a in agents}
+        obs, rew, term, trunc, _ = wrapped.step({a: act[a] for a in wrapped.agents})
+        ref = _step_all(plain, act) if plain.agents else ({}, {}, {}, {}, {})
+        steps += 1
+        assert set(obs) == set(rew) == set(term) == set(agents)  # every slot, every step
+        for a in agents:
+            if a in ref[0]:
+                np.testing.assert_array_equal(obs[a], ref[0][a])
+                assert rew[a] == ref[1][a]
+            else:  # a failed robot, or the closing step: zeros
+                np.testing.assert_array_equal(obs[a], zero)
+                assert rew[a] == 0.0
+        done = not plain.agents and not ref[0]
+        assert all(term.values()) == done and all(trunc.values()) == done
+    last = 3 if failures and len(failures) == 5 else 6
+    assert steps == last + 1  # the env's last step, then black death's closing step
+
+
+def test_make_vec_env_seeds_sb3_ppo_and_the_same_seed_gives_the_same_rollout():
+    """PPO(seed=...) on the public vec env: the same seed, the same first rollout."""
+    from stable_baselines3 import PPO
+
+    def first_rollout(seed):
+        venv = ppo.make_vec_env("indoor", n_envs=2, **TINY)
+        model = PPO("MlpPolicy", venv, seed=seed, n_steps=8, batch_size=40, n_epochs=1,
+                    device="cpu")
+        model.learn(8 * venv.num_envs)
+        buf = model.rollout_buffer
+        venv.close()
+        return buf.observations.copy(), buf.actions.copy(), buf.rewards.copy()
+
+    a, b, c = first_rollout(0), first_rollout(0), first_rollout(1)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[0], c[0])
+    # the seed reaches the env copies: copy j resets as the parallel env with seed s + j
+    venv = ppo.make_vec_env("indoor", n_envs=2, seed=7, **TINY)
+    assert venv.seed(7) == list(range(7, 7 + venv.num_envs))
+    obs = venv.reset()
+    for j in range(2):
+        ref, _ = infogather_v0.parallel_env(scenario="indoor", **TINY).reset(seed=7 + j)
+        np.testing.assert_array_equal(obs[5 * j: 5 * (j + 1)], np.stack(list(ref.values())))
+    venv.close()
 
 
 def test_train_rejects_bad_arguments(tmp_path):
@@ -109,6 +178,21 @@ def test_train_rejects_bad_arguments(tmp_path):
                   **TINY)
     with pytest.raises(ValueError, match="scenario"):
         ppo.train("nowhere", total_timesteps=320)
+    for bad in (0, -5, 2.5, True):
+        with pytest.raises(ValueError, match="checkpoint_every"):
+            ppo.train("indoor", total_timesteps=320, out=tmp_path / "x", checkpoint_every=bad)
+    assert not (tmp_path / "x").exists()  # refused before anything was written
+
+
+@pytest.mark.parametrize("every", ["0", "-3"])
+def test_cli_train_refuses_a_non_positive_checkpoint_interval(tmp_path, capsys, every):
+    out = tmp_path / "run"
+    assert main(["train", "indoor", "--checkpoint-every", every, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "checkpoint_every" in err[0] and every in err[0]
+    assert "Traceback" not in captured.err and "training PPO" not in captured.out
+    assert not out.exists()
 
 
 def test_evaluate_reports_and_uses_the_same_seeds_for_every_policy(trained):

@@ -1,0 +1,178 @@
+"""The parallel env as a seeded stable-baselines3 ``VecEnv``: SuperSuit, one slot per robot.
+
+``make_vec_env(scenario, n_envs, seed, **overrides)`` is the recipe every shared-policy
+trainer needs: ``supersuit.pettingzoo_env_to_vec_env_v1`` gives each robot a slot,
+``supersuit.concat_vec_envs_v1`` concatenates ``n_envs`` copies, and a small SB3 wrapper makes
+``seed()`` work (SuperSuit's calls a method gymnasium >= 1 vector envs no longer have, so
+``PPO(seed=...)`` on a bare SuperSuit env crashes). With ``failures`` the env is first wrapped in
+SuperSuit's ``black_death_v3``: a failed robot keeps its slot with zero observations and rewards.
+
+Torch, stable-baselines3 and SuperSuit are imported only inside the functions.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from infogather_env import infogather_v0
+from infogather_env.belief import entropy_bits
+from infogather_env.env import observation_layout
+
+__all__ = ["make_vec_env", "final_entropy_from_obs", "require_rl"]
+
+
+def require_rl():
+    """Import the RL stack, or raise an ImportError that says what to install.
+
+    Returns
+    -------
+    (torch, stable_baselines3, supersuit)
+    """
+    try:
+        import stable_baselines3
+        import supersuit
+        import torch
+    except ImportError as err:  # pragma: no cover - depends on the installation
+        raise ImportError(
+            f"baselines.ppo needs torch, stable-baselines3 and supersuit ({err.name} is missing): "
+            "pip install infogather-env[rl]"
+        ) from err
+    return torch, stable_baselines3, supersuit
+
+
+def final_entropy_from_obs(obs: np.ndarray, n_cells: int, n_values: int) -> np.ndarray:
+    """Belief entropy (bits) from observations' ``marginals`` slice.
+
+    Parameters
+    ----------
+    obs : (..., obs_size) array
+        Raw (not normalized) observations.
+    n_cells, n_values : int
+
+    Returns
+    -------
+    (...,) float64
+        Sum over cells of the marginal entropies, as the env's ``entropy_bits`` info.
+    """
+    sl = observation_layout(n_cells, n_values)["marginals"]
+    rest = np.asarray(obs, dtype=np.float64)[..., sl].reshape(*np.shape(obs)[:-1], n_cells, -1)
+    rest = np.clip(rest, 0.0, 1.0)
+    first = np.clip(1.0 - rest.sum(axis=-1, keepdims=True), 0.0, 1.0)
+    return entropy_bits(np.concatenate([first, rest], axis=-1))
+
+
+@functools.cache
+def _seeded_wrapper_class():
+    """SuperSuit's SB3 wrapper with a working ``seed`` (built once, after the lazy imports)."""
+    from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
+
+    class SeededSB3VecEnv(SB3VecEnvWrapper):
+        """SuperSuit's SB3 wrapper whose ``seed`` reaches the next ``reset``.
+
+        It also adds ``final_entropy_bits`` to the infos of finished episodes: from the
+        ``terminal_observation``, or, when that is ``black_death_v3``'s empty slot, from the
+        slot's observation one step earlier (NaN for a robot that had failed).
+        """
+
+        def __init__(self, venv, n_cells: int, n_values: int):
+            super().__init__(venv)
+            self._next_seed = None
+            self._cells = (n_cells, n_values)
+            self._radius = observation_layout(n_cells, n_values)["sensor_radius"]
+            self._last_obs = None
+
+        def seed(self, seed=None):
+            self._next_seed = None if seed is None else int(seed)
+            return [None if seed is None else int(seed) + i for i in range(self.num_envs)]
+
+        def get_attr(self, attr_name, indices=None):
+            if attr_name == "render_mode":
+                return [self.render_mode] * self.num_envs
+            return super().get_attr(attr_name, indices)
+
+        def reset(self, seed=None, options=None):
+            seed = self._next_seed if seed is None else seed
+            self._next_seed = None
+            observations, self.reset_infos = self.venv.reset(seed=seed, options=options)
+            self._last_obs = np.array(observations)
+            return observations
+
+        def step_wait(self):
+            obs, rewards, dones, infos = super().step_wait()
+            for i in np.flatnonzero(dones):
+                final = infos[i].get("terminal_observation")
+                # a zero sensor radius marks an empty slot (a failed robot, black death)
+                if (final is None or final[self._radius][0] <= 0) and self._last_obs is not None:
+                    final = self._last_obs[i]
+                alive = final is not None and final[self._radius][0] > 0
+                infos[i]["final_entropy_bits"] = (
+                    float(final_entropy_from_obs(final, *self._cells)) if alive else np.nan
+                )
+            self._last_obs = np.array(obs)
+            return obs, rewards, dones, infos
+
+    return SeededSB3VecEnv
+
+
+def make_vec_env(
+    scenario="indoor",
+    n_envs: int = 1,
+    seed: int | None = None,
+    max_cycles: int = 100,
+    n_cpus: int = 0,
+    monitor: bool = True,
+    **overrides,
+):
+    """A seeded SB3 ``VecEnv`` with one slot per robot and ``n_envs`` env copies.
+
+    ``PPO("MlpPolicy", make_vec_env("indoor", n_envs=2), seed=0)`` trains one policy shared
+    by every robot; the same seed gives the same rollouts.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        A preset's name or a ``Scenario``.
+    n_envs : int
+        Env copies concatenated by SuperSuit; the VecEnv has ``n_envs * n_robots`` slots.
+    seed : int, optional
+        Seed of the next ``reset`` (copy ``j`` gets ``seed + j``); ``venv.seed(s)`` sets it
+        again, as ``PPO(seed=s)`` does.
+    max_cycles : int
+        Episode length (env steps).
+    n_cpus : int
+        SuperSuit ``num_cpus``: 0 or 1 steps the copies in this process (reproducible).
+    monitor : bool
+        Wrap in SB3's ``VecMonitor`` (episode returns and ``final_entropy_bits`` in the infos).
+    **overrides
+        Env options (``reward``, ``team_reward``, ``failures``) and Scenario fields, passed to
+        ``infogather_v0.parallel_env``. With ``failures`` the env goes through SuperSuit's
+        ``black_death_v3``, which ends an episode one step after its last real step (a step
+        with zero observations and rewards in every slot).
+
+    Returns
+    -------
+    stable_baselines3.common.vec_env.VecEnv
+        Observations ``(n_envs * n_robots, obs_size) float32``; ``.scenario`` is the Scenario.
+    """
+    _, _, ss = require_rl()
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    if isinstance(n_envs, bool) or int(n_envs) < 1:
+        raise ValueError(f"n_envs: must be an integer >= 1, got {n_envs!r}")
+    if seed is not None and (isinstance(seed, bool) or int(seed) < 0):
+        raise ValueError(f"seed: must be a non-negative integer or None, got {seed!r}")
+    penv = infogather_v0.parallel_env(scenario=scenario, max_cycles=max_cycles, **overrides)
+    sc = penv.unwrapped.scenario
+    if overrides.get("failures"):
+        penv = ss.black_death_v3(penv)
+    vec = ss.pettingzoo_env_to_vec_env_v1(penv)
+    vec = ss.concat_vec_envs_v1(vec, int(n_envs), num_cpus=int(n_cpus), base_class="gymnasium")
+    vec = _seeded_wrapper_class()(vec, sc.n_cells, sc.n_values)
+    if seed is not None:
+        vec.seed(int(seed))
+    if monitor:
+        vec = VecMonitor(vec, info_keywords=("final_entropy_bits",))
+    vec.scenario = sc
+    return vec
