@@ -399,43 +399,48 @@ def load_data_policy(path: str | Path) -> DataOnlyPolicy:
     """
     path = Path(path)
     try:
-        data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
+        with np.load(path, allow_pickle=False) as npz:
+            data = {k: npz[k] for k in npz.files}  # an object array raises here, unread
+    except (OSError, ValueError, EOFError) as err:
         raise ValueError(f"policy: {str(path)!r} is not a data-only policy file ({err})") from None
-    with data:
-        if "meta_json" not in data:
-            raise ValueError(f"policy: {str(path)!r} has no 'meta_json' record")
-        try:
-            meta = json.loads(str(data["meta_json"]))
-        except ValueError as err:
-            raise ValueError(f"policy: the 'meta_json' record is not JSON ({err})") from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise ValueError(f"policy: {str(path)!r} is not an {FORMAT} file")
-        if meta.get("version") != FORMAT_VERSION:
-            raise ValueError(f"policy: format version {meta.get('version')!r} is not supported "
-                             f"(this package reads version {FORMAT_VERSION})")
-        if meta.get("activation") not in _ACTIVATIONS:
-            raise ValueError(f"policy: unknown activation {meta.get('activation')!r}")
-        size = meta.get("observation_size")
-        layout = meta.get("observation_layout")
-        if (not isinstance(size, int) or not isinstance(layout, dict) or not layout
-                or max(s[1] for s in layout.values()) != size):
-            raise ValueError("policy: the observation layout and size do not agree")
-        layers, n_in = [], size
-        for k in range(int(meta.get("n_hidden_layers", 0))):
-            n_out = data[f"hidden_{k}_bias"].shape[0] if f"hidden_{k}_bias" in data else -1
-            w = _float_array(data, f"hidden_{k}_weight", (n_out, n_in))
-            layers.append((w.astype(np.float32),
-                           _float_array(data, f"hidden_{k}_bias", (n_out,)).astype(np.float32)))
-            n_in = n_out
-        w = _float_array(data, "action_weight", (2, n_in))
+    if "meta_json" not in data:
+        raise ValueError(f"policy: {str(path)!r} has no 'meta_json' record")
+    try:
+        meta = json.loads(str(data["meta_json"]))
+    except ValueError as err:
+        raise ValueError(f"policy: the 'meta_json' record is not JSON ({err})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ValueError(f"policy: {str(path)!r} is not an {FORMAT} file")
+    if meta.get("version") != FORMAT_VERSION:
+        raise ValueError(f"policy: format version {meta.get('version')!r} is not supported "
+                         f"(this package reads version {FORMAT_VERSION})")
+    if meta.get("activation") not in _ACTIVATIONS:
+        raise ValueError(f"policy: unknown activation {meta.get('activation')!r}")
+    size = meta.get("observation_size")
+    layout = meta.get("observation_layout")
+    slices_ok = isinstance(layout, dict) and layout and all(
+        isinstance(v, list) and len(v) == 2 and all(isinstance(i, int) for i in v)
+        for v in layout.values())
+    if not isinstance(size, int) or not slices_ok or max(v[1] for v in layout.values()) != size:
+        raise ValueError("policy: the observation layout and size do not agree")
+    n_hidden = meta.get("n_hidden_layers")
+    if not isinstance(n_hidden, int) or n_hidden < 0:
+        raise ValueError(f"policy: n_hidden_layers must be an integer >= 0, got {n_hidden!r}")
+    layers, n_in = [], size
+    for k in range(n_hidden):
+        n_out = data[f"hidden_{k}_bias"].shape[0] if f"hidden_{k}_bias" in data else -1
+        w = _float_array(data, f"hidden_{k}_weight", (n_out, n_in))
         layers.append((w.astype(np.float32),
-                       _float_array(data, "action_bias", (2,)).astype(np.float32)))
-        mean = var = clip = eps = None
-        if meta.get("normalize_observations"):
-            mean = _float_array(data, "obs_mean", (size,)).astype(np.float64)
-            var = _float_array(data, "obs_var", (size,)).astype(np.float64)
-            clip, eps = float(meta["clip_obs"]), float(meta["epsilon"])
-            if np.any(var < 0) or not clip > 0 or not eps >= 0:
-                raise ValueError("policy: normalisation statistics out of range")
+                       _float_array(data, f"hidden_{k}_bias", (n_out,)).astype(np.float32)))
+        n_in = n_out
+    w = _float_array(data, "action_weight", (2, n_in))
+    layers.append((w.astype(np.float32),
+                   _float_array(data, "action_bias", (2,)).astype(np.float32)))
+    mean = var = clip = eps = None
+    if meta.get("normalize_observations"):
+        mean = _float_array(data, "obs_mean", (size,)).astype(np.float64)
+        var = _float_array(data, "obs_var", (size,)).astype(np.float64)
+        clip, eps = float(meta["clip_obs"]), float(meta["epsilon"])
+        if np.any(var < 0) or not clip > 0 or not eps >= 0:
+            raise ValueError("policy: normalisation statistics out of range")
     return DataOnlyPolicy(layers, meta["activation"], mean, var, clip, eps, meta)
