@@ -30,3 +30,46 @@ def test_episode_log_shapes_and_npz_round_trip(tmp_path):
     back = EpisodeLog.load(log.save(tmp_path / "ep.npz"))
     np.testing.assert_array_equal(back.entropy_bits, log.entropy_bits)
     np.testing.assert_array_equal(back.centralized_entropy_bits, log.centralized_entropy_bits)
+
+
+def test_evaluate_summarises_seeded_episodes_as_run_episode_does():
+    """evaluate() against the oracle: run_episode by hand on the same seeds."""
+    from infogather_env.rollout import evaluate
+
+    kw = dict(max_cycles=5, n_state_samples=32, n_obs_samples=32)
+    made = []
+
+    def factory(env, seed):
+        made.append(seed)
+        return StaticPolicy(env)
+
+    res = evaluate(factory, "indoor", episodes=3, seed=11, **kw)
+    assert made == res["seeds"] == [11, 12, 13]
+    env = infogather_v0.parallel_env(scenario="indoor", **kw)
+    logs = [run_episode(env, StaticPolicy(env), seed=s) for s in (11, 12, 13)]
+    rewards = [float(np.mean(log.rewards.sum(axis=0))) for log in logs]
+    finals = [float(log.mean_entropy_bits[-1]) for log in logs]
+    assert res["episode_rewards"] == pytest.approx(rewards, abs=1e-12)
+    assert res["final_entropy_bits"] == pytest.approx(finals, abs=1e-12)
+    assert res["mean_reward"] == pytest.approx(np.mean(rewards), abs=1e-12)
+    assert res["std_reward"] == pytest.approx(np.std(rewards), abs=1e-12)
+    assert res["mean_final_entropy_bits"] == pytest.approx(np.mean(finals), abs=1e-12)
+    assert res["std_final_entropy_bits"] == pytest.approx(np.std(finals), abs=1e-12)
+    assert res["episode_lengths"] == [5, 5, 5] and len(res["entropy_curve"]) == 6
+    assert res["policy"] == "StaticPolicy"
+    np.testing.assert_allclose(res["entropy_curves"][1], logs[1].mean_entropy_bits)
+    for bad in (dict(episodes=0), dict(episodes=True), dict(seed=-1), dict(seed=1.5)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            evaluate(factory, "indoor", **{"episodes": 1, "seed": 0, **bad, **kw})
+    with pytest.raises(ValueError, match="policy_factory"):
+        evaluate("static", "indoor", episodes=1, **kw)
+
+
+def test_rollout_does_not_import_baselines():
+    import subprocess
+    import sys
+
+    code = ("import sys, infogather_env.rollout as r; "
+            "assert hasattr(r, 'evaluate'); "
+            "assert not [m for m in sys.modules if m.split('.')[0] == 'baselines'], 'baselines'")
+    subprocess.run([sys.executable, "-c", code], check=True)
