@@ -69,7 +69,10 @@ def test_rollout_does_not_import_baselines():
     import subprocess
     import sys
 
-    code = ("import sys, infogather_env.rollout as r; "
-            "assert hasattr(r, 'evaluate'); "
+    code = ("import sys, numpy as np, infogather_env.rollout as r; "
+            "still = lambda env, seed: (lambda obs: {a: np.zeros(2) for a in obs}); "
+            "res = r.evaluate(still, 'indoor', episodes=1, seed=0, max_cycles=2, "
+            "n_state_samples=8, n_obs_samples=8); "
+            "assert res['episode_lengths'] == [2]; "
             "assert not [m for m in sys.modules if m.split('.')[0] == 'baselines'], 'baselines'")
     subprocess.run([sys.executable, "-c", code], check=True)
