@@ -39,6 +39,7 @@ def test_train_writes_model_curve_and_checkpoints(trained):
         rows = list(csv.DictReader(f))
     # 64 env steps per copy = 6 finished 10-step episodes per copy, 2 copies
     assert len(rows) == 12
+    # an entropy lies in [0, n_w log2 V] = [0, 10] bits for indoor's 10 binary cells
     assert all(0 <= float(r["final_entropy_bits"]) <= 10 for r in rows)
     assert [int(r["timesteps"]) for r in rows] == sorted(int(r["timesteps"]) for r in rows)
     assert sorted(p.name for p in (out / "checkpoints").glob("model_*_steps.zip")) == [
@@ -58,6 +59,9 @@ def test_learning_curve_entropy_matches_the_env_infos():
     sc = env.unwrapped.scenario
     for a, o in obs.items():
         got = ppo.final_entropy_from_obs(o, sc.n_cells, sc.n_values)
+        # the observation holds the marginals in float32 (relative error <= 2**-24 = 6e-8); a
+        # binary entropy's slope |log2((1 - p) / p)| is < 24 bits for p > 6e-8, so each cell
+        # errs by < 24 * 6e-8 = 1.4e-6 bits and 10 cells by < 1.4e-5: 1e-4 is a safe bound
         assert got == pytest.approx(infos[a]["entropy_bits"], abs=1e-4)
 
 
@@ -253,7 +257,9 @@ def test_tensorboard_logs(tmp_path):
 
 #: the learning test's world: indoor with n_x = n_y = 100 and 50-step episodes, the paper's
 #: utility reward; 20480 agent-steps = 8 PPO rollouts of 2 copies x 5 robots x 256 steps
-#: (~20-40 s on 2 cores). Across training seeds 0-3 PPO ends at 4.5-4.7 bits, random at 8.2.
+#: (20-40 s on 2 quiet cores, 150 s under a load of 8). Measured on seeds 1000-1004 (training
+#: seed 0): PPO ends at 4.25 bits (sd 0.40 over the 5 episodes), random at 8.42 (sd 0.67);
+#: per-robot returns 10.7 (sd 1.1) and 2.7 (sd 1.1) bits.
 LEARN = dict(max_cycles=50, n_state_samples=100, n_obs_samples=100, reward="utility")
 
 
@@ -267,7 +273,14 @@ def test_ppo_learns_to_beat_random_on_held_out_seeds():
     trained = ppo.evaluate(model, **kw)
     random = ppo.evaluate("random", **kw)
     assert trained["seeds"] == random["seeds"]
+    # Thresholds: the standard error of a difference of two 5-episode means is
+    # sqrt(0.40**2 / 5 + 0.67**2 / 5) = 0.35 bits for the final entropy and
+    # sqrt(1.1**2 / 5 + 1.1**2 / 5) = 0.70 bits for the return. The measured gaps (4.2 and
+    # 8.0 bits) clear the 1-bit and 3-bit margins by 9 and 7 standard errors, while a policy no
+    # better than random would pass them only at 1.0 / 0.35 = 2.9 and 3.0 / 0.70 = 4.3 standard
+    # errors out (p < 0.002 and p < 1e-5, one-sided normal).
     assert trained["mean_final_entropy_bits"] < random["mean_final_entropy_bits"] - 1.0, (
         trained["final_entropy_bits"], random["final_entropy_bits"])
     # and it learned from the robots' own utility: more reward than random too
-    assert trained["mean_reward"] > random["mean_reward"]
+    assert trained["mean_reward"] > random["mean_reward"] + 3.0, (
+        trained["episode_rewards"], random["episode_rewards"])
