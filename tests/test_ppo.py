@@ -229,7 +229,8 @@ def test_cli_train_and_eval(tmp_path, capsys):
     assert main(["train", "indoor", "--timesteps", "2560", "--out", str(out), "--envs", "1",
                  "--max-cycles", "10", "--seed", "1", *sets]) == 0
     assert (out / "model.zip").exists() and (out / "learning_curve.png").exists()
-    assert main(["eval", str(out / "model.zip"), "--against", "gradient,random",
+    assert (out / "policy.npz").exists()  # the folder's data-only policy is what eval reads
+    assert main(["eval", str(out), "--against", "gradient,random",
                  "--episodes", "2", "--max-cycles", "10", *sets]) == 0
     text = capsys.readouterr().out
     assert "ppo" in text and "gradient" in text and "random" in text and "±" in text
