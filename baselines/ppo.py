@@ -52,8 +52,8 @@ from typing import Any
 
 from infogather_env import rollout
 
-from . import POLICIES, make_policy
-from .callbacks import check_checkpoint_every, make_callbacks, torch_threads
+from . import POLICIES, callbacks, make_policy
+from .callbacks import check_checkpoint_every, make_callbacks
 from .policy_io import (  # re-exported: ppo.load_policy(...) etc.
     ENV_OPTIONS,
     POLICY_FILE,
@@ -213,12 +213,12 @@ def train(
     )
     rollout_size = hp["n_steps"] * num_envs  # SB3 learns in whole rollouts
     planned = -(-int(total_timesteps) // rollout_size) * rollout_size
-    curve, callbacks, sb3_bar = make_callbacks(
+    curve, cbs, sb3_bar = make_callbacks(
         out, checkpoint_every, num_envs, sc.n_robots, planned, progress_bar
     )
     t0 = time.perf_counter()
-    with _threads(torch_threads):
-        model.learn(int(total_timesteps), callback=callbacks, progress_bar=sb3_bar,
+    with callbacks.torch_threads(torch_threads):
+        model.learn(int(total_timesteps), callback=cbs, progress_bar=sb3_bar,
                     tb_log_name="ppo")
     wall = time.perf_counter() - t0
     env_options = {"max_cycles": int(max_cycles),
@@ -246,9 +246,6 @@ def train(
         _write_curve(curve.rows, out)
         (out / "train.json").write_text(json.dumps(model.train_stats, indent=2))
     return model
-
-
-_threads = torch_threads  # train's ``torch_threads`` argument shadows the helper's name
 
 
 def _write_curve(rows: list[dict], out: Path) -> None:
@@ -320,7 +317,7 @@ def evaluate(
     if isinstance(episodes, bool) or int(episodes) < 1:
         raise ValueError(f"episodes: must be a positive integer, got {episodes!r}")
     name, make, uses_torch = _policy_factory(policy)
-    threads = torch_threads(1) if uses_torch else contextlib.nullcontext()
+    threads = callbacks.torch_threads(1) if uses_torch else contextlib.nullcontext()
     with threads:
         return rollout.evaluate(make, scenario=scenario, episodes=int(episodes), seed=int(seed),
                                 name=name, max_cycles=max_cycles, **overrides)
