@@ -18,6 +18,7 @@ from .sensors import sample_observations
 __all__ = [
     "init_samples",
     "one_hot",
+    "observed_log_likelihood",
     "draw_indices",
     "draw_observation_samples",
     "systematic_resample",
@@ -63,6 +64,36 @@ def one_hot(states: np.ndarray, n_values: int, dtype=np.float64) -> np.ndarray:
     """
     out = (states[..., None] == np.arange(n_values, dtype=states.dtype)).astype(dtype)
     return out.reshape(*states.shape[:-1], -1)
+
+
+def observed_log_likelihood(
+    states: np.ndarray, log_pi: np.ndarray, beta: np.ndarray, n_values: int
+) -> np.ndarray:
+    """Log joint measurement probabilities of the state samples after consensus (eq. 21).
+
+    ``log p[i]_j = beta[i] * sum_m log pi[i][m * V + x[i, j, m]] = beta[i] * (H[i] log pi[i])_j``:
+    each robot's consensus belief vector, read at every sample's cell values and raised to the
+    consensus exponent, approximates the product over all robots of ``P(y[v] | x[i, j])``.
+
+    Parameters
+    ----------
+    states : (n_robots, n_state_samples, n_cells) int8
+        The state samples ``x[i, j]``.
+    log_pi : (n_robots, n_cells * V) float64
+        Log consensus belief vectors (observed) in the compressed layout of
+        ``sensors.observation_log_likelihood``: entry ``m * V + v`` for cell ``m``, value ``v``.
+    beta : (n_robots,) float64
+        Consensus exponents ``beta[i]``.
+    n_values : int
+        ``V``.
+
+    Returns
+    -------
+    (n_robots, n_state_samples) float64
+        ``log p[i]_j``, the input of ``sir_update``.
+    """
+    h = one_hot(states, n_values)  # (n_r, n_x, n_w V)
+    return beta[:, None] * (h @ log_pi[:, :, None])[:, :, 0]  # eq. (21): beta H log pi
 
 
 def draw_indices(

@@ -369,8 +369,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
         l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
         lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
-        h = belief.one_hot(self.states[idx], sc.n_values)
-        log_p = beta[:, None] * (h @ lpi[:, :, None])[:, :, 0]  # log [p]_j = beta log [pi]_xi
+        log_p = belief.observed_log_likelihood(self.states[idx], lpi, beta, sc.n_values)  # eq. (21)
         # sequential importance resampling (Algorithm 2)
         new_states, new_lw, _ = belief.sir_update(
             self.states[idx], self.log_weights[idx], log_p, sc.stay_probability, sc.n_values, rng,

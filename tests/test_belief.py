@@ -150,3 +150,27 @@ def test_uniform_prior_is_stratified_and_starts_at_n_cells_bits():
     assert np.all(np.abs(pairs - 1 / 9) < 0.05)
     # and robots differ
     assert not np.array_equal(states[0], states[1])
+
+
+def test_observed_log_likelihood_is_eq_21_by_hand():
+    """log p[i]_j = beta[i] sum_m log pi[i][m V + x[i, j, m]] (eq. 21), small cases by hand."""
+    # V = 2, two robots, two samples of two cells; log_pi rows: (m0 v0, m0 v1, m1 v0, m1 v1)
+    states = np.array([[[0, 1], [1, 1]], [[0, 0], [1, 0]]], dtype=np.int8)
+    log_pi = np.array([[-0.1, -2.3, -0.7, -0.4], [-1.0, -0.5, -0.2, -3.0]])
+    beta = np.array([2.5, 1.0])
+    expected = [
+        [2.5 * (-0.1 - 0.4), 2.5 * (-2.3 - 0.4)],  # robot 0: x = (0, 1), (1, 1)
+        [1.0 * (-1.0 - 0.2), 1.0 * (-0.5 - 0.2)],  # robot 1: x = (0, 0), (1, 0)
+    ]
+    out = belief.observed_log_likelihood(states, log_pi, beta, 2)
+    assert out.shape == (2, 2)
+    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-15)
+    # beta scales linearly (dropping it is not a no-op)
+    np.testing.assert_allclose(
+        belief.observed_log_likelihood(states, log_pi, np.ones(2), 2)[0], [-0.5, -2.7], atol=1e-15
+    )
+    # V = 3, one robot: rows (m0 v0, m0 v1, m0 v2, m1 v0, m1 v1, m1 v2)
+    states3 = np.array([[[2, 0], [1, 2]]], dtype=np.int8)
+    log_pi3 = -np.arange(1.0, 7.0)[None]
+    out3 = belief.observed_log_likelihood(states3, log_pi3, np.array([0.5]), 3)
+    np.testing.assert_allclose(out3, [[0.5 * (-3 - 4), 0.5 * (-2 - 6)]], atol=1e-15)
