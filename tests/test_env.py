@@ -7,12 +7,10 @@ import pickle
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import data_equivalence
-from scipy.stats import chi2
 
 from baselines import RandomPolicy
 from infogather_env import InfoGatherEnv, infogather_v0, observation_layout, scenarios
 
-LN2 = np.log(2.0)
 F32 = 1e-5  # float32 round-off on O(1) numbers
 # explicit, well separated indoor starts (more than comm_radius = 3 m and safety apart)
 SPREAD_INDOOR = ((0.5, -1.0), (4.0, -1.0), (7.5, -1.0), (11.0, -1.0), (5.5, 5.5))
@@ -22,13 +20,15 @@ def rollout(env, seed, n_steps, policy_seed=0):
     """Reset with ``seed`` and step with a seeded RandomPolicy; everything returned, per step."""
     policy = RandomPolicy(env, seed=policy_seed)
     obs, infos = env.reset(seed=seed)
-    record = {"reset": (obs, infos), "steps": [], "positions": [env.unwrapped.positions.copy()]}
+    record = {"reset": (obs, infos), "steps": [], "positions": [env.unwrapped.positions.copy()],
+              "states": [env.state()]}
     for _ in range(n_steps):
         actions = policy.actions(obs)
         out = env.step(actions)
         obs = out[0]
         record["steps"].append((actions, *out))
         record["positions"].append(env.unwrapped.positions.copy())
+        record["states"].append(env.state())
         if not env.agents:
             break
     return record
@@ -65,20 +65,11 @@ def test_same_seed_same_trajectory(make_env):
         assert term1 == term2 and trunc1 == trunc2
         assert data_equivalence(info1, info2), k
         np.testing.assert_array_equal(run1["positions"][k + 1], run2["positions"][k + 1])
+    # the global state (ground truth, every belief) too, from the reset on
+    for k, (x1, x2) in enumerate(zip(run1["states"], run2["states"])):
+        np.testing.assert_array_equal(x1, x2, err_msg=f"state after step {k}")
     # the whole record, with gymnasium's checker
     assert data_equivalence(run1["steps"], run2["steps"])
-
-
-def test_same_seed_same_state(make_env):
-    env1, env2 = make_env(max_cycles=20), make_env(max_cycles=20)
-    policy1, policy2 = RandomPolicy(env1, seed=3), RandomPolicy(env2, seed=3)
-    obs1, _ = env1.reset(seed=11)
-    obs2, _ = env2.reset(seed=11)
-    np.testing.assert_array_equal(env1.state(), env2.state())
-    for _ in range(15):
-        obs1, *_ = env1.step(policy1.actions(obs1))
-        obs2, *_ = env2.step(policy2.actions(obs2))
-        np.testing.assert_array_equal(env1.state(), env2.state())
 
 
 def test_different_seed_differs(make_env):
@@ -132,8 +123,7 @@ def test_copy_after_reset(make_env, how):
     """Copies go through EzPickle: the constructor arguments are kept, the episode is not.
 
     A copy made mid-episode is therefore a fresh environment; a later reset(seed) on it
-    reproduces the original's reset(seed) exactly. (If a future version carries the episode
-    state over, the copy must continue identically instead.)
+    reproduces the original's reset(seed) exactly.
     """
     env = make_env(max_cycles=20)
     env.reset(seed=2)
@@ -141,12 +131,9 @@ def test_copy_after_reset(make_env, how):
     for _ in range(3):
         env.step(random_actions(env, rng))
     clone = pickle.loads(pickle.dumps(env)) if how == "pickle" else copy.deepcopy(env)
-    if clone.agents:  # episode state was carried over: it must continue identically
-        actions = random_actions(env, rng)
-        assert_same_step(env.step(actions), clone.step(actions))
-    else:
-        with pytest.raises(RuntimeError):
-            clone.state()
+    assert clone.agents == []
+    with pytest.raises(RuntimeError):
+        clone.state()
     assert data_equivalence(clone.reset(seed=9), env.reset(seed=9))
 
 
@@ -209,16 +196,6 @@ def test_bad_action_raises_before_any_change(make_env, actions, words):
     # the next valid step gives exactly what the twin (which never saw the bad call) gives
     valid = {a: np.array([-0.4, 0.7], np.float32) for a in env.agents}
     assert_same_step(env.step(valid), twin.step(valid))
-
-
-def test_bad_actions_leave_state_unchanged(make_env):
-    env = make_env()
-    env.reset(seed=1)
-    state = env.state()
-    for name, actions, _ in BAD_ACTIONS:
-        with pytest.raises(ValueError):
-            env.step(actions)
-        np.testing.assert_array_equal(env.state(), state, err_msg=name)
 
 
 def test_out_of_range_actions_are_clipped(make_env):
@@ -510,23 +487,23 @@ def test_positions_follow_the_integrator(make_env):
 
 
 # ------------------------------------------------------------------ entropy
-@pytest.mark.parametrize("scenario", ["indoor", "outdoor"])
-def test_initial_entropy_is_n_cells_bits(scenario):
-    """Uniform prior: n_w bits, up to the sampling noise of the n_x initial samples.
-
-    With n_x samples a binary cell's marginal estimate is 1/2 + d, d ~ N(0, 1/(4 n_x)), and its
-    entropy 1 - 2 d^2 / ln 2 + O(d^4); the deficit summed over n_w cells is chi2(n_w) / (2 n_x ln 2).
-    The tolerance is that distribution's 1 - 1e-6 quantile (0.068 bits for 10 cells, nx = 500).
-    """
-    env = infogather_v0.parallel_env(scenario=scenario)  # preset sizes: n_x = 500
+@pytest.mark.parametrize(
+    "scenario, n_values, n_x",
+    [("indoor", 2, 500), ("outdoor", 2, 500), ("indoor", 3, 60), ("indoor", 4, 64), ("outdoor", 5, 40)],
+)
+def test_initial_entropy_is_exactly_n_cells_log2_v_bits(scenario, n_values, n_x):
+    """The stratified prior holds every value n_x / V times in every cell: n_w log2 V bits exactly."""
+    env = infogather_v0.parallel_env(
+        scenario=scenario, n_values=n_values, min_accuracy=1 / n_values,
+        n_state_samples=n_x, n_obs_samples=16,
+    )
     sc = env.unwrapped.scenario
-    assert sc.n_state_samples == 500
-    tol = chi2.ppf(1 - 1e-6, sc.n_cells) / (2 * sc.n_state_samples * LN2)
+    lay = observation_layout(sc.n_cells, n_values)
     for seed in range(2):
-        _, infos = env.reset(seed=seed)
+        obs, infos = env.reset(seed=seed)
         for a, info in infos.items():
-            h = info["entropy_bits"]
-            assert sc.n_cells - tol < h <= sc.n_cells + 1e-9, (a, h, tol)
+            assert info["entropy_bits"] == pytest.approx(sc.n_cells * np.log2(n_values), abs=1e-9), a
+            np.testing.assert_allclose(obs[a][lay["marginals"]], 1 / n_values, rtol=1e-6)
 
 
 def test_entropy_is_sum_of_marginal_entropies(make_env):
@@ -585,6 +562,33 @@ def test_failure_terminates_and_leaves_network(make_env):
             break
     assert k == 12 and env.agents == []
     assert truncs == {a: True for a in ("robot_0", "robot_1", "robot_3", "robot_4")}
+
+
+def test_episode_log_holds_nan_for_failed_robots(make_env):
+    """EpisodeLog's promise: a robot that failed holds NaN from the step after its failure on."""
+    from baselines import StaticPolicy
+    from infogather_env.rollout import run_episode
+
+    env = make_env(max_cycles=6, failures={"robot_1": 2, "robot_4": 4})
+    log = run_episode(env, StaticPolicy(env), seed=0)
+    assert log.n_steps == 6
+    per_robot = {"entropy_bits": log.entropy_bits, "utilities": log.utilities,
+                 "n_neighbors": log.n_neighbors, "beta": log.beta,
+                 "positions": log.positions.reshape(7, 5 * 2)[:, [2, 8]]}
+    # rows k = 0 .. 6 (row k after step k); robot_1 fails at step 2, robot_4 at step 4
+    for name, arr in per_robot.items():
+        cols = (1, 4) if name != "positions" else (0, 1)
+        for col, fail in zip(cols, (2, 4)):
+            assert np.all(np.isfinite(arr[:fail, col])), (name, col)
+            assert np.all(np.isnan(arr[fail:, col])), (name, col)
+    alive = [0, 2, 3]
+    assert np.all(np.isfinite(log.entropy_bits[:, alive])) and np.all(np.isfinite(log.beta[:, alive]))
+    # rewards: the failing step still pays the robot, later steps do not
+    assert np.all(np.isfinite(log.rewards[:2, 1])) and np.all(np.isnan(log.rewards[2:, 1]))
+    assert np.all(np.isfinite(log.rewards[:4, 4])) and np.all(np.isnan(log.rewards[4:, 4]))
+    assert np.all(np.isfinite(log.rewards[:, alive]))
+    # the mean entropy is over the live robots only
+    np.testing.assert_allclose(log.mean_entropy_bits, np.nanmean(log.entropy_bits, axis=1))
 
 
 def test_failed_robot_no_longer_blocks(make_env):
@@ -690,32 +694,24 @@ def test_utility_is_own_data_only(make_env):
 
 
 # ------------------------------------------------------------------ rewards
-def test_utility_reward_is_info_utility(make_env):
-    env = make_env(max_cycles=8)
-    obs, infos = env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    while env.agents:
-        obs, rewards, _, _, infos = env.step(random_actions(env, rng))
-        for a in rewards:
-            assert rewards[a] == infos[a]["utility_bits"]
-            assert isinstance(rewards[a], float)
-
-
 def test_utility_reward_is_taken_where_the_robot_observed(make_env):
-    """reward = U[i] (eq. 11, bits) of the step's field at the position the robot moved to."""
+    """reward and info ``utility_bits`` = U[i] (eq. 11, bits) of the step's field at the
+    position the robot moved to, computed independently through the twin's utility API."""
     env, twin = make_env(max_cycles=8), make_env(max_cycles=8)
     env.reset(seed=3)
     twin.reset(seed=3)
     rng = np.random.default_rng(3)
     for _ in range(5):
         actions = random_actions(env, rng)
-        _, rewards, *_ = env.step(actions)
+        _, rewards, _, _, infos = env.step(actions)
         new_positions = env.unwrapped.positions
         # the twin has not stepped yet: its field is the one in force during env's step
         expected = {a: twin.unwrapped.utility(a, new_positions[int(a[-1])]) for a in rewards}
         twin.step(actions)
         for a in rewards:
+            assert isinstance(rewards[a], float)
             np.testing.assert_allclose(rewards[a], expected[a], rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(infos[a]["utility_bits"], expected[a], rtol=1e-10, atol=1e-12)
 
 
 def test_entropy_drop_reward(make_env):
