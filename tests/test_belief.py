@@ -18,7 +18,11 @@ def test_systematic_resampling_is_unbiased():
         # each count is floor(N w) or ceil(N w)
         assert np.all(c >= np.floor(n * w[0]) - 1e-9) and np.all(c <= np.ceil(n * w[0]) + 1e-9)
         counts += c
-    np.testing.assert_allclose(counts / trials, n * w[0], atol=0.03)
+    # With one uniform offset, index j gets floor(n w_j) offspring plus a Bernoulli(frac(n w_j)):
+    # E[count] = n w_j exactly and Var <= 1/4, so the mean over the trials has sd <= 0.5 / sqrt(trials)
+    # = 0.0079. The tolerance is 5 sd (two-sided 5.7e-7 per index, < 3e-5 over the 50 indices).
+    tol = 5 * 0.5 / np.sqrt(trials)
+    np.testing.assert_allclose(counts / trials, n * w[0], atol=tol)
 
 
 def test_batched_resampling_equals_row_by_row():
@@ -34,13 +38,18 @@ def test_batched_resampling_equals_row_by_row():
 def test_draw_indices_frequencies_and_common_random_numbers():
     rng = np.random.default_rng(2)
     w = np.array([[0.1, 0.2, 0.7], [0.5, 0.25, 0.25]])
-    idx = belief.draw_indices(np.log(w), 100_000, rng)
+    n = 100_000
+    idx = belief.draw_indices(np.log(w), n, rng)
+    # a frequency of n draws has sd sqrt(p (1 - p) / n) <= 0.5 / sqrt(n) = 0.0016: 5 sd = 0.0079
+    tol = 5 * 0.5 / np.sqrt(n)
     for i in range(2):
-        np.testing.assert_allclose(np.bincount(idx[i], minlength=3) / 1e5, w[i], atol=0.01)
+        np.testing.assert_allclose(np.bincount(idx[i], minlength=3) / n, w[i], atol=tol)
     same = np.log(np.array([[0.3, 0.3, 0.4]] * 4))
     idx = belief.draw_indices(same, 1000, rng, common=True)
     assert all(np.array_equal(idx[0], idx[i]) for i in range(4))
     idx = belief.draw_indices(same, 1000, rng, common=False)
+    # independent draws agree at one l with probability 0.3^2 + 0.3^2 + 0.4^2 = 0.34: all 1000
+    # agree with probability 0.34^1000
     assert not np.array_equal(idx[0], idx[1])
 
 
@@ -48,8 +57,10 @@ def test_propagate_transition_model():
     rng = np.random.default_rng(3)
     states = np.zeros((2, 50_000, 2), dtype=np.int8)
     out = belief.propagate(states, 0.9, 3, rng)
-    assert (out != 0).mean() == pytest.approx(0.1, abs=0.005)
-    assert (out == 1).mean() == pytest.approx(0.05, abs=0.005)  # uniform over the other values
+    n = states.size  # independent cells: a frequency p has sd sqrt(p (1 - p) / n); 5 sd allowed
+    assert (out != 0).mean() == pytest.approx(0.1, abs=5 * np.sqrt(0.1 * 0.9 / n))
+    # uniform over the other values
+    assert (out == 1).mean() == pytest.approx(0.05, abs=5 * np.sqrt(0.05 * 0.95 / n))
     assert np.array_equal(belief.propagate(states, 1.0, 3, rng), states)
 
 
@@ -74,6 +85,7 @@ def test_sir_weights_then_propagate_then_resample():
     assert not res.any()
     np.testing.assert_allclose(np.exp(w1), np.exp(lw + log_p) / np.exp(lw + log_p).sum(1, keepdims=True))
     np.testing.assert_array_equal(s1, states)
+    # log-normal weights with sigma = 5: ESS / n_x ~ exp(-sigma^2) = e^-25, far below the threshold
     s2, w2, res = belief.sir_update(states, lw, 5 * log_p, 1.0, 2, rng, threshold=0.5)
     assert res.all()
     np.testing.assert_allclose(w2, -np.log(200))
@@ -101,8 +113,13 @@ def test_particle_filter_tracks_exact_posterior():
         exact.predict()
         m = belief.marginals(states, lw, V)[0]
         errors.append(np.abs(m - exact.marginals()).mean())
-    assert np.mean(errors) < 0.05
-    assert max(errors) < 0.1
+    # Monte Carlo error of a marginal estimated from a weighted set of effective size >= 0.5 n_x
+    # (the resampling threshold): sd <= 0.5 / sqrt(0.5 n_x) = 0.01, so E|error| <= 0.8 sd = 0.008.
+    # The bounds allow 5 sd on the mean over the steps and 10 sd on the worst step (resampling and
+    # the transition add some variance from step to step; the mixing at stay = 0.95 bounds it).
+    sd = 0.5 / np.sqrt(0.5 * nx)
+    assert np.mean(errors) < 5 * sd
+    assert max(errors) < 10 * sd
 
 
 def test_exact_and_factored_filters_agree():
@@ -145,9 +162,13 @@ def test_uniform_prior_is_stratified_and_starts_at_n_cells_bits():
     m = belief.marginals(states, lw, 3)
     np.testing.assert_allclose(m, 1.0 / 3.0)  # every value equally often in every cell
     np.testing.assert_allclose(belief.entropy_bits(m), 10 * np.log2(3))
-    # cells are drawn independently: pairs of cells are (close to) uniform over the 9 pairs
+    # cells are drawn independently: pairs of cells are (close to) uniform over the 9 pairs.
+    # Each cell holds every value 200 times in an independent order, so a pair's count is
+    # hypergeometric (200 draws from 600 with 200 successes): variance
+    # 200 (1/3) (2/3) (400 / 599) = 29.7, sd 5.45 counts = 0.0091 in frequency; 5 sd allowed.
     pairs = np.bincount((states[0, :, 0] * 3 + states[0, :, 1]).astype(int), minlength=9) / 600
-    assert np.all(np.abs(pairs - 1 / 9) < 0.05)
+    sd = np.sqrt(200 * (1 / 3) * (2 / 3) * (400 / 599)) / 600
+    assert np.all(np.abs(pairs - 1 / 9) < 5 * sd)
     # and robots differ
     assert not np.array_equal(states[0], states[1])
 
