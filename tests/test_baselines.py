@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from scipy.stats import chi2
 
 from baselines import GradientPolicy, LawnmowerPolicy, RandomPolicy, StaticPolicy, make_policy
 from infogather_env import infogather_v0, observation_layout
@@ -68,7 +67,8 @@ def test_random_policy_seeding(make_env):
     again = p1.actions(obs)
     for a in obs:
         np.testing.assert_array_equal(again[a], first[0][a])
-    # the actions spread over the whole box
+    # the actions spread over the whole box: 2010 uniform(-1, 1) coordinates all stay above -0.9
+    # with probability 0.95^2010 < 1e-44 (the same for the maximum)
     many = np.stack([RandomPolicy(env, seed=1).actions(obs)[a] for a in obs])
     big = np.concatenate([many] + [np.stack(list(p3.actions(obs).values())) for _ in range(200)])
     assert big.min() < -0.9 and big.max() > 0.9
@@ -157,9 +157,13 @@ def run(policy_name, seed, steps=100):
 def test_gradient_beats_the_baselines_indoor():
     """The paper's controller gathers more information than the non-information baselines.
 
-    3 seeds x 100 steps on the full indoor preset (n_x = n_y = 500). Numbers seen when the
-    test was written (mean final entropy, bits): gradient 3.75, lawnmower 4.11, random 8.42,
-    static 8.72; initial 9.99.
+    3 seeds x 100 steps on the full indoor preset (n_x = n_y = 500). Final entropies (bits) per
+    seed when the thresholds were last checked: gradient 3.19, 3.03, 3.14 (mean 3.12, seed sd
+    0.08); lawnmower 3.92, 3.94, 3.85 (3.91, sd 0.05); random 8.20, 7.65, 9.31 (8.39, sd 0.85);
+    static 8.64, 9.24, 8.59 (8.82, sd 0.36); initial exactly 10. The closest comparison,
+    gradient < lawnmower, holds by 0.79 bits = 14 standard errors of the difference of the
+    3-seed means (sqrt(0.08^2 + 0.05^2) / sqrt(3) = 0.056); gradient < 0.6 x initial = 6 bits
+    by 2.9 bits = 60 standard errors (0.048).
     """
     seeds = (0, 1, 2)
     results = {name: [run(name, s) for s in seeds] for name in POLICIES}
@@ -167,9 +171,8 @@ def test_gradient_beats_the_baselines_indoor():
     final = {name: np.mean([r[1] for r in rs]) for name, rs in results.items()}
     summary = ", ".join(f"{k} {v:.3f}" for k, v in final.items())
     print(f"\nmean final entropy (bits): {summary}; initial {initial.mean():.3f}")
-    # starts at ~n_w = 10 bits (see test_env.test_initial_entropy_is_n_cells_bits)
-    assert np.all(initial > 10 - chi2.ppf(1 - 1e-6, 10) / (2 * 500 * LN2)), initial
-    assert np.all(initial <= 10 + 1e-9)
+    # the stratified prior: exactly n_w = 10 bits (test_env.test_initial_entropy_is_exactly_...)
+    np.testing.assert_allclose(initial, 10.0, atol=1e-9)
     for name in ("random", "static", "lawnmower"):
         assert final["gradient"] < final[name], summary
     assert final["gradient"] < 0.6 * initial.mean(), summary
