@@ -7,13 +7,16 @@ hand, the exact Bayes update of one step, the integrator, the transition models.
 
 Coverage checks itself: ``WIRING`` maps every field and option to the tests that guard it (the
 ``@wires(...)`` decorator), and ``test_every_field_and_option_has_a_wiring_test`` fails as soon
-as a Scenario field or an ``InfoGatherEnv`` keyword has no entry. A new field gets its test with
-one line: ``@wires("new_field")`` above the test that exercises it.
+as a Scenario field or an ``InfoGatherEnv`` keyword has no entry. A new field gets its entry with
+one line: ``@wires("new_field")`` above the test here that exercises it, or, for a test in another
+module, ``"new_field": "test_module.py::test_name",`` in ``WIRED_ELSEWHERE``.
 """
 
 import dataclasses
 import inspect
 import itertools
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +27,8 @@ from infogather_env.scenarios import Scenario
 from infogather_env.world import Partition
 
 WIRING: dict[str, list] = {}
+#: fields guarded by a test in another module: field -> "test_module.py::test_name"
+WIRED_ELSEWHERE: dict[str, str] = {}
 
 
 def wires(*names):
@@ -186,13 +191,18 @@ def test_every_field_and_option_has_a_wiring_test():
     fields = {f.name for f in dataclasses.fields(Scenario)}
     assert ENV_OPTIONS >= {"max_cycles", "render_mode", "reward", "team_reward",
                            "centralized_reference", "failures"}
-    missing = (fields | ENV_OPTIONS) - set(WIRING)
+    covered = set(WIRING) | set(WIRED_ELSEWHERE)
+    missing = (fields | ENV_OPTIONS) - covered
     assert not missing, f"no wiring test for {sorted(missing)}: add @wires(...) to a test"
-    assert set(WIRING) <= fields | ENV_OPTIONS, sorted(set(WIRING) - fields - ENV_OPTIONS)
+    assert covered <= fields | ENV_OPTIONS, sorted(covered - fields - ENV_OPTIONS)
     module = globals()
     for name, tests in WIRING.items():
         for test in tests:  # a registered test is a collected module-level test
             assert test.__name__.startswith("test_") and module.get(test.__name__) is test, name
+    for name, node in WIRED_ELSEWHERE.items():  # the named test exists
+        path, test = node.split("::")
+        source = (Path(__file__).parent / path).read_text()
+        assert test.startswith("test_") and re.search(rf"^def {test}\(", source, re.M), (name, node)
 
 
 # --------------------------------------------------------------------------- sensing and consensus
