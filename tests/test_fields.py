@@ -277,6 +277,25 @@ def test_prior_marginals_count_the_state_samples(n_x, n_values):
         assert np.all(np.isin(marg, allowed)), marg
 
 
+@wires("n_values")
+@pytest.mark.parametrize("n_values", [2, 3, 5])
+def test_ground_truth_takes_every_value(n_values):
+    """The ground truth is uniform over the ``V`` values: over 6 resets of 10 cells (60 draws) a
+    value is missing with probability <= V (1 - 1/V)^60 < 1e-4 (V = 5); a frequency of 60 draws has
+    sd sqrt((1/V)(1 - 1/V) / 60) <= 0.065, and 5 sd is allowed."""
+    env = InfoGatherEnv("indoor", n_values=n_values, min_accuracy=1 / n_values,
+                        n_state_samples=2 * n_values, n_obs_samples=4)
+    truth = []
+    for seed in range(6):
+        env.reset(seed=seed)
+        nw = env.scenario.n_cells
+        truth.append(env.state()[-nw - 1:-1])  # the ground truth slice of state()
+    freq = np.bincount(np.concatenate(truth).astype(int), minlength=n_values) / (6 * nw)
+    assert len(freq) == n_values, freq  # no value beyond V - 1
+    sd = np.sqrt((1 / n_values) * (1 - 1 / n_values) / (6 * nw))
+    np.testing.assert_allclose(freq, 1 / n_values, atol=5 * sd)
+
+
 @wires("n_obs_samples")
 def test_utility_is_bounded_by_the_observation_samples():
     """``U[i](c_k)`` is a mutual information with the sample index ``l``: ``0 <= U <= log2 n_y``.
