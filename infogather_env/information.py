@@ -16,24 +16,34 @@ gradient (eq. 12) is the exact derivative of this function; with ``E = ratio * B
 
     dU/dc = sum_m dq_m/dc / (q_m (1 - q_m)) * sum_{j,l} F[j, l] [x[j, m] == y[l, m]]
 
-Cost (DESIGN.md): with one-hot states ``H[i]`` (n_x, n_w V), ``log pi[i] = H[i] @ log_belief[i]``
-is the one dense product; everything else is a few passes over ``(n_x, n_y)``. Only cells whose
-measurement probability differs from ``1 / V`` enter ``P̌_i`` (the others give factors constant
-in ``l`` that cancel in the normalization), i.e. the cells in the robot's footprint when
-``p_min = 1 / V``. For binary cells the robot's own likelihood ``exp G[j, l]`` depends only on
-*which* footprint cells of ``x_j`` and ``y_l`` differ: it is ``T[a_j XOR b_l]`` for bit codes
-``a, b`` and a table ``T`` of ``2**K`` products of ``q`` and ``1 - q`` (eq. 22). Normalizers and
-the terms ``P̌ @ Y`` and ``s @ P̌`` of the gradient are then computed between the *distinct*
-codes only, so ``P̌_i`` is never formed at ``c_k``. Other alphabets (or footprints of more than
-``_MAX_PATTERN_BITS`` cells) use a one-hot product on the footprint cells. Work is done one
-chunk of robots at a time so the ``(n_x, n_y)`` temporaries stay in cache.
+Cost (docs/ARCHITECTURE.md): with reduced one-hot states ``H[i]`` (n_x, n_w (V - 1) + 1),
+``log pi[i] = H[i] @ D[i]`` is the one dense product; the rest of ``B`` costs an in-place
+``exp`` and a handful of passes over ``(n_x, n_y)``, done into preallocated buffers one chunk of
+robots at a time (so the temporaries stay in cache). The row shift that keeps ``exp`` in range
+is an upper bound on each row's maximum folded into the product as an extra column, so no
+separate max/subtract pass is needed.
+``B`` is stored as ``B'`` with a row factor ``r = w / s`` (``B = r[:, :, None] * B'``).
+
+Only cells whose measurement probability differs from ``1 / V`` enter ``P̌_i`` (the others give
+factors constant in ``l`` that cancel in the normalization), i.e. the robot's footprint. All
+robots (of one world or of many worlds stacked on the robot axis) are handled together, their
+footprints padded to the largest one ``K``; padded cells are uninformative and cancel. The
+gradient needs ``B @ Y`` with ``Y`` the reduced one-hot observations on the footprint -- the
+``(n_x, n_y) @ (n_y, K (V - 1) + 1)`` reduction -- and ``P̌ @ Y``. The robot's own likelihood
+``P(y_l | x_j)`` depends only on the footprint codes ``a_j`` and ``b_l`` (base ``V``): when
+``V**K`` is small, ``P̌ @ Y`` comes from a ``(V**K, V**K)`` table of eq. (22) products and a
+histogram of the codes (``P̌`` is never formed); otherwise ``P̌`` is formed densely by one more
+product and ``exp``. Robots whose likelihood spans more than the dtype's safe exponent range fall
+back to the per-robot reference ``_robot_terms`` (also the tests' oracle, ``fast=False``).
 
 Utilities are returned in nats (the paper's natural log); ``LOG2E`` converts to bits.
 """
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
+from dataclasses import field as dc_field
 
 import numpy as np
 
@@ -42,6 +52,7 @@ from .sensors import SensorArray, observation_log_likelihood
 
 __all__ = [
     "LOG2E",
+    "StaleFieldError",
     "UtilityField",
     "sampled_log_probabilities",
     "prepare",
@@ -107,17 +118,43 @@ def _log_pi(states: np.ndarray, log_belief: np.ndarray, n_values: int) -> np.nda
     return h @ d
 
 
+class StaleFieldError(ValueError):
+    """A ``UtilityField`` whose buffer was overwritten by a later ``prepare`` call."""
+
+
+# generation counters of reused ``out`` buffers: id(buffer) -> (weak reference, generation)
+_GENERATIONS: dict[int, tuple[weakref.ref, int]] = {}
+
+
+def _next_generation(buf: np.ndarray) -> int:
+    key = id(buf)
+    entry = _GENERATIONS.get(key)
+    if entry is not None and entry[0]() is buf:
+        gen = entry[1] + 1
+    else:
+        gen = 0
+    ref = weakref.ref(buf, lambda _r, k=key: _GENERATIONS.pop(k, None))
+    _GENERATIONS[key] = (ref, gen)
+    return gen
+
+
 @dataclass(frozen=True)
 class UtilityField:
     """Everything robot ``i`` holds fixed for ``U[i](c)`` during one step, stacked over robots.
+
+    ``B`` (eq. 11) is held as ``b_unscaled`` and ``row_scale`` (``B = row_scale[:, :, None] *
+    b_unscaled``), usually a view of a buffer that the next ``prepare`` call reuses: a field
+    kept past that call is *stale* and ``evaluate`` (and ``b``) raise ``StaleFieldError``.
 
     Attributes
     ----------
     states : (n_robots, n_x, n_w) int8
     obs_samples : (n_robots, n_y, n_w) int8
         Each robot's own observation samples ``y[i, l]``.
-    b : (n_robots, n_x, n_y) float64
-        ``B = w p̌ log(p̌ / m)`` of eq. (11).
+    b_unscaled : (n_robots, n_x, n_y) float64 or float32
+        ``B' = p̌ s log(p̌ / m)`` (``s`` the row normalizer of ``p̌``).
+    row_scale : (n_robots, n_x) float64
+        ``r = w / s``.
     positions : (n_robots, 2)
         ``c_k``, where the samples were drawn.
     sensors : SensorArray
@@ -127,10 +164,31 @@ class UtilityField:
 
     states: np.ndarray
     obs_samples: np.ndarray
-    b: np.ndarray
+    b_unscaled: np.ndarray
+    row_scale: np.ndarray
     positions: np.ndarray
     sensors: SensorArray
     n_values: int
+    _buffer: object = dc_field(default=None, repr=False, compare=False)
+    _generation: int = dc_field(default=0, repr=False, compare=False)
+
+    def check_fresh(self) -> None:
+        """Raise ``StaleFieldError`` if a later ``prepare`` overwrote this field's buffer."""
+        if self._buffer is None:
+            return
+        buf = self._buffer()
+        entry = _GENERATIONS.get(id(buf)) if buf is not None else None
+        if entry is None or entry[0]() is not buf or entry[1] != self._generation:
+            raise StaleFieldError(
+                "UtilityField is stale: a later prepare() reused its buffer (out=...); use the "
+                "newest field, or copy what you need before the next step"
+            )
+
+    @property
+    def b(self) -> np.ndarray:
+        """``B = w p̌ log(p̌ / m)`` of eq. (11): a fresh ``(n_robots, n_x, n_y)`` float64 array."""
+        self.check_fresh()
+        return self.row_scale[:, :, None] * self.b_unscaled
 
 
 # --------------------------------------------------------------------------- binary patterns
@@ -264,6 +322,334 @@ def _robot_terms(b, xs, ys, q, dq, n_values, fast, gradient, q_k=None):
     return row.sum(), _general_gradient(f, hx, hy, q, dq, n_values)
 
 
+# --------------------------------------------------------------------------- batched kernels
+# exp(-limit) stays a normal number of the dtype, with margin: float64 ~1e-261, float32 ~1.8e-35
+_SPAN_LIMIT = {np.dtype(np.float64): 600.0, np.dtype(np.float32): 80.0}
+_MAX_TABLE_CODES = 128  # V**K up to which the code tables replace the dense P̌ at c_k
+_MAX_GROUP_CODES = 64  # V**K up to which evaluate sums B's columns by observation code
+
+
+def _compute_dtype(dtype) -> np.dtype:
+    dt = np.dtype(np.float64 if dtype is None else dtype)
+    if dt not in _SPAN_LIMIT:
+        raise ValueError(f"dtype: must be float64 or float32, got {dtype!r}")
+    return dt
+
+
+_SCRATCH: dict[tuple, np.ndarray] = {}
+
+
+def _scratch(slot: int, n: int, nx: int, ny: int, dtype: np.dtype) -> np.ndarray:
+    """A reused ``(n, nx, ny)`` work array (one per slot and dtype; grown, never shrunk)."""
+    key = (slot, dtype.str)
+    buf = _SCRATCH.get(key)
+    if buf is None or buf.size < n * nx * ny:
+        buf = np.empty(n * nx * ny, dtype=dtype)
+        _SCRATCH[key] = buf
+    return buf[: n * nx * ny].reshape(n, nx, ny)
+
+
+def _footprint(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Informative cells first: ``cells (n, K)`` int64 and ``valid (n, K)`` bool, ``K`` the max."""
+    count = mask.sum(axis=1)
+    k = int(count.max()) if len(count) else 0
+    cells = np.argsort(~mask, axis=1, kind="stable")[:, :k]
+    return cells, np.arange(k) < count[:, None]
+
+
+def _on_cells(samples: np.ndarray, cells: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``samples[i][:, cells[i]]`` with padded cells set to value 0: ``(n, n_s, K)`` int8."""
+    out = np.take_along_axis(samples, cells[:, None, :], axis=2)
+    out *= valid[:, None, :]
+    return out
+
+
+def _reduced_one_hot(values: np.ndarray, n_values: int, dtype) -> np.ndarray:
+    """``[v_k = u]`` for ``u = 1 .. V-1`` (cell-major) and a last column of ones: ``(.., K (V-1) + 1)``."""
+    *lead, k = values.shape
+    out = np.empty((*lead, k * (n_values - 1) + 1), dtype=dtype)
+    if n_values == 2:
+        out[..., :-1] = values
+    else:
+        hot = values[..., None] == np.arange(1, n_values, dtype=values.dtype)
+        out[..., :-1] = hot.reshape(*lead, -1)
+    out[..., -1] = 1.0
+    return out
+
+
+def _log_ratio(q: np.ndarray, valid: np.ndarray, n_values: int) -> np.ndarray:
+    """``lr = log P(hit) - log P(miss)`` per footprint cell (0 on padded cells): ``(n, K)``."""
+    qs = np.where(valid, q, 0.5)
+    lr = np.log(qs) - (np.log1p(-qs) - np.log(n_values - 1))
+    return np.where(valid, lr, 0.0)
+
+
+def _own_rows(ys: np.ndarray, lr: np.ndarray, n_values: int, dtype) -> np.ndarray:
+    """``D`` with ``(H_x @ D)[j, l] = sum_k lr_k [x_jk == y_lk] - sum_k max(lr_k, 0)``: ``(n, C, n_y)``.
+
+    ``[x == y] = [y = 0] + sum_{v >= 1} [x = v] ([y = v] - [y = 0])`` for the reduced one-hot
+    ``H_x``; the shift makes every entry ``<= 0`` (eq. 22 up to a row factor that cancels).
+    """
+    n, ny, k = ys.shape
+    v1 = n_values - 1
+    d = np.empty((n, k * v1 + 1, ny), dtype=dtype)
+    zero = ys == 0  # (n, ny, K)
+    if n_values == 2:
+        d[:, :-1] = (lr[:, None, :] * (ys - zero)).transpose(0, 2, 1)
+    else:
+        hot = ys[..., None] == np.arange(1, n_values, dtype=ys.dtype)  # (n, ny, K, V-1)
+        diff = lr[:, None, :, None] * (hot - zero[..., None])
+        d[:, :-1] = diff.reshape(n, ny, -1).transpose(0, 2, 1)
+    d[:, -1] = (zero * lr[:, None, :]).sum(axis=2) - np.maximum(lr, 0.0).sum(axis=1)[:, None]
+    return d
+
+
+def _code_tables(lr: np.ndarray, k: int, n_values: int):
+    """Footprint codes ``a = sum_k x_k V**k``: the table ``T[a, b] = exp(sum_k lr_k [a_k == b_k] - ub)``.
+
+    Returns ``T (n, V**K, V**K)`` float64, ``digits (V**K, K)`` and the reduced one-hot of every code.
+    """
+    ncode = n_values**k
+    digits = (np.arange(ncode)[:, None] // n_values ** np.arange(k)) % n_values  # (ncode, K)
+    match = (digits[:, None, :] == digits[None, :, :]).astype(np.float64)  # (ncode, ncode, K)
+    log_t = match.reshape(-1, k) @ lr.T if k else np.zeros((ncode * ncode, len(lr)))
+    log_t = log_t.T.reshape(len(lr), ncode, ncode) - np.maximum(lr, 0.0).sum(axis=1)[:, None, None]
+    return np.exp(log_t), digits, _reduced_one_hot(digits, n_values, np.float64)
+
+
+def _codes_of(values: np.ndarray, n_values: int) -> np.ndarray:
+    k = values.shape[-1]
+    return values.astype(np.int64) @ (n_values ** np.arange(k, dtype=np.int64))
+
+
+def _histogram(codes: np.ndarray, ncode: int) -> np.ndarray:
+    """Counts of each code per row: ``(n, ncode)`` float64 for ``codes (n, n_s)``."""
+    n = len(codes)
+    flat = (codes + ncode * np.arange(n)[:, None]).ravel()
+    return np.bincount(flat, minlength=n * ncode).reshape(n, ncode).astype(np.float64)
+
+
+def _gradient_from_reductions(ey, re, own_y, xs, q, dq, valid, n_values):
+    """Eq. (12) from ``E @ Y`` (``ey``), ``rowsum(E)`` (``re``) and ``P̌ @ Y`` (``own_y``).
+
+    ``F = E - P̌ rowsum(E)`` (rows sum to zero); ``G = F @ Y`` on the reduced one-hot ``Y`` gives
+    ``F @ [y = 0] = -sum_v G_v`` and so ``sum_{j,l} F [x_jk == y_lk] = sum_j (-sum_v G_jkv +
+    sum_v [x_jk = v] (G_jkv + sum_u G_jku))``.
+    """
+    n, nx, k = xs.shape
+    v1 = n_values - 1
+    g = (ey - re[:, :, None] * own_y).reshape(n, nx, k, v1)
+    gs = g.sum(axis=3)
+    if n_values == 2:
+        match = (xs * (g[..., 0] + gs)).sum(axis=1) - gs.sum(axis=1)
+    else:
+        hot = xs[..., None] == np.arange(1, n_values, dtype=xs.dtype)
+        match = (hot * (g + gs[..., None])).sum(axis=(1, 3)) - gs.sum(axis=1)
+    qq = np.where(valid, q * (1.0 - q), 1.0)
+    return np.einsum("nk,nkd->nd", match / qq, dq)
+
+
+def _spans(lr: np.ndarray) -> np.ndarray:
+    return np.abs(lr).sum(axis=1)
+
+
+def _chain(states, log_weights, log_belief, beta, n_values, b, r, limit, dtype):
+    """Eq. (20) and eq. (11)'s ``B`` at ``c_k`` for a chunk, written into ``b`` as ``B'``; ``r = w / s``.
+
+    ``x = beta log pi - U`` with ``U_j = sum_m max_l beta log pi̯[(m, x_jm), l]`` >= the row
+    maximum, so ``exp(x) <= 1``; when a row may span more than ``limit`` below ``U`` the true
+    row maximum is subtracted and ``x`` clamped at ``-limit`` instead (no subnormal numbers).
+    """
+    n, nx, nw = states.shape
+    ny = log_belief.shape[2]
+    v = n_values
+    lb = beta[:, None, None] * log_belief  # (n, nw V, ny)
+    lb4 = lb.reshape(n, nw, v, ny)
+    ncol = nw * (v - 1) + 2
+    d = np.empty((n, ncol, ny), dtype=dtype)
+    d[:, :-2] = (lb4[:, :, 1:] - lb4[:, :, :1]).reshape(n, -1, ny)
+    d[:, -2] = lb4[:, :, 0].sum(axis=1)
+    d[:, -1] = 1.0
+    h = np.empty((n, nx, ncol), dtype=dtype)
+    h[:, :, :-1] = _reduced_one_hot(states, v, dtype)
+    mx = lb4.max(axis=3)  # (n, nw, V)
+    upper = h[:, :, :-2] @ (mx[:, :, 1:] - mx[:, :, :1]).reshape(n, -1, 1)
+    upper += mx[:, :, 0].sum(axis=1)[:, None, None]
+    span = np.ptp(lb4, axis=3).max(axis=2).sum(axis=1)  # a row's max - min is at most this
+    safe = span.max() > limit
+    h[:, :, -1] = 0.0 if safe else -upper[:, :, 0]
+    np.matmul(h, d, out=b)  # x = beta log pi (- U)
+    if safe:
+        b -= b.max(axis=2)[:, :, None]
+        np.maximum(b, -limit, out=b)
+    e = _scratch(1, n, nx, ny, np.dtype(dtype))
+    np.exp(b, out=e)  # pi^beta up to a row factor
+    s = e.sum(axis=2)  # p̌ = e / s
+    ws = np.exp(log_weights) / s
+    m = np.matmul(ws[:, None, :].astype(dtype), e)[:, 0]  # m_l = sum_j w_j p̌_jl
+    b -= np.log(m)[:, None, :]
+    b -= np.log(s).astype(dtype)[:, :, None]  # log(p̌ / m)
+    b *= e  # B' = e log(p̌ / m);  B = (w / s) B'
+    r[:] = ws
+
+
+def _reference_chain(states, log_weights, log_belief, beta, n_values):
+    """The plain per-chunk eq. (20) / (11) chain (``fast=False``): full ``B`` in float64."""
+    x = _log_pi(states, beta[:, None, None] * log_belief, n_values)
+    lb = beta[:, None, None] * log_belief
+    x -= x.max(axis=2, keepdims=True)
+    span = np.ptp(lb, axis=2).reshape(len(lb), -1, n_values).max(axis=2).sum(axis=1)
+    if span.max() > -_LOG_FLOOR:
+        np.maximum(x, _LOG_FLOOR, out=x)
+    e = np.exp(x)
+    s = e.sum(axis=2)
+    w = np.exp(log_weights)
+    m = (w / s)[:, None, :] @ e
+    x -= np.log(m)
+    x -= np.log(s)[:, :, None]
+    b = e * x
+    b *= (w / s)[:, :, None]
+    return b
+
+
+def _rows(arr: np.ndarray, idx: np.ndarray, sl: slice) -> np.ndarray:
+    """``arr[idx[sl]]``, as a view when those indices are consecutive."""
+    sel = idx[sl]
+    if len(sel) and sel[-1] - sel[0] == len(sel) - 1 and np.all(np.diff(sel) == 1):
+        return arr[sel[0] : sel[-1] + 1]
+    return arr[sel]
+
+
+def _terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q_k=None):
+    """``U`` (eq. 11) and ``dU/dc`` (eq. 12) for robots ``idx`` of ``B'`` at ``q`` (``q_k``: at ``c_k``).
+
+    Parameters
+    ----------
+    b_unscaled : (N, n_x, n_y)
+        ``B'`` of every robot; rows ``idx`` are used.
+    row_scale : (n, n_x) float64
+        ``r`` of the selected robots.
+    idx : (n,) int
+    states, obs : (n, n_x, n_w), (n, n_y, n_w) int8
+    q, dq : (n, n_w), (n, n_w, 2)
+        At the configurations ``c``.
+    q_k : (n, n_w), optional
+        At ``c_k``; ``None`` when ``c = c_k`` (the ratio is 1).
+
+    Returns
+    -------
+    utility : (n,) float64
+    grad : (n, 2) float64 or None
+    oracle : (n,) bool
+        Robots left to the per-robot reference (likelihood spans beyond the dtype's range).
+    """
+    n, nx, _ = states.shape
+    ny = obs.shape[1]
+    v = n_values
+    dtype = b_unscaled.dtype
+    limit = _SPAN_LIMIT[dtype]
+    mask = q != 1.0 / v
+    if q_k is not None:
+        mask |= q_k != 1.0 / v
+    cells, valid = _footprint(mask)
+    k = cells.shape[1]
+    xs = _on_cells(states, cells, valid)
+    ys = _on_cells(obs, cells, valid)
+    qf = np.take_along_axis(q, cells, axis=1)
+    dqf = np.take_along_axis(dq, cells[:, :, None], axis=1) * valid[:, :, None]
+    lr = _log_ratio(qf, valid, v)
+    span = _spans(lr)
+    if q_k is not None:
+        lr_k = _log_ratio(np.take_along_axis(q_k, cells, axis=1), valid, v)
+        span = np.maximum(span, _spans(lr_k))
+    oracle = span > limit
+    y_red = _reduced_one_hot(ys, v, dtype)  # (n, n_y, C): [y = v >= 1] per footprint cell, ones
+    c = y_red.shape[2]
+    ncode = v**k
+    tables = ncode <= (_MAX_TABLE_CODES if q_k is None else _MAX_GROUP_CODES)
+    a_codes = _codes_of(xs, v) if tables else None
+    if tables:
+        b_codes = _codes_of(ys, v)
+        t_c, _, code_y = _code_tables(lr, k, v)  # code_y (ncode, C)
+        cnt = _histogram(b_codes, ncode)
+    else:
+        hx = _reduced_one_hot(xs, v, dtype)
+        d_c = _own_rows(ys, lr, v, dtype)
+        if q_k is not None:
+            d_k = _own_rows(ys, lr_k, v, dtype)
+    ey = np.empty((n, nx, c))  # E @ Y (E = ratio * B, up to the row factor)
+    own = np.empty((n, nx, c)) if not tables else None  # P̌(c) @ Y unnormalized (last: Z_c)
+    z_k = np.empty((n, nx)) if (not tables and q_k is not None) else None
+    if tables and q_k is not None:
+        group = np.empty((n, nx, ncode))
+        onehot_b = (b_codes[:, :, None] == np.arange(ncode)).astype(dtype)  # (n, n_y, ncode)
+    for sl in _chunks(n, nx, ny):
+        bp = _rows(b_unscaled, idx, sl)
+        if tables:
+            if q_k is None:
+                ey[sl] = np.matmul(bp, y_red[sl])
+            else:
+                group[sl] = np.matmul(bp, onehot_b[sl])  # B' summed by observation code
+            continue
+        m = sl.stop - sl.start
+        p_c = _scratch(2, m, nx, ny, dtype)
+        np.matmul(hx[sl], d_c[sl], out=p_c)
+        np.exp(p_c, out=p_c)  # P(y_l | x_j; c) up to a row factor, eq. (22)
+        own[sl] = np.matmul(p_c, y_red[sl])
+        if q_k is None:
+            ey[sl] = np.matmul(bp, y_red[sl])
+            continue
+        p_k = _scratch(3, m, nx, ny, dtype)
+        np.matmul(hx[sl], d_k[sl], out=p_k)
+        np.exp(p_k, out=p_k)
+        z_k[sl] = p_k.sum(axis=2)
+        np.divide(bp, p_k, out=p_k)
+        p_k *= p_c  # B' P(c) / P(c_k): the ratio of eq. (11) up to a row factor
+        ey[sl] = np.matmul(p_k, y_red[sl])
+    if tables:
+        own_a = t_c @ (cnt[:, :, None] * code_y)  # (n, ncode, C); last column Z_c per code
+        own = np.take_along_axis(own_a, a_codes[:, :, None], axis=1)
+        if q_k is not None:
+            t_k = _code_tables(lr_k, k, v)[0]
+            zk_a = t_k @ cnt[:, :, None]  # (n, ncode, 1)
+            ratio = t_c / t_k * (zk_a / own_a[:, :, -1:])  # P̌(c) / P̌(c_k) per code pair
+            e_g = group * np.take_along_axis(ratio, a_codes[:, :, None], axis=1)
+            ey = e_g @ code_y
+            scale = row_scale
+        else:
+            scale = row_scale
+    else:
+        scale = row_scale if q_k is None else row_scale * z_k / own[:, :, -1]
+    ey *= scale[:, :, None]
+    re = ey[:, :, -1]
+    utility = re.sum(axis=1)
+    grad = None
+    if gradient:
+        own_y = own[:, :, :-1] / own[:, :, -1:]
+        grad = _gradient_from_reductions(ey[:, :, :-1], re, own_y, xs, qf, dqf, valid, v)
+    return utility, grad, oracle
+
+
+def _oracle_terms(field_b_rows, states, obs, q, dq, n_values, gradient, q_k=None, fast=True):
+    """The per-robot reference (``_robot_terms``) for a few robots: ``(utility, grad)``."""
+    n = len(states)
+    utility = np.empty(n)
+    grad = np.zeros((n, 2)) if gradient else None
+    for r in range(n):
+        inf = q[r] != 1.0 / n_values
+        if q_k is not None:
+            inf = inf | (q_k[r] != 1.0 / n_values)
+        cells = np.flatnonzero(inf)
+        u, g = _robot_terms(
+            field_b_rows[r], states[r][:, cells], obs[r][:, cells], q[r, cells], dq[r, cells],
+            n_values, fast, gradient, q_k=None if q_k is None else q_k[r, cells],
+        )
+        utility[r] = u
+        if gradient:
+            grad[r] = g
+    return utility, grad
+
+
 # --------------------------------------------------------------------------- public
 def prepare(
     states: np.ndarray,
@@ -276,8 +662,12 @@ def prepare(
     n_values: int,
     fast: bool = True,
     out: np.ndarray | None = None,
+    dtype=None,
 ) -> tuple[UtilityField, np.ndarray, np.ndarray]:
     """Build the step's utility field and evaluate ``U`` and ``dU/dc`` at ``c_k``.
+
+    The robot axis may hold the robots of several independent worlds stacked together: every
+    robot's result uses only its own rows.
 
     Parameters
     ----------
@@ -291,9 +681,12 @@ def prepare(
         ``c_k``, where the observation samples were drawn.
     sensors : SensorArray
     fast : bool
-        Use the binary pattern tables where they apply (same numbers; tests compare both).
-    out : (>= n_robots, n_x, n_y) float64, optional
-        Buffer for ``B`` (reused across steps to spare page faults on a large array).
+        ``False``: the per-robot reference implementation (slow; the tests' oracle).
+    out : (>= n_robots, n_x, n_y) float64 or float32, optional
+        Buffer for ``B'``, reused across steps to spare page faults on a large array. A field
+        built on it earlier becomes stale (``StaleFieldError``).
+    dtype : {"float64", "float32"}, optional
+        Compute dtype of the ``(n_x, n_y)`` arrays (default: ``out``'s, else float64).
 
     Returns
     -------
@@ -305,40 +698,37 @@ def prepare(
     """
     nr, nx, _ = states.shape
     ny = obs_samples.shape[1]
-    q, dq = sensors.accuracy_and_gradient(positions)
-    informative = q != 1.0 / n_values
+    dt = _compute_dtype(dtype if dtype is not None else (None if out is None else out.dtype))
+    if out is not None and out.dtype != dt:
+        raise ValueError(f"out: dtype {out.dtype} does not match dtype={dt}")
     if out is None or out.shape[1:] != (nx, ny) or len(out) < nr:
-        out = np.empty((nr, nx, ny))
+        out = np.empty((nr, nx, ny), dtype=dt)
+    generation = _next_generation(out)
     b_all = out[:nr]
-    utility = np.empty(nr)
-    grad = np.empty((nr, 2))
-    for sl in _chunks(nr, nx, ny):
-        # eq. (20): log p̌ = beta log pi - log sum_l pi^beta, with log pi = H @ log pi̯
-        lb = beta[sl, None, None] * log_belief[sl]
-        x = _log_pi(states[sl], lb, n_values)
-        x -= x.max(axis=2, keepdims=True)
-        # rows spanning more than |_LOG_FLOOR| would give subnormal numbers downstream: the span
-        # of a row is at most the sum over cells of the spans of log pi̯ over l
-        span = np.ptp(lb, axis=2).reshape(len(lb), -1, n_values).max(axis=2).sum(axis=1)
-        if span.max() > -_LOG_FLOOR:
-            np.maximum(x, _LOG_FLOOR, out=x)
-        e = np.exp(x)  # pi^beta up to a row factor
-        s = e.sum(axis=2)  # p̌ = e / s
-        w = np.exp(log_weights[sl])
-        # m_l = sum_j' w_j' p̌_j'l: the sampled joint observation's predictive probability
-        m = (w / s)[:, None, :] @ e  # (n, 1, ny)
-        x -= np.log(m)
-        x -= np.log(s)[:, :, None]  # log(p̌ / m)
-        b = b_all[sl]
-        np.multiply(e, x, out=b)
-        b *= (w / s)[:, :, None]  # B = w p̌ log(p̌ / m): eq. (11) at c = c_k, ratio 1
-        for r, i in enumerate(range(sl.start, sl.stop)):
-            cells = np.flatnonzero(informative[i])
-            utility[i], grad[i] = _robot_terms(
-                b[r], states[i][:, cells], obs_samples[i][:, cells], q[i, cells], dq[i, cells],
-                n_values, fast, gradient=True,
+    row_scale = np.empty((nr, nx))
+    q, dq = sensors.accuracy_and_gradient(positions)
+    if not fast:
+        for sl in _chunks(nr, nx, ny):
+            b_all[sl] = _reference_chain(states[sl], log_weights[sl], log_belief[sl], beta[sl], n_values)
+        row_scale[:] = 1.0
+        utility, grad = _oracle_terms(b_all, states, obs_samples, q, dq, n_values, True, fast=False)
+    else:
+        limit = _SPAN_LIMIT[dt]
+        for sl in _chunks(nr, nx, ny):
+            _chain(states[sl], log_weights[sl], log_belief[sl], beta[sl], n_values,
+                   b_all[sl], row_scale[sl], limit, dt)
+        idx = np.arange(nr)
+        utility, grad, oracle = _terms(b_all, row_scale, idx, states, obs_samples, q, dq, n_values, True)
+        if oracle.any():
+            o = np.flatnonzero(oracle)
+            b_rows = row_scale[o, :, None] * b_all[o]
+            utility[o], grad[o] = _oracle_terms(
+                b_rows, states[o], obs_samples[o], q[o], dq[o], n_values, True
             )
-    field = UtilityField(states, obs_samples, b_all, positions.copy(), sensors, n_values)
+    field = UtilityField(
+        states, obs_samples, b_all, row_scale, positions.copy(), sensors, n_values,
+        weakref.ref(out), generation,
+    )
     return field, utility, grad
 
 
@@ -354,6 +744,7 @@ def evaluate(
     Parameters
     ----------
     field : UtilityField
+        The newest field (a stale one raises ``StaleFieldError``).
     positions : (n, 2)
         Configurations ``c`` for the selected robots.
     robots : (n,) int, optional
@@ -361,28 +752,30 @@ def evaluate(
     gradient : bool
         Also return the gradient.
     fast : bool
-        Use the binary pattern tables where they apply.
+        ``False``: the per-robot reference implementation.
 
     Returns
     -------
     utility : (n,) float64, nats
     grad : (n, 2) float64 or None, nats per metre
     """
-    idx = np.arange(len(field.states)) if robots is None else np.asarray(robots, dtype=np.int64)
+    field.check_fresh()
+    idx = np.arange(len(field.states)) if robots is None else np.asarray(robots, dtype=np.int64).reshape(-1)
     positions = np.asarray(positions, dtype=np.float64).reshape(len(idx), 2)
     v = field.n_values
     q, dq = field.sensors.accuracy_and_gradient(positions, idx)
     q_k = field.sensors.accuracy(field.positions[idx], idx)
-    utility = np.empty(len(idx))
-    grad = np.zeros((len(idx), 2)) if gradient else None
-    for r, i in enumerate(idx):
-        # cells informative at c or at c_k: the others cancel in both normalizations
-        cells = np.flatnonzero((q[r] != 1.0 / v) | (q_k[r] != 1.0 / v))
-        u, g = _robot_terms(
-            field.b[i], field.states[i][:, cells], field.obs_samples[i][:, cells], q[r, cells],
-            dq[r, cells], v, fast, gradient, q_k=q_k[r, cells],
-        )
-        utility[r] = u
+    states, obs = field.states[idx], field.obs_samples[idx]
+    scale = field.row_scale[idx]
+    if not fast:
+        b_rows = scale[:, :, None] * field.b_unscaled[idx]
+        return _oracle_terms(b_rows, states, obs, q, dq, v, gradient, q_k=q_k, fast=False)
+    utility, grad, oracle = _terms(field.b_unscaled, scale, idx, states, obs, q, dq, v, gradient, q_k=q_k)
+    if oracle.any():
+        o = np.flatnonzero(oracle)
+        b_rows = scale[o, :, None] * field.b_unscaled[idx[o]]
+        u_o, g_o = _oracle_terms(b_rows, states[o], obs[o], q[o], dq[o], v, gradient, q_k=q_k[o])
+        utility[o] = u_o
         if gradient:
-            grad[r] = g
+            grad[o] = g_o
     return utility, grad
