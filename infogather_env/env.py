@@ -274,7 +274,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
         self.entropy = belief.entropy_bits(self.marginals)
         # eq. (11)'s B for every robot, reused step after step (a large array: no page faults)
-        self._b_buffer = np.empty((sc.n_robots, sc.n_state_samples, sc.n_obs_samples))
+        self._b_buffer = np.empty((sc.n_robots, sc.n_state_samples, sc.n_obs_samples), dtype=sc.dtype)
         self.reference = (
             FactoredFilter(sc.n_cells, sc.n_values, sc.stay_probability)
             if self.centralized_reference else None
@@ -404,7 +404,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         field, utility, grad = information.prepare(
             self.states[idx], self.log_weights[idx], y, lpi, beta, self.positions[idx],
             self.sensors.subset(idx),
-            sc.n_values, out=self._b_buffer,
+            sc.n_values, out=self._b_buffer, dtype=sc.dtype,
         )
         self.field = field
         self._field_index = np.full(sc.n_robots, -1)

@@ -325,6 +325,7 @@ def _robot_terms(b, xs, ys, q, dq, n_values, fast, gradient, q_k=None):
 # --------------------------------------------------------------------------- batched kernels
 # exp(-limit) stays a normal number of the dtype, with margin: float64 ~1e-261, float32 ~1.8e-35
 _SPAN_LIMIT = {np.dtype(np.float64): 600.0, np.dtype(np.float32): 80.0}
+_OWN_SPAN_LIMIT = dict(_SPAN_LIMIT)  # the same bound for a robot's own likelihood (eq. 22)
 _MAX_TABLE_CODES = 128  # V**K up to which the code tables replace the dense P̌ at c_k
 _MAX_GROUP_CODES = 64  # V**K up to which evaluate sums B's columns by observation code
 
@@ -398,7 +399,7 @@ def _own_rows(ys: np.ndarray, lr: np.ndarray, n_values: int, dtype) -> np.ndarra
         d[:, :-1] = (lr[:, None, :] * (ys - zero)).transpose(0, 2, 1)
     else:
         hot = ys[..., None] == np.arange(1, n_values, dtype=ys.dtype)  # (n, ny, K, V-1)
-        diff = lr[:, None, :, None] * (hot - zero[..., None])
+        diff = lr[:, None, :, None] * (hot.astype(np.int8) - zero[..., None])
         d[:, :-1] = diff.reshape(n, ny, -1).transpose(0, 2, 1)
     d[:, -1] = (zero * lr[:, None, :]).sum(axis=2) - np.maximum(lr, 0.0).sum(axis=1)[:, None]
     return d
@@ -547,7 +548,7 @@ def _terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q
     ny = obs.shape[1]
     v = n_values
     dtype = b_unscaled.dtype
-    limit = _SPAN_LIMIT[dtype]
+    limit = _OWN_SPAN_LIMIT[dtype]
     mask = q != 1.0 / v
     if q_k is not None:
         mask |= q_k != 1.0 / v

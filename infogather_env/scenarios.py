@@ -89,6 +89,9 @@ class Scenario:
         ``"floodmax"`` (the paper's) or ``"metropolis"``.
     physics_substeps : int
         pymunk substeps per sample period.
+    dtype : str
+        Compute dtype of the utility kernels' ``(n_x, n_y)`` arrays: ``"float64"`` or
+        ``"float32"`` (half the memory of the ``B`` buffer, faster; see ``information``).
     """
 
     partition: Partition
@@ -114,6 +117,7 @@ class Scenario:
     resample_threshold: float = 0.5
     consensus_rule: str = "floodmax"
     physics_substeps: int = 10
+    dtype: str = "float64"
 
     def __post_init__(self):
         _set = object.__setattr__
@@ -163,6 +167,8 @@ class Scenario:
                 f"common_random_numbers: must be True or False, got {self.common_random_numbers!r}"
             )
         _set(self, "common_random_numbers", bool(self.common_random_numbers))
+        if not isinstance(self.dtype, str) or self.dtype not in ("float64", "float32"):
+            raise ValueError(f"dtype: must be 'float64' or 'float32', got {self.dtype!r}")
         # start
         if isinstance(self.start, str):
             if self.start not in NAMED_STARTS:

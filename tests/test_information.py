@@ -15,11 +15,12 @@ def square_cells(n, size=1.0):
     )
 
 
-def build(part, radii, pmax, pos, nx, ny, V=2, rounds=1, comm=np.inf, seed=0, common=False):
+def build(part, radii, pmax, pos, nx, ny, V=2, rounds=1, comm=np.inf, seed=0, common=False,
+          profile="quadratic"):
     """One step's sampled consensus, as the env does it."""
     rng = np.random.default_rng(seed)
     nr = len(radii)
-    sens = sensors.SensorArray(part.centers, radii, pmax, 1.0 / V)
+    sens = sensors.SensorArray(part.centers, radii, pmax, 1.0 / V, profile)
     states, lw = belief.init_samples(nr, nx, part.n_cells, V, rng)
     # a non-uniform belief: reweight by a fake earlier observation
     q = sens.accuracy(pos)
@@ -41,6 +42,11 @@ def test_one_robot_one_cell_uniform_prior_gives_channel_capacity():
         sens, states, lw, y, lb, beta = build(part, [1.5], [0.9], pos, 4000, 4000, rounds=0, seed=seed)
         _, u, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
         q = sens.accuracy(pos)[0, 0]
+        # The prior is stratified (exactly half the x_j are 1), so the only randomness is the
+        # number n_1 of samples y_l = 1, f = n_1 / n_y ~ Binomial(4000, 1/2) / 4000 (sd 0.008).
+        # The estimate is the capacity 1 - h2(q) at f = 1/2 and symmetric in f <-> 1 - f, so its
+        # error is second order, O((f - 1/2)^2) ~ 1e-4: over 12 other seeds per distance the
+        # relative error stayed below 0.0007. 3 % is >= 40x that: it catches any real bias.
         assert u[0] * LOG2E == pytest.approx(1 - h2(q), rel=0.03)
 
 
@@ -119,25 +125,36 @@ def near_edge(sens, pos, tol):
     return np.any(np.abs(d - sens.radii[:, None]) < tol, axis=1)
 
 
+def near_centre(sens, pos, tol):
+    d = np.linalg.norm(pos[:, None] - sens.centers[None], axis=-1)
+    return np.any(d < tol, axis=1)
+
+
+@pytest.mark.parametrize("profile", sensors.PROFILES)
+@pytest.mark.parametrize("V", [2, 3])
 @pytest.mark.parametrize("name", ["indoor", "outdoor"])
-def test_gradient_equals_finite_differences(name):
+def test_gradient_equals_finite_differences(name, V, profile):
     sc = scenarios.get(name)
     rng = np.random.default_rng(11)
     (x0, y0), (x1, y1) = sc.partition.bounds
     pos = rng.uniform([x0, y0], [x1, y1], size=(sc.n_robots, 2))
-    n = 500 if name == "indoor" else 250
+    n = 300 if name == "indoor" else 150
     sens, states, lw, y, lb, beta = build(
-        sc.partition, sc.sensor_radii, sc.max_accuracy, pos, n, n, rounds=3, comm=sc.comm_radius
+        sc.partition, sc.sensor_radii, sc.max_accuracy, pos, n, n, V=V, rounds=3,
+        comm=sc.comm_radius, profile=profile,
     )
-    field, _, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    field, _, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, V)
     scale = max(sc.sensor_radii)
     h = 1e-6 * scale
     for trial in range(3):
+        # trial 0: at c_k against prepare's gradient; then at c != c_k against evaluate's
         c = pos if trial == 0 else pos + rng.normal(0, 0.2 * scale, size=pos.shape)
-        keep = ~near_edge(sens, c, 10 * h)
+        # q is only once differentiable across a footprint's edge ("quadratic") and at a cell's
+        # centre ("smooth_edge": a cone): central differences straddling either are no derivative
+        keep = ~near_edge(sens, c, 10 * h) & ~near_centre(sens, c, 10 * h)
         u, g = information.evaluate(field, c)
         if trial == 0:
-            np.testing.assert_allclose(g, g_k, rtol=1e-9, atol=1e-14)
+            np.testing.assert_allclose(g, g_k, rtol=1e-9, atol=1e-14)  # same function: rounding
         fd = np.zeros_like(g)
         for k in range(2):
             e = np.zeros(2)
@@ -146,6 +163,9 @@ def test_gradient_equals_finite_differences(name):
             um, _ = information.evaluate(field, c - e, gradient=False)
             fd[:, k] = (up - um) / (2 * h)
         assert keep.sum() >= 3
+        # central differences: truncation h^2 |d3U| / 6 ~ 1e-12 relative (U varies on the scale
+        # of the sensor radius), rounding eps |U| / h ~ 1e-16 / 1e-6 = 1e-10 relative to
+        # |U| / scale: rtol 1e-5 leaves a wide margin and still catches any wrong term
         np.testing.assert_allclose(g[keep], fd[keep], rtol=1e-5, atol=1e-9 / scale)
         assert np.abs(g[keep]).max() > 1e-4 / scale  # the comparison is not vacuous
 
@@ -184,3 +204,221 @@ def test_sampled_log_probabilities_normalized_over_samples():
     x = beta[:, None, None] * (belief.one_hot(states, 2) @ lb)
     ref = x - np.log(np.exp(x).sum(axis=2, keepdims=True))
     np.testing.assert_allclose(lp, ref, atol=1e-12)
+
+
+# --------------------------------------------------------------------------- batched vs oracle
+def footprint_case(V, big, seed=5):
+    """Robots with 0, 1 and several cells in reach, two at cell centres; ``big`` adds one robot
+    that reaches every one of the 24 cells (K > 16)."""
+    part = Partition.hexagonal(6, 4, 1.0)
+    c = part.centers
+    pos = np.array([[-20.0, -20.0], c[7], [3.1, 2.0], c[15]])
+    radii = [1.0, 0.5, 0.9, 0.75]
+    pmax = [0.9, 0.95, 0.8, 0.85]
+    if big:
+        pos = np.vstack([pos, [[3.4, 2.3]]])
+        radii.append(6.0)
+        pmax.append(0.9)
+    sens, states, lw, y, lb, beta = build(part, radii, pmax, pos, 60, 50, V=V, rounds=2, comm=2.5,
+                                          seed=seed)
+    rng = np.random.default_rng(seed)
+    lw = lw + rng.normal(0, 0.5, size=lw.shape)  # non-uniform weights
+    lw -= np.log(np.exp(lw).sum(1, keepdims=True))
+    shift = [[0.5, 0.0], [0.3, -0.1], [-0.4, 0.35], [0.0, 0.0], [0.2, 0.1]]
+    moved = pos + shift[: len(pos)]
+    moved[3] = c[16]  # from one cell centre to another
+    return part, sens, states, lw, y, lb, beta, pos, moved
+
+
+def n_footprint(sens, pos, V):
+    return int((sens.accuracy(pos) != 1.0 / V).sum(axis=1).max())
+
+
+def assert_rounding(a, b):
+    """Equal to float64 rounding of sums of a few thousand terms."""
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(b).max()))
+
+
+@pytest.mark.parametrize("V", [2, 3])
+@pytest.mark.parametrize("route", ["tables", "dense", "big"])
+def test_batched_prepare_and_evaluate_equal_the_per_robot_oracle(V, route, monkeypatch):
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(V, big=route == "big")
+    counts = (sens.accuracy(pos) != 1.0 / V).sum(axis=1)
+    assert counts[0] == 0 and counts[1] == 1 and counts[2] > 1  # 0, 1 and many cells
+    k = max(n_footprint(sens, pos, V), n_footprint(sens, moved, V))
+    if route == "big":
+        assert k > 16
+    if route == "dense":
+        monkeypatch.setattr(information, "_MAX_TABLE_CODES", 0)
+        monkeypatch.setattr(information, "_MAX_GROUP_CODES", 0)
+    elif route == "tables":
+        # the small-footprint case must really take the code-table route
+        union = ((sens.accuracy(pos) != 1 / V) | (sens.accuracy(moved) != 1 / V)).sum(1).max()
+        assert V ** k <= information._MAX_TABLE_CODES or V == 3
+        assert V == 3 or V ** int(union) <= information._MAX_GROUP_CODES
+    field, u_k, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, V)
+    ref, u_ref, g_ref = information.prepare(states, lw, y, lb, beta, pos, sens, V, fast=False)
+    assert_rounding(u_k, u_ref)
+    assert_rounding(g_k, g_ref)
+    assert_rounding(field.b, ref.b)
+    assert np.abs(g_ref[2]).max() > 1e-3  # a real gradient is compared
+    for c in (pos, moved):
+        u, g = information.evaluate(field, c)
+        u_o, g_o = information.evaluate(ref, c, fast=False)
+        assert_rounding(u, u_o)
+        assert_rounding(g, g_o)
+    # and against eq. (11) written plainly over every cell
+    for i in range(len(pos)):
+        expect = reference_utility(sens, states, lw, y, lb, beta, pos[i], i, moved[i], V)
+        assert u[i] == pytest.approx(expect, rel=1e-9, abs=1e-12)
+
+
+def test_tables_route_is_taken_for_small_binary_footprints(monkeypatch):
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
+    calls = []
+    real = information._code_tables
+    monkeypatch.setattr(information, "_code_tables", lambda *a: calls.append(1) or real(*a))
+    information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    assert calls
+
+
+def test_prepare_on_a_stack_of_worlds_equals_prepare_per_world_and_per_robot():
+    worlds = [footprint_case(2, big=False, seed=s) for s in (1, 2)]
+    cat = [np.concatenate([w[i] for w in worlds]) for i in (2, 3, 4, 5, 6, 7)]
+    states, lw, y, lb, beta, pos = cat
+    sens = sensors.SensorArray(
+        worlds[0][1].centers, np.concatenate([w[1].radii for w in worlds]),
+        np.concatenate([w[1].max_accuracy for w in worlds]), 0.5,
+    )
+    field, u, g = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    moved = np.concatenate([w[8] for w in worlds])
+    u_m, g_m = information.evaluate(field, moved)
+    for i in range(len(states)):
+        one = slice(i, i + 1)
+        f1, u1, g1 = information.prepare(
+            states[one], lw[one], y[one], lb[one], beta[one], pos[one], sens.subset([i]), 2
+        )
+        assert_rounding(u[one], u1)
+        assert_rounding(g[one], g1)
+        um1, gm1 = information.evaluate(f1, moved[one])
+        assert_rounding(u_m[one], um1)
+        assert_rounding(g_m[one], gm1)
+    n0 = len(worlds[0][2])
+    w0 = information.prepare(*(a[:n0] for a in cat), sens.subset(np.arange(n0)), 2)
+    assert_rounding(u[:n0], w0[1])
+
+
+def test_wide_rows_take_the_safe_chain_and_extreme_sensors_the_oracle(monkeypatch):
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
+    big_beta = beta * 200.0  # rows of beta log pi span far more than exp's range: true max, clamp
+    field, u, g = information.prepare(states, lw, y, lb, big_beta, pos, sens, 2)
+    _, u_ref, g_ref = information.prepare(states, lw, y, lb, big_beta, pos, sens, 2, fast=False)
+    assert_rounding(u, u_ref)
+    assert_rounding(g, g_ref)
+    # own likelihoods spanning beyond the dtype's safe exponent range (here made narrow) go
+    # to the per-robot oracle, with the same numbers
+    monkeypatch.setitem(information._OWN_SPAN_LIMIT, np.dtype(np.float64), 2.0)
+    calls = []
+    real = information._oracle_terms
+    monkeypatch.setattr(information, "_oracle_terms", lambda *a, **k: calls.append(1) or real(*a, **k))
+    field, u2, g2 = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    u2m, g2m = information.evaluate(field, moved)
+    assert len(calls) == 2
+    ref, u_ref, g_ref = information.prepare(states, lw, y, lb, beta, pos, sens, 2, fast=False)
+    assert_rounding(u2, u_ref)
+    assert_rounding(g2, g_ref)
+    u_o, g_o = information.evaluate(ref, moved, fast=False)
+    assert_rounding(u2m, u_o)
+    assert_rounding(g2m, g_o)
+
+
+def test_a_kept_field_goes_stale_when_its_buffer_is_reused():
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
+    buf = np.empty((len(pos), states.shape[1], y.shape[1]))
+    old, u_old, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2, out=buf)
+    np.testing.assert_allclose(information.evaluate(old, pos, gradient=False)[0], u_old)
+    new, u_new, _ = information.prepare(states, lw, y, lb, beta * 0.5, pos, sens, 2, out=buf)
+    with pytest.raises(information.StaleFieldError, match="stale"):
+        information.evaluate(old, pos)
+    with pytest.raises(ValueError, match="stale"):
+        old.b  # noqa: B018
+    np.testing.assert_allclose(information.evaluate(new, pos, gradient=False)[0], u_new)
+    # without a shared buffer nothing is reused: both fields stay valid
+    a, ua, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    b, ub, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    np.testing.assert_allclose(information.evaluate(a, pos, gradient=False)[0], ua)
+
+
+# --------------------------------------------------------------------------- compute dtype
+@pytest.mark.parametrize("V", [2, 3])
+def test_float32_utilities_within_one_percent_of_float64(V):
+    sc = scenarios.get("indoor")
+    rng = np.random.default_rng(3)
+    (x0, y0), (x1, y1) = sc.partition.bounds
+    pos = rng.uniform([x0, y0], [x1, y1], size=(sc.n_robots, 2))
+    sens, states, lw, y, lb, beta = build(
+        sc.partition, sc.sensor_radii, sc.max_accuracy, pos, 300, 300, V=V, rounds=3, comm=3.0
+    )
+    f64, u64, g64 = information.prepare(states, lw, y, lb, beta, pos, sens, V)
+    f32, u32, g32 = information.prepare(states, lw, y, lb, beta, pos, sens, V, dtype="float32")
+    assert f32.b_unscaled.dtype == np.float32 and f64.b_unscaled.dtype == np.float64
+    # float32 rounds each of the ~n_w terms of log pi to ~1e-7 relative (|log pi| <~ 100):
+    # p̌ is off by ~1e-5 relative, far inside the 1 % asked of the compute dtype
+    np.testing.assert_allclose(u32, u64, rtol=1e-2, atol=1e-2 * np.abs(u64).max())
+    np.testing.assert_allclose(g32, g64, rtol=1e-2, atol=1e-2 * np.abs(g64).max())
+    moved = pos + rng.normal(0, 0.5, size=pos.shape)
+    e64, eg64 = information.evaluate(f64, moved)
+    e32, eg32 = information.evaluate(f32, moved)
+    np.testing.assert_allclose(e32, e64, rtol=1e-2, atol=1e-2 * np.abs(e64).max())
+    np.testing.assert_allclose(eg32, eg64, rtol=1e-2, atol=1e-2 * np.abs(eg64).max())
+    with pytest.raises(ValueError, match="dtype"):
+        information.prepare(states, lw, y, lb, beta, pos, sens, V, dtype="float16")
+
+
+def test_scenario_dtype_is_validated():
+    assert scenarios.get("indoor").dtype == "float64"
+    assert scenarios.get("indoor", dtype="float32").dtype == "float32"
+    for bad in ("float16", "double", 32, None):
+        with pytest.raises(ValueError, match="dtype"):
+            scenarios.get("indoor", dtype=bad)
+
+
+def test_float32_env_over_100_indoor_steps(monkeypatch):
+    """The env computes in float32 when asked; its utilities stay within 1 % of float64 on the
+    same states, and the entropy trajectory matches the float64 env driven by the same actions.
+
+    Closed loop, each dtype following its own gradient, trajectories of one seed cannot be
+    compared: the gradient controller amplifies a 1e-8 m difference in position exponentially
+    (about tenfold every two steps) until an observation draw flips, with float64 alone as well.
+    """
+    from infogather_env.env import InfoGatherEnv
+
+    real = information.prepare
+    worst = []
+
+    def both(*args, **kw):
+        out = real(*args, **kw)
+        kw64 = dict(kw, dtype="float64", out=None)
+        _, u64, g64 = real(*args, **kw64)
+        worst.append(max(np.abs(out[1] - u64).max() / np.abs(u64).max(),
+                         np.abs(out[2] - g64).max() / np.abs(g64).max()))
+        return out
+
+    monkeypatch.setattr(information, "prepare", both)
+    kw = dict(n_state_samples=100, n_obs_samples=100, max_cycles=100)
+    env32 = InfoGatherEnv("indoor", dtype="float32", **kw)
+    env64 = InfoGatherEnv("indoor", **kw)
+    obs, info32 = env32.reset(seed=4)
+    _, info64 = env64.reset(seed=4)
+    assert env32.field.b_unscaled.dtype == np.float32
+    lay, sc = env32.layout, env32.scenario
+    gap = []
+    for _ in range(100):
+        acts = {a: np.clip(sc.control_gain * o[lay["utility_gradient"]] / LOG2E / sc.max_speed, -1, 1)
+                for a, o in obs.items()}
+        obs, _, _, _, info32 = env32.step(acts)
+        _, _, _, _, info64 = env64.step(acts)
+        gap.append(abs(np.mean([i["entropy_bits"] for i in info32.values()])
+                       - np.mean([i["entropy_bits"] for i in info64.values()])))
+    assert max(gap) <= 0.05
+    assert len(worst) == 2 * 101 and max(worst) < 1e-2
