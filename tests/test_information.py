@@ -310,7 +310,7 @@ def test_prepare_on_a_stack_of_worlds_equals_prepare_per_world_and_per_robot():
 
 def test_wide_rows_take_the_safe_chain_and_extreme_sensors_the_oracle(monkeypatch):
     part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
-    big_beta = beta * 200.0  # rows of beta log pi span far more than exp's range: true max, clamp
+    big_beta = beta * 2000.0  # rows of beta log pi span far beyond exp's range: true max, clamp
     field, u, g = information.prepare(states, lw, y, lb, big_beta, pos, sens, 2)
     _, u_ref, g_ref = information.prepare(states, lw, y, lb, big_beta, pos, sens, 2, fast=False)
     assert_rounding(u, u_ref)
