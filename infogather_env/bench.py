@@ -7,13 +7,20 @@ are no longer uniform), then times, in the same process and with the same single
   the next step's observation samples, sampled consensus, and ``U`` with its gradient
   (``InfoGatherEnv._observed_update`` + ``_sampled_consensus``);
 * **env step**: ``env.step`` with ``GradientPolicy`` actions (physics, reward, everything);
-* **floor**: the dense kernels any implementation must run for these shapes, per robot: the
-  ``(n_x x n_w V) @ (n_w V x n_y)`` product giving ``log pi``, an ``exp`` over ``n_x x n_y``, and
-  the ``(n_x x n_y) @ (n_y x n_w)`` reduction.
+* **floor**: the dense kernels any implementation must run for these shapes, per robot, each
+  written into a preallocated output (no allocation is timed): the
+  ``(n_x x (n_w (V - 1) + 1)) @ ((n_w (V - 1) + 1) x n_y)`` product giving ``log pi`` (eq. 20,
+  reduced one-hot), one in-place ``exp`` over ``n_x x n_y``, and the
+  ``(n_x x n_y) @ (n_y x (K (V - 1) + 1))`` reduction onto the observations of the ``K``
+  footprint cells (``K`` the largest footprint at the timed step) that the gradient (eq. 12)
+  needs. The floor is the faster of a loop over robots on one reused buffer and chunks of
+  robots in batched products, in the scenario's compute dtype.
 
-Speed is reported as the ratio to that floor. Times are medians over ``repeats`` of the
-thread's CPU time (``time.thread_time``; BLAS runs single-threaded), which stays meaningful when
-other processes share the cores.
+Speed is reported as the ratio to that floor and in microseconds per robot. Times are medians
+over ``repeats`` of the thread's CPU time (``time.thread_time``; BLAS runs single-threaded),
+which stays meaningful when other processes share the cores (cache contention still shows).
+A scenario may be written ``name@N`` for ``n_x = n_y = N`` (the default list includes the
+RL-size row ``indoor@100``).
 """
 
 from __future__ import annotations
@@ -36,22 +43,69 @@ def _median_time(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
-def floor_time(n_robots: int, nx: int, ny: int, n_cells: int, n_values: int, repeats: int, rng) -> float:
-    """Median seconds of the dense per-robot kernels (see module docstring)."""
-    h = (rng.integers(0, n_values, size=(n_robots, nx, n_cells))[..., None] == np.arange(n_values))
-    h = h.reshape(n_robots, nx, -1).astype(np.float64)
-    lb = rng.normal(size=(n_robots, n_cells * n_values, ny))
-    y = rng.integers(0, 2, size=(n_robots, ny, n_cells)).astype(np.float64)
+def floor_arrays(n_robots: int, nx: int, ny: int, n_cells: int, n_values: int, n_reduce: int,
+                 rng, dtype=np.float64) -> dict:
+    """The floor's inputs and preallocated outputs (shapes in the module docstring).
 
-    def kernels():
-        for i in range(n_robots):
-            x = h[i] @ lb[i]
+    ``n_reduce`` is the reduction width ``K (V - 1) + 1``.
+    """
+    inner = n_cells * (n_values - 1) + 1
+    states = rng.integers(0, n_values, size=(n_robots, nx, n_cells))
+    h = np.empty((n_robots, nx, inner), dtype=dtype)
+    hot = states[..., None] == np.arange(1, n_values)
+    h[:, :, :-1] = hot.reshape(n_robots, nx, -1)
+    h[:, :, -1] = 1.0
+    d = -rng.random((n_robots, inner, ny)).astype(dtype)
+    y = rng.integers(0, 2, size=(n_robots, ny, n_reduce)).astype(dtype)
+    return {
+        "h": h, "d": d, "y": y,
+        "buffer": np.empty((n_robots, nx, ny), dtype=dtype),
+        "reduced": np.empty((n_robots, nx, n_reduce), dtype=dtype),
+    }
+
+
+def floor_kernels(arrays: dict, batch: int | None = None) -> None:
+    """Run the floor's kernels once: per robot (``batch=None``) or in chunks of ``batch`` robots."""
+    h, d, y, buf, red = (arrays[k] for k in ("h", "d", "y", "buffer", "reduced"))
+    n = len(h)
+    if batch is None:
+        x, r = buf[0], red[0]  # one reused buffer: the cache-friendliest form
+        for i in range(n):
+            np.matmul(h[i], d[i], out=x)
             np.exp(x, out=x)
-            x @ y[i]
+            np.matmul(x, y[i], out=r)
+        return
+    for s in range(0, n, batch):
+        sl = slice(s, min(n, s + batch))
+        x = buf[sl]
+        np.matmul(h[sl], d[sl], out=x)
+        np.exp(x, out=x)
+        np.matmul(x, y[sl], out=red[sl])
 
+
+def floor_time(n_robots: int, nx: int, ny: int, n_cells: int, n_values: int, repeats: int, rng,
+               n_reduce: int | None = None, dtype=np.float64) -> float:
+    """Median seconds of the dense per-robot kernels (module docstring): the faster form."""
+    from .information import _chunks
+
+    n_reduce = n_cells * (n_values - 1) + 1 if n_reduce is None else n_reduce
+    arrays = floor_arrays(n_robots, nx, ny, n_cells, n_values, n_reduce, rng, dtype)
+    chunk = len(range(*next(_chunks(n_robots, nx, ny)).indices(n_robots)))
+    best = np.inf
     with single_threaded():
-        kernels()
-        return _median_time(kernels, repeats)
+        for batch in (None, chunk) if chunk > 1 else (None,):
+            floor_kernels(arrays, batch)
+            best = min(best, _median_time(lambda b=batch: floor_kernels(arrays, b), repeats))
+    return float(best)
+
+
+def _reduction_width(env) -> int:
+    """``K (V - 1) + 1`` for the largest footprint ``K`` among the live robots right now."""
+    sc = env.scenario
+    idx = np.flatnonzero(env.active)
+    q = env.sensors.accuracy(env.positions[idx], idx)
+    k = int((q != 1.0 / sc.n_values).sum(axis=1).max()) if len(idx) else 0
+    return k * (sc.n_values - 1) + 1
 
 
 def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_steps: bool = True,
@@ -90,10 +144,11 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
         t_env = _median_time(step, repeats)
     t_floor = floor_time(
         sc.n_robots, sc.n_state_samples, sc.n_obs_samples, sc.n_cells, sc.n_values, repeats,
-        np.random.default_rng(seed),
+        np.random.default_rng(seed), n_reduce=_reduction_width(env), dtype=sc.dtype,
     )
     return {
-        "scenario": name,
+        "scenario": name if samples is None else f"{name}@{samples}",
+        "dtype": sc.dtype,
         "n_robots": sc.n_robots,
         "n_cells": sc.n_cells,
         "nx": sc.n_state_samples,
@@ -103,6 +158,8 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
         "inference_s": t_inf,
         "env_step_s": t_env,
         "inference_ratio": t_inf / t_floor,
+        "inference_us_per_robot": 1e6 * t_inf / sc.n_robots,
+        "floor_us_per_robot": 1e6 * t_floor / sc.n_robots,
         "env_step_ratio": t_env / t_floor,
     }
 
@@ -114,20 +171,32 @@ def bench_command(args) -> int:
     from .scenarios import parse_overrides
 
     overrides = parse_overrides(args.overrides)
-    names = [s for s in args.scenarios.split(",") if s]
+    specs = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    if not specs:
+        raise ValueError("--scenarios: give at least one scenario name")
+    if args.repeats < 1:
+        raise ValueError(f"--repeats: must be >= 1, got {args.repeats}")
     rows = []
-    for name in tqdm(names, desc="bench", unit="scenario"):
-        rows.append(bench_scenario(name, args.repeats, args.samples, args.env_steps, overrides))
+    for spec in tqdm(specs, desc="bench", unit="scenario"):
+        name, _, n = spec.partition("@")
+        samples = args.samples
+        if n:
+            try:
+                samples = int(n)
+            except ValueError:
+                raise ValueError(f"--scenarios: {spec!r}: expected NAME or NAME@N_SAMPLES") from None
+        rows.append(bench_scenario(name, args.repeats, samples, args.env_steps, overrides))
     header = (
-        f"{'scenario':<16}{'n_r':>5}{'n_w':>5}{'n_x=n_y':>9}{'floor ms':>10}"
-        f"{'infer ms':>10}{'x floor':>9}{'env ms':>10}{'x floor':>9}"
+        f"{'scenario':<16}{'dtype':>8}{'n_r':>5}{'n_w':>5}{'n_x=n_y':>9}{'floor ms':>10}"
+        f"{'infer ms':>10}{'x floor':>9}{'us/robot':>10}{'floor us/r':>11}{'env ms':>10}{'x floor':>9}"
     )
     print(header)
     print("-" * len(header))
     for r in rows:
         print(
-            f"{r['scenario']:<16}{r['n_robots']:>5}{r['n_cells']:>5}{r['nx']:>9}"
+            f"{r['scenario']:<16}{r['dtype']:>8}{r['n_robots']:>5}{r['n_cells']:>5}{r['nx']:>9}"
             f"{1e3 * r['floor_s']:>10.2f}{1e3 * r['inference_s']:>10.2f}{r['inference_ratio']:>9.2f}"
+            f"{r['inference_us_per_robot']:>10.0f}{r['floor_us_per_robot']:>11.0f}"
             f"{1e3 * r['env_step_s']:>10.2f}{r['env_step_ratio']:>9.2f}"
         )
     return 0

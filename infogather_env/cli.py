@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="time the inference step and the env step vs the floor")
     _add_common(bench, scenario=False)
-    bench.add_argument("--scenarios", default="indoor,outdoor,swarm100")
+    bench.add_argument("--scenarios", default="indoor,outdoor,swarm100,indoor@100")
     bench.add_argument("--repeats", type=int, default=5)
     bench.add_argument("--samples", type=int, default=None, help="override n_x = n_y")
     bench.add_argument("--env-steps", action=argparse.BooleanOptionalAction, default=True,

@@ -1,21 +1,70 @@
 import numpy as np
+import pytest
 
-from infogather_env import bench, cli
+from infogather_env import bench, cli, information
+from infogather_env.env import InfoGatherEnv
 
 
 def test_bench_command_runs_with_tiny_sizes(capsys):
-    rc = cli.main(["bench", "--scenarios", "indoor,swarm100", "--samples", "24", "--repeats", "1",
-                   "--set", "n_robots=6"])
+    rc = cli.main(["bench", "--scenarios", "indoor,swarm100,indoor@12", "--samples", "24",
+                   "--repeats", "1", "--set", "n_robots=6"])
     assert rc == 0
     out = capsys.readouterr().out
-    assert "floor ms" in out and "x floor" in out
-    lines = [ln for ln in out.splitlines() if ln.startswith(("indoor", "swarm100"))]
-    assert len(lines) == 2
+    assert "floor ms" in out and "x floor" in out and "us/robot" in out
+    lines = [ln.split() for ln in out.splitlines() if ln.startswith(("indoor", "swarm100"))]
+    assert [ln[0] for ln in lines] == ["indoor@24", "swarm100@24", "indoor@12"]
+    assert [ln[4] for ln in lines] == ["24", "24", "12"]  # n_x = n_y of each row
+
+
+@pytest.mark.parametrize("argv", [["--repeats", "0"], ["--scenarios", ""], ["--scenarios", "indoor@x"]])
+def test_bench_command_refuses_bad_arguments(argv, capsys):
+    assert cli.main(["bench", *argv]) == 2
+    assert "error" in capsys.readouterr().err
 
 
 def test_bench_scenario_reports_times_and_ratios():
     r = bench.bench_scenario("outdoor", repeats=1, samples=16, env_steps=True, warmup=1)
     assert r["nx"] == r["ny"] == 16 and r["n_cells"] == 58
-    for key in ("floor_s", "inference_s", "env_step_s", "inference_ratio", "env_step_ratio"):
+    for key in ("floor_s", "inference_s", "env_step_s", "inference_ratio", "env_step_ratio",
+                "inference_us_per_robot", "floor_us_per_robot"):
         assert np.isfinite(r[key]) and r[key] > 0
     assert r["inference_ratio"] == r["inference_s"] / r["floor_s"]
+    assert r["inference_us_per_robot"] == pytest.approx(1e6 * r["inference_s"] / 5)
+
+
+@pytest.mark.parametrize("V", [2, 3])
+def test_floor_does_the_shapes_of_work_prepare_does(V, monkeypatch):
+    """The floor's products have the shapes of prepare's dense product and of its reduction,
+    write into preallocated outputs, and compute what they claim."""
+    env = InfoGatherEnv("indoor", n_state_samples=40, n_obs_samples=30, n_values=V)
+    env.reset(seed=0)
+    sc = env.scenario
+    seen = []
+    real = np.matmul
+
+    def spy(a, b, *args, **kw):
+        seen.append((a.shape[-2:], b.shape[-2:]))
+        return real(a, b, *args, **kw)
+
+    monkeypatch.setattr(information.np, "matmul", spy)
+    env._sampled_consensus()
+    monkeypatch.setattr(information.np, "matmul", real)
+    width = bench._reduction_width(env)
+    inner = sc.n_cells * (V - 1) + 1
+    # prepare: the (n_x, inner + shift column) @ (.., n_y) product and the (n_x, n_y) @ (n_y, width)
+    # reduction onto the footprint's observations
+    assert ((40, inner + 1), (inner + 1, 30)) in seen
+    assert ((40, 30), (30, width)) in seen
+    arrays = bench.floor_arrays(sc.n_robots, 40, 30, sc.n_cells, V, width, np.random.default_rng(1))
+    assert arrays["h"].shape == (sc.n_robots, 40, inner)
+    assert arrays["d"].shape == (sc.n_robots, inner, 30)
+    assert arrays["y"].shape == (sc.n_robots, 30, width)
+    for batch in (None, 2):
+        ids = {k: id(v) for k, v in arrays.items()}
+        bench.floor_kernels(arrays, batch)
+        assert {k: id(v) for k, v in arrays.items()} == ids  # outputs preallocated, reused
+        last = np.exp(arrays["h"][-1] @ arrays["d"][-1])
+        x = arrays["buffer"][0] if batch is None else arrays["buffer"][-1]
+        np.testing.assert_allclose(x, last)
+        red = arrays["reduced"][0] if batch is None else arrays["reduced"][-1]
+        np.testing.assert_allclose(red, last @ arrays["y"][-1])
