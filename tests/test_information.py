@@ -70,7 +70,11 @@ def test_two_robots_one_cell_give_the_exact_joint_information(common):
     np.testing.assert_allclose(beta, 2.0)  # complete graph: exact after one round (Lemma 2)
     _, u, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
     ref = exact_joint_mi(sens.accuracy(pos)[:, 0])
-    assert ref > exact_joint_mi(sens.accuracy(pos)[:1, 0]) + 0.05  # the second robot adds info
+    assert ref > exact_joint_mi(sens.accuracy(pos)[:1, 0]) + 0.05  # exact values: robot 2 adds info
+    # The estimate's randomness is the joint observation samples' pattern frequencies (3000
+    # draws). Over 12 other seeds its relative error had mean -0.004 / +0.001 and sd 0.004 /
+    # 0.010 (independent / common random numbers), at most 0.021: 3 % is 3 sd of the noisier
+    # case, and a missing robot (the line above: >= 0.05 bits of ~0.6) is far outside it.
     np.testing.assert_allclose(u * LOG2E, ref, rtol=0.03)
 
 
@@ -107,13 +111,14 @@ def test_batched_equals_per_robot_loop(V):
     new = pos + rng.normal(0, 0.6, size=pos.shape)
     u_new, g_new = information.evaluate(field, new)
     u_slow, g_slow = information.evaluate(field, new, fast=False)
+    # exact same sums in another order: float64 rounding (~1e-13 relative) with margin
     np.testing.assert_allclose(u_new, u_slow, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(g_new, g_slow, rtol=1e-8, atol=1e-12)
     for i in range(4):
         assert u_k[i] == pytest.approx(reference_utility(sens, states, lw, y, lb, beta, pos[i], i, pos[i], V))
         ref = reference_utility(sens, states, lw, y, lb, beta, pos[i], i, new[i], V)
         assert u_new[i] == pytest.approx(ref, rel=1e-9, abs=1e-12)
-    # the utility at c_k is an estimate of mutual information: non-negative
+    # at c_k, U = sum_j w_j KL(p̌_j || m) with m = sum_j w_j p̌_j: >= 0 (Gibbs), up to rounding
     assert np.all(u_k >= -1e-12)
     # evaluating a subset uses only those robots' data
     u_sub, _ = information.evaluate(field, new[[2, 0]], robots=[2, 0])
@@ -187,6 +192,8 @@ def test_utility_grows_towards_an_uncertain_cell_and_ratio_is_one_at_ck():
     pos = part.centers + [[1.5, 0.0]]
     sens, states, lw, y, lb, beta = build(part, [2.0], [0.95], pos, 800, 800, rounds=0)
     field, u_k, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    # Over 12 other seeds dU/dx at c_k was -0.281 +- 0.0001 nats/m and U(c - 0.5 m) - U(c_k)
+    # +0.117 +- 0.00005 nats: both signs hold by > 1000 sd
     assert g_k[0, 0] < 0  # uphill is towards the cell's centre (at negative x)
     u_closer, _ = information.evaluate(field, pos - [[0.5, 0.0]])
     assert u_closer[0] > u_k[0]
@@ -252,10 +259,10 @@ def test_batched_prepare_and_evaluate_equal_the_per_robot_oracle(V, route, monke
         monkeypatch.setattr(information, "_MAX_TABLE_CODES", 0)
         monkeypatch.setattr(information, "_MAX_GROUP_CODES", 0)
     elif route == "tables":
-        # the small-footprint case must really take the code-table route
+        # the small-footprint case really takes the code-table route at c_k (and, binary, at c)
         union = ((sens.accuracy(pos) != 1 / V) | (sens.accuracy(moved) != 1 / V)).sum(1).max()
-        assert V ** k <= information._MAX_TABLE_CODES or V == 3
-        assert V == 3 or V ** int(union) <= information._MAX_GROUP_CODES
+        assert V ** k <= information._MAX_TABLE_CODES
+        assert V == 3 or 2 ** int(union) <= information._MAX_GROUP_CODES
     field, u_k, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, V)
     ref, u_ref, g_ref = information.prepare(states, lw, y, lb, beta, pos, sens, V, fast=False)
     assert_rounding(u_k, u_ref)
