@@ -98,6 +98,8 @@ BAD_VALUES = [
     ("resample_threshold", NAN),
     ("consensus_rule", "gossip"),
     ("physics_substeps", 0),
+    ("dtype", "float16"),
+    ("dtype", None),
     ("physics_substeps", 2.5),
 ]
 
