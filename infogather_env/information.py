@@ -360,7 +360,8 @@ def _footprint(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _on_cells(samples: np.ndarray, cells: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """``samples[i][:, cells[i]]`` with padded cells set to value 0: ``(n, n_s, K)`` int8."""
-    out = np.take_along_axis(samples, cells[:, None, :], axis=2)
+    out = samples[np.arange(len(samples))[:, None, None], np.arange(samples.shape[1])[:, None],
+                  cells[:, None, :]]
     out *= valid[:, None, :]
     return out
 
@@ -405,17 +406,24 @@ def _own_rows(ys: np.ndarray, lr: np.ndarray, n_values: int, dtype) -> np.ndarra
     return d
 
 
+_CODE_CONSTANTS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
 def _code_tables(lr: np.ndarray, k: int, n_values: int):
     """Footprint codes ``a = sum_k x_k V**k``: the table ``T[a, b] = exp(sum_k lr_k [a_k == b_k] - ub)``.
 
-    Returns ``T (n, V**K, V**K)`` float64, ``digits (V**K, K)`` and the reduced one-hot of every code.
+    Returns ``T (n, V**K, V**K)`` float64 and the reduced one-hot ``(V**K, C)`` of every code.
     """
     ncode = n_values**k
-    digits = (np.arange(ncode)[:, None] // n_values ** np.arange(k)) % n_values  # (ncode, K)
-    match = (digits[:, None, :] == digits[None, :, :]).astype(np.float64)  # (ncode, ncode, K)
-    log_t = match.reshape(-1, k) @ lr.T if k else np.zeros((ncode * ncode, len(lr)))
-    log_t = log_t.T.reshape(len(lr), ncode, ncode) - np.maximum(lr, 0.0).sum(axis=1)[:, None, None]
-    return np.exp(log_t), digits, _reduced_one_hot(digits, n_values, np.float64)
+    const = _CODE_CONSTANTS.get((n_values, k))
+    if const is None:
+        digits = (np.arange(ncode)[:, None] // n_values ** np.arange(k)) % n_values  # (ncode, K)
+        match = (digits[:, None, :] == digits[None, :, :]).astype(np.float64).reshape(ncode * ncode, k)
+        const = _CODE_CONSTANTS[(n_values, k)] = (match, _reduced_one_hot(digits, n_values, np.float64))
+    match, code_y = const
+    log_t = (lr @ match.T).reshape(len(lr), ncode, ncode)  # (n, ncode, ncode)
+    log_t -= np.maximum(lr, 0.0).sum(axis=1)[:, None, None]
+    return np.exp(log_t, out=log_t), code_y
 
 
 def _codes_of(values: np.ndarray, n_values: int) -> np.ndarray:
@@ -556,12 +564,13 @@ def _terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q
     k = cells.shape[1]
     xs = _on_cells(states, cells, valid)
     ys = _on_cells(obs, cells, valid)
-    qf = np.take_along_axis(q, cells, axis=1)
-    dqf = np.take_along_axis(dq, cells[:, :, None], axis=1) * valid[:, :, None]
+    rows = np.arange(n)[:, None]
+    qf = q[rows, cells]
+    dqf = dq[rows, cells] * valid[:, :, None]
     lr = _log_ratio(qf, valid, v)
     span = _spans(lr)
     if q_k is not None:
-        lr_k = _log_ratio(np.take_along_axis(q_k, cells, axis=1), valid, v)
+        lr_k = _log_ratio(q_k[rows, cells], valid, v)
         span = np.maximum(span, _spans(lr_k))
     oracle = span > limit
     y_red = _reduced_one_hot(ys, v, dtype)  # (n, n_y, C): [y = v >= 1] per footprint cell, ones
@@ -571,7 +580,7 @@ def _terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q
     a_codes = _codes_of(xs, v) if tables else None
     if tables:
         b_codes = _codes_of(ys, v)
-        t_c, _, code_y = _code_tables(lr, k, v)  # code_y (ncode, C)
+        t_c, code_y = _code_tables(lr, k, v)  # code_y (ncode, C)
         cnt = _histogram(b_codes, ncode)
     else:
         hx = _reduced_one_hot(xs, v, dtype)
@@ -607,20 +616,18 @@ def _terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q
         np.divide(bp, p_k, out=p_k)
         p_k *= p_c  # B' P(c) / P(c_k): the ratio of eq. (11) up to a row factor
         ey[sl] = np.matmul(p_k, y_red[sl])
+    scale = row_scale
     if tables:
-        own_a = t_c @ (cnt[:, :, None] * code_y)  # (n, ncode, C); last column Z_c per code
-        own = np.take_along_axis(own_a, a_codes[:, :, None], axis=1)
+        # P̌(c) @ Y per code a: sum_b T[a, b] cnt_b Y_b; its last column is Z_c(a) = sum_b T cnt
+        own_a = t_c @ (cnt[:, :, None] * code_y) if gradient else (t_c @ cnt[:, :, None])
+        own = own_a[rows, a_codes]  # (n, n_x, C or 1)
         if q_k is not None:
             t_k = _code_tables(lr_k, k, v)[0]
             zk_a = t_k @ cnt[:, :, None]  # (n, ncode, 1)
             ratio = t_c / t_k * (zk_a / own_a[:, :, -1:])  # P̌(c) / P̌(c_k) per code pair
-            e_g = group * np.take_along_axis(ratio, a_codes[:, :, None], axis=1)
-            ey = e_g @ code_y
-            scale = row_scale
-        else:
-            scale = row_scale
-    else:
-        scale = row_scale if q_k is None else row_scale * z_k / own[:, :, -1]
+            ey = (group * ratio[rows, a_codes]) @ code_y
+    elif q_k is not None:
+        scale = row_scale * z_k / own[:, :, -1]
     ey *= scale[:, :, None]
     re = ey[:, :, -1]
     utility = re.sum(axis=1)
