@@ -36,6 +36,14 @@ histogram of the codes (``P̌`` is never formed); otherwise ``P̌`` is formed de
 product and ``exp``. Robots whose likelihood spans more than the dtype's safe exponent range fall
 back to the per-robot reference ``_robot_terms`` (also the tests' oracle, ``fast=False``).
 
+Compute dtype (``dtype=``, the Scenario field ``dtype``): the ``(n_x, n_y)`` arrays -- the
+``B'`` buffer (``n_robots n_x n_y`` elements per world: 8 bytes each in float64, 4 in float32)
+and chunk-sized scratch -- are float64 or float32; everything of size ``n_x`` or smaller, and
+every returned value, stays float64. Rows are kept ``exp(-80)`` above float32's underflow.
+
+A field whose buffer a later ``prepare(out=...)`` call reused is stale: ``evaluate`` raises
+``StaleFieldError`` (a ``ValueError``) instead of silently reading the new step's numbers.
+
 Utilities are returned in nats (the paper's natural log); ``LOG2E`` converts to bits.
 """
 
