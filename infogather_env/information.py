@@ -130,20 +130,21 @@ class StaleFieldError(ValueError):
     """A ``UtilityField`` whose buffer was overwritten by a later ``prepare`` call."""
 
 
-# generation counters of reused ``out`` buffers: id(buffer) -> (weak reference, generation)
-_GENERATIONS: dict[int, tuple[weakref.ref, int]] = {}
+# generation counters of reused ``out`` buffers: id(buffer) -> (weak reference, [generation]).
+# A field keeps the one-element list (its "token"): a copy of a field (deepcopy, pickle) gets
+# its own token along with its own copy of the arrays, and so never goes stale.
+_GENERATIONS: dict[int, tuple[weakref.ref, list]] = {}
 
 
-def _next_generation(buf: np.ndarray) -> int:
+def _next_generation(buf: np.ndarray) -> tuple[list, int]:
     key = id(buf)
     entry = _GENERATIONS.get(key)
     if entry is not None and entry[0]() is buf:
-        gen = entry[1] + 1
-    else:
-        gen = 0
-    ref = weakref.ref(buf, lambda _r, k=key: _GENERATIONS.pop(k, None))
-    _GENERATIONS[key] = (ref, gen)
-    return gen
+        entry[1][0] += 1
+        return entry[1], entry[1][0]
+    token = [0]
+    _GENERATIONS[key] = (weakref.ref(buf, lambda _r, k=key: _GENERATIONS.pop(k, None)), token)
+    return token, 0
 
 
 @dataclass(frozen=True)
@@ -177,16 +178,12 @@ class UtilityField:
     positions: np.ndarray
     sensors: SensorArray
     n_values: int
-    _buffer: object = dc_field(default=None, repr=False, compare=False)
+    _token: list = dc_field(default_factory=lambda: [0], repr=False, compare=False)
     _generation: int = dc_field(default=0, repr=False, compare=False)
 
     def check_fresh(self) -> None:
         """Raise ``StaleFieldError`` if a later ``prepare`` overwrote this field's buffer."""
-        if self._buffer is None:
-            return
-        buf = self._buffer()
-        entry = _GENERATIONS.get(id(buf)) if buf is not None else None
-        if entry is None or entry[0]() is not buf or entry[1] != self._generation:
+        if self._token[0] != self._generation:
             raise StaleFieldError(
                 "UtilityField is stale: a later prepare() reused its buffer (out=...); use the "
                 "newest field, or copy what you need before the next step"
@@ -719,7 +716,7 @@ def prepare(
         raise ValueError(f"out: dtype {out.dtype} does not match dtype={dt}")
     if out is None or out.shape[1:] != (nx, ny) or len(out) < nr:
         out = np.empty((nr, nx, ny), dtype=dt)
-    generation = _next_generation(out)
+    token, generation = _next_generation(out)
     b_all = out[:nr]
     row_scale = np.empty((nr, nx))
     q, dq = sensors.accuracy_and_gradient(positions)
@@ -743,7 +740,7 @@ def prepare(
             )
     field = UtilityField(
         states, obs_samples, b_all, row_scale, positions.copy(), sensors, n_values,
-        weakref.ref(out), generation,
+        token, generation,
     )
     return field, utility, grad
 

@@ -429,3 +429,18 @@ def test_float32_env_over_100_indoor_steps(monkeypatch):
                        - np.mean([i["entropy_bits"] for i in info64.values()])))
     assert max(gap) <= 0.05
     assert len(worst) == 2 * 101 and max(worst) < 1e-2
+
+
+def test_a_copied_field_keeps_its_own_data_and_never_goes_stale():
+    import copy
+    import pickle
+
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
+    buf = np.empty((len(pos), states.shape[1], y.shape[1]))
+    field, u, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2, out=buf)
+    clones = [copy.deepcopy(field), pickle.loads(pickle.dumps(field))]
+    information.prepare(states, lw, y, lb, beta * 0.5, pos, sens, 2, out=buf)  # reuses buf
+    with pytest.raises(information.StaleFieldError):
+        information.evaluate(field, pos)
+    for clone in clones:
+        np.testing.assert_allclose(information.evaluate(clone, pos, gradient=False)[0], u)
