@@ -28,7 +28,9 @@ from infogather_env.world import Partition
 
 WIRING: dict[str, list] = {}
 #: fields guarded by a test in another module: field -> "test_module.py::test_name"
-WIRED_ELSEWHERE: dict[str, str] = {}
+WIRED_ELSEWHERE: dict[str, str] = {
+    "dtype": "test_information.py::test_float32_env_over_100_indoor_steps",
+}
 
 
 def wires(*names):
