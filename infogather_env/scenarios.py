@@ -51,9 +51,13 @@ class Scenario:
     sensor_radii : tuple of float
         Footprint radius ``r[i]`` per robot (metres).
     max_accuracy : tuple of float
-        ``p_max[i]``, the cell measurement probability under the robot (Table I).
-    min_accuracy : float
-        ``p_min``, at and beyond the footprint's edge (Table I: 0.5).
+        ``p_max[i]``, the cell measurement probability under the robot (Table I), in
+        ``(1 / n_values, 1)``.
+    min_accuracy : float or None
+        ``p_min``, the accuracy at and beyond the footprint's edge. A sensor outside its footprint
+        carries no information, so it must be ``1 / n_values`` (Table I: 0.5 for ``V = 2``);
+        ``None`` (the default) resolves to that value, any other value raises ``ValueError``
+        (see ``sensors``).
     n_values : int
         ``V = |X[m]|`` (Table I: 2).
     n_state_samples, n_obs_samples : int
@@ -82,7 +86,8 @@ class Scenario:
     sensor_profile : str
         Quadratic fall-off ``g`` (see ``sensors``).
     common_random_numbers : bool
-        Draw observation-sample indices with one shared uniform per ``l`` (DESIGN.md).
+        Draw observation-sample indices with one shared uniform per ``l``
+        (docs/ARCHITECTURE.md, "Common random numbers").
     resample_threshold : float
         Systematic resampling when ESS < threshold * ``n_x``.
     consensus_rule : str
@@ -95,7 +100,7 @@ class Scenario:
     n_robots: int
     sensor_radii: tuple[float, ...]
     max_accuracy: tuple[float, ...]
-    min_accuracy: float = 0.5
+    min_accuracy: float | None = None
     n_values: int = 2
     n_state_samples: int = 500
     n_obs_samples: int = 500
@@ -140,10 +145,22 @@ class Scenario:
             _set(self, name, tuple(float(v) for v in arr))
         if not all(np.isfinite(r) and r > 0 for r in self.sensor_radii):
             raise ValueError(f"sensor_radii: each must be > 0, got {self.sensor_radii}")
-        _check_float(self, "min_accuracy", 0.0, 1.0, open_low=True, open_high=True)
-        if not all(self.min_accuracy <= p < 1.0 for p in self.max_accuracy):
+        # a sensor outside its footprint is uninformative only at q = 1 / V (sensors module)
+        uniform = 1.0 / self.n_values
+        if self.min_accuracy is None:
+            _set(self, "min_accuracy", uniform)
+        else:
+            _check_float(self, "min_accuracy", 0.0, 1.0, open_low=True, open_high=True)
+            if not np.isclose(self.min_accuracy, uniform, rtol=1e-12, atol=0.0):
+                raise ValueError(
+                    f"min_accuracy: must be 1/n_values = {uniform!r} (or None for that value), so "
+                    f"that a sensor outside its footprint carries no information; got "
+                    f"{self.min_accuracy!r}"
+                )
+            _set(self, "min_accuracy", uniform)
+        if not all(uniform < p < 1.0 for p in self.max_accuracy):
             raise ValueError(
-                f"max_accuracy: each must be in [min_accuracy={self.min_accuracy}, 1), "
+                f"max_accuracy: each must be in (1/n_values = {uniform:.6g}, 1), "
                 f"got {self.max_accuracy}"
             )
         _check_float(self, "comm_radius", 0.0, np.inf, allow_inf=True)
@@ -231,10 +248,12 @@ class Scenario:
 
         When ``n_robots`` changes without new per-robot tuples, the tuples repeat cyclically; a
         named ``start`` adapts to the new count (explicit positions must be given anew).
+        ``min_accuracy`` follows ``n_values`` (it is always ``1 / n_values``).
         """
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
             raise ValueError(f"unknown Scenario field(s): {sorted(unknown)}")
+        changes.setdefault("min_accuracy", None)
         if "n_robots" in changes:
             n = changes["n_robots"]
             if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:

@@ -6,8 +6,17 @@ probability (the cell measurement probability, eq. 22 factors)::
     q[i, m] = p_min + (p_max[i] - p_min) * g(d / r[i])    for d < r[i]
     q[i, m] = p_min                                         beyond
 
-and each of the other ``V - 1`` values with probability ``(1 - q) / (V - 1)``. With
-``p_min = 1 / V`` a cell outside the footprint is uninformative. Remark 6 requires ``q`` in (0, 1).
+and each of the other ``V - 1`` values with probability ``(1 - q) / (V - 1)``. Remark 6 requires
+``q`` in (0, 1).
+
+A sensor outside its footprint carries no information. An observation is uninformative exactly
+when every value is equally likely to be reported whatever the truth, ``q = (1 - q) / (V - 1)``,
+i.e. ``q = 1 / V``; any other ``p_min`` (above or below) would let robots far from every cell
+learn the map. So the model is: the accuracy falls from ``p_max[i]`` at the cell centre to
+``p_min = 1 / V`` at the footprint's edge and stays ``1 / V`` beyond, with ``p_max[i]`` in
+``(1 / V, 1)``. ``Scenario`` enforces it (``min_accuracy=None`` means ``1 / V``; any other value
+is refused); for ``V = 2`` this is the paper's ``p_min = 0.5`` of Table I. The functions here take
+``p_min`` as a plain float and do not check it.
 
 The fall-off ``g`` decreases quadratically from 1 at the centre to 0 at the footprint's edge
 ("decreased quadratically ... to 0.5 at the edge of the robot's field of view", Sec. V-A). Two
@@ -71,7 +80,8 @@ def accuracy_and_gradient(
     max_accuracy : (n_robots,) float64
         ``p_max[i]``.
     min_accuracy : float
-        ``p_min``.
+        ``p_min``, at and beyond the footprint's edge; ``1 / V`` for an uninformative far sensor
+        (module docstring).
     profile : str
         ``"quadratic"`` or ``"smooth_edge"`` (module docstring).
 
@@ -191,6 +201,7 @@ class SensorArray:
     radii : (n_robots,) float64
     max_accuracy : (n_robots,) float64
     min_accuracy : float
+        ``p_min = 1 / V`` (module docstring).
     profile : str
     """
 

@@ -32,7 +32,8 @@ BAD_VALUES = [
     ("max_accuracy", 1.5),
     ("max_accuracy", (0.95, 0.9, 0.85, 0.8, 1.0)),
     ("max_accuracy", (0.95, 0.9, 0.85, 0.8, 1.5)),
-    ("max_accuracy", (0.95, 0.9, 0.85, 0.8, 0.4)),  # below min_accuracy = 0.5
+    ("max_accuracy", (0.95, 0.9, 0.85, 0.8, 0.4)),  # below 1/V = 0.5
+    ("max_accuracy", (0.95, 0.9, 0.85, 0.8, 0.5)),  # 1/V: a sensor that never informs
     ("max_accuracy", (0.95, 0.9, 0.85, 0.8, NAN)),
     ("max_accuracy", (0.95, 0.9)),
     ("min_accuracy", 0.0),
@@ -40,11 +41,13 @@ BAD_VALUES = [
     ("min_accuracy", -0.1),
     ("min_accuracy", NAN),
     ("min_accuracy", 0.96),  # above every max_accuracy
+    ("min_accuracy", 0.3),  # not 1/V: far sensors would be informative
+    ("min_accuracy", 0.7),
     ("min_accuracy", "half"),
     ("n_values", 1),
     ("n_values", 0),
     ("n_values", 2.5),
-    ("n_values", 128),  # states are int8 (DESIGN.md): at most 127 values
+    ("n_values", 128),  # states are int8 (docs/ARCHITECTURE.md): at most 127 values
     ("n_values", 200),
     ("n_state_samples", 0),
     ("n_state_samples", -5),
@@ -300,6 +303,51 @@ def test_explicit_start_needs_new_positions_for_new_n_robots():
         sc.replace(n_robots=3)
     sc3 = sc.replace(n_robots=3, start=[(0.0, -1.0), (2.0, -1.0), (4.0, -1.0)])
     assert sc3.n_robots == 3 and len(sc3.sensor_radii) == 3
+
+
+# ------------------------------------------------------------------ min_accuracy = 1 / V
+@pytest.mark.parametrize("n_values", [2, 3, 4])
+def test_min_accuracy_defaults_to_one_over_n_values(n_values):
+    sc = scenarios.get("indoor", n_values=n_values)
+    assert sc.min_accuracy == 1.0 / n_values and type(sc.min_accuracy) is float
+    # the explicit allowed value is the same scenario
+    assert sc.replace(min_accuracy=1.0 / n_values) == sc
+    assert dataclasses.replace(sc, min_accuracy=None) == sc
+
+
+def test_table_i_min_accuracy_is_unchanged():
+    # V = 2: p_min = 0.5 exactly, as in Table I, whether given or defaulted
+    sc = scenarios.get("indoor")
+    assert sc.min_accuracy == 0.5
+    assert sc.replace(min_accuracy=0.5) == sc
+
+
+@pytest.mark.parametrize("n_values, bad", [(2, 0.3), (2, 0.7), (3, 0.5), (4, 0.3)])
+def test_min_accuracy_other_than_one_over_v_is_refused(n_values, bad):
+    with pytest.raises(ValueError) as excinfo:
+        scenarios.get("indoor", n_values=n_values, min_accuracy=bad)
+    msg = str(excinfo.value)
+    assert msg.startswith("min_accuracy:"), msg
+    assert repr(1.0 / n_values) in msg and repr(bad) in msg, msg
+
+
+def test_replace_n_values_on_a_preset_adapts_min_accuracy():
+    sc = scenarios.get("outdoor").replace(n_values=3)
+    assert sc.n_values == 3 and sc.min_accuracy == 1.0 / 3
+    assert sc.replace(n_values=2) == scenarios.get("outdoor")
+    # the dataclass itself keeps the old p_min and refuses it for the new V
+    with pytest.raises(ValueError, match="min_accuracy"):
+        dataclasses.replace(scenarios.get("outdoor"), n_values=3)
+
+
+@pytest.mark.parametrize("n_values, pmax", [(3, 0.3), (3, 1.0 / 3), (4, 0.25), (2, 1.0)])
+def test_max_accuracy_must_exceed_one_over_v(n_values, pmax):
+    with pytest.raises(ValueError, match="max_accuracy") as excinfo:
+        scenarios.get("indoor", n_values=n_values, max_accuracy=(0.9, 0.9, 0.9, 0.9, pmax))
+    assert "1/n_values" in str(excinfo.value)
+    # just above 1/V is fine
+    sc = scenarios.get("indoor", n_values=n_values, max_accuracy=(0.9,) * 4 + (1.0 / n_values + 1e-3,))
+    assert sc.max_accuracy[-1] > sc.min_accuracy
 
 
 # ------------------------------------------------------------------ replace / get / parse

@@ -27,21 +27,24 @@ def test_accuracy_values_center_edge_beyond(profile):
     assert q[0, 0] == pytest.approx(0.5 + 0.4 * g)
 
 
+@pytest.mark.parametrize("n_values", [2, 3, 4])
 @pytest.mark.parametrize("profile", sensors.PROFILES)
-def test_derivative_matches_finite_differences(profile):
+def test_derivative_matches_finite_differences(profile, n_values):
     rng = np.random.default_rng(1)
     nr = 6
+    pmin = 1.0 / n_values  # the uninformative far accuracy (module docstring)
     radii = rng.uniform(1.5, 3.0, nr)
-    pmax = rng.uniform(0.6, 0.99, nr)
+    pmax = rng.uniform(pmin + 0.1, 0.99, nr)
     pos = rng.uniform([-1, -1], [12, 6], size=(nr, 2))
-    q, dq = sensors.accuracy_and_gradient(pos, PART.centers, radii, pmax, 0.5, profile)
+    q, dq = sensors.accuracy_and_gradient(pos, PART.centers, radii, pmax, pmin, profile)
     d = np.linalg.norm(pos[:, None] - PART.centers[None], axis=-1)
+    assert np.any(dq != 0)  # some cells inside a footprint: the comparison below is not vacuous
     h = 1e-6
     for k in range(2):
         e = np.zeros(2)
         e[k] = h
-        qp, _ = sensors.accuracy_and_gradient(pos + e, PART.centers, radii, pmax, 0.5, profile)
-        qm, _ = sensors.accuracy_and_gradient(pos - e, PART.centers, radii, pmax, 0.5, profile)
+        qp, _ = sensors.accuracy_and_gradient(pos + e, PART.centers, radii, pmax, pmin, profile)
+        qm, _ = sensors.accuracy_and_gradient(pos - e, PART.centers, radii, pmax, pmin, profile)
         fd = (qp - qm) / (2 * h)
         ok = np.abs(d - radii[:, None]) > 1e-4  # away from the footprint's edge
         ok &= d > 1e-4
@@ -90,3 +93,43 @@ def test_sensor_array_matches_functions():
     np.testing.assert_array_equal(arr.accuracy(pos), q)
     np.testing.assert_array_equal(arr.accuracy(pos[1:3], np.array([1, 2])), q[1:3])
     assert np.array_equal(arr.in_reach(pos), q > 0.5)
+
+
+@pytest.mark.parametrize("n_values", [2, 3, 4])
+def test_far_observation_is_uninformative(n_values):
+    """At ``q = 1 / V`` every value has the same likelihood whatever the truth."""
+    q = np.full((1, 3), 1.0 / n_values)
+    log_hit, log_miss = sensors.log_likelihood_tables(q, n_values)
+    np.testing.assert_allclose(log_hit, log_miss, rtol=0, atol=1e-15)
+    # and any other far accuracy is informative: the likelihood ratio is not 1
+    for other in (0.3, 0.7):
+        if not np.isclose(other, 1.0 / n_values):
+            h, m = sensors.log_likelihood_tables(np.full((1, 1), other), n_values)
+            assert abs(h - m).min() > 0.1
+
+
+@pytest.mark.parametrize("n_values", [2, 3, 4])
+def test_far_robots_learn_nothing(make_env, n_values):
+    """Robots parked 130 m from every cell keep the uniform prior, ``n_w log2 V`` bits.
+
+    With ``stay_probability = 1`` the samples do not move, so the only thing that could change
+    the belief is an observation; a far observation has the same likelihood for every value
+    (``q = 1 / V``), so the weights stay uniform and the entropy stays at the prior's to rounding.
+    ``n_state_samples = 120`` is divisible by 2, 3 and 4, so the stratified prior is exactly
+    uniform: the entropy is ``n_w log2 V`` at reset.
+    """
+    start = tuple((2.0 * i, -130.0) for i in range(5))
+    env = make_env(
+        "indoor", n_values=n_values, start=start, arena=((-140.0, -140.0), (140.0, 140.0)),
+        stay_probability=1.0, n_state_samples=120, n_obs_samples=120,
+    )
+    sc = env.unwrapped.scenario if hasattr(env, "unwrapped") else env.scenario
+    assert sc.min_accuracy == 1.0 / n_values
+    d = np.linalg.norm(np.asarray(start)[:, None] - sc.partition.centers[None], axis=-1)
+    assert d.min() > 120.0 > max(sc.sensor_radii)
+    expected = sc.n_cells * np.log2(n_values)
+    _, infos = env.reset(seed=3)
+    for step in range(11):
+        for agent, info in infos.items():
+            assert info["entropy_bits"] == pytest.approx(expected, rel=0, abs=1e-9), (step, agent)
+        _, _, _, _, infos = env.step({a: np.zeros(2, np.float32) for a in env.agents})
