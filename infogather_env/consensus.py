@@ -23,15 +23,38 @@ No robot's result depends on knowing ``n_robots`` or the graph: robot ``i`` only
 own state with its neighbours' (the ``(n_robots, n_robots)`` ``psi`` is the simulator's storage of
 every robot's growing indexed vector). Metropolis-Hastings weights (Xiao et al. 2007) are offered
 as an alternative rule; they need only the neighbours' degrees.
+
+Two implementations give the same results to float rounding:
+
+``"dense"``
+    ``psi`` as one ``(n_robots, n_robots)`` array, ``O(n_pi n_r^3 + n_r^2 F)`` for ``F`` numbers
+    per belief. The reference (the tests' oracle).
+``"sparse"``
+    The adjacency as a ``scipy.sparse`` CSR matrix. ``psi[i, v]`` is zero unless ``i`` and ``v``
+    are in the same connected component, so the robots are grouped by component (size ``s``) and
+    each component's weights are one dense ``(s, s)`` block; components of similar size (within a
+    factor 2) are stacked and padded to the largest, so one batched product serves them all. Cost
+    ``O(n_pi nnz(A) s + sum s^2 F)``: linear in the number of components, e.g. the worlds of a
+    world-batched simulation whose robots are flattened into one axis with a block-diagonal
+    adjacency. Components larger than ``DENSE_BLOCK_MAX`` robots keep ``psi`` as a CSR matrix
+    whose fill is each robot's ``n_pi``-hop neighbourhood: ``O(n_pi nnz(A) b + nnz(psi) F)`` for
+    neighbourhoods of ``b`` robots, linear in ``n_r`` at bounded degree and ``n_pi``. (Once
+    ``n_pi`` reaches a component's diameter every weight in it is nonzero, and any exact
+    consensus costs ``s^2 F`` for that component.)
+
+``method="auto"`` picks ``"sparse"`` for a ``scipy.sparse`` adjacency or ``n_robots >=
+AUTO_SPARSE_MIN``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 __all__ = [
     "RULES",
+    "METHODS",
     "disk_graph",
     "validate_adjacency",
     "floodmax",
@@ -42,9 +65,18 @@ __all__ = [
 ]
 
 RULES = ("floodmax", "metropolis")
+METHODS = ("auto", "dense", "sparse")
+#: ``method="auto"`` uses the sparse form from this many robots on (or for a sparse adjacency)
+AUTO_SPARSE_MIN = 256
+#: components larger than this keep their weights ``psi`` as a CSR matrix, not a dense block
+DENSE_BLOCK_MAX = 2048
+#: bytes of padded beliefs gathered per batched product in the sparse form
+_CHUNK_BYTES = 64 * 2**20
 
 
-def disk_graph(positions: np.ndarray, radius: float, active: np.ndarray | None = None) -> np.ndarray:
+def disk_graph(
+    positions: np.ndarray, radius: float, active: np.ndarray | None = None, sparse: bool = False
+):
     """Ideal disk communication graph.
 
     Parameters
@@ -54,35 +86,82 @@ def disk_graph(positions: np.ndarray, radius: float, active: np.ndarray | None =
         Robots closer than ``radius`` (inclusive) are linked.
     active : (n_robots,) bool, optional
         Inactive (failed) robots have no links.
+    sparse : bool
+        Return a ``scipy.sparse`` CSR matrix, found with a k-d tree in ``O(n_r log n_r + edges)``
+        instead of all ``n_r^2`` distances; the same links.
 
     Returns
     -------
-    (n_robots, n_robots) int8
+    (n_robots, n_robots) int8 array, or CSR int8 matrix if ``sparse``
         Symmetric 0/1 adjacency without self loops.
     """
+    positions = np.asarray(positions, dtype=np.float64)
+    n = len(positions)
+    keep = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
+    if sparse:
+        from scipy.spatial import cKDTree
+
+        if n == 0 or not np.isfinite(radius):
+            i, j = np.nonzero(~np.eye(n, dtype=bool))
+        else:
+            # candidates from the tree, then the same squared-distance test as the dense form
+            pairs = cKDTree(positions).query_pairs(radius * (1.0 + 1e-9) + 1e-300, output_type="ndarray")
+            i, j = pairs[:, 0], pairs[:, 1]
+        diff = positions[i] - positions[j]
+        ok = ((diff * diff).sum(axis=-1) <= radius * radius) & keep[i] & keep[j] & (i != j)
+        i, j = i[ok], j[ok]
+        rows, cols = np.concatenate([i, j]), np.concatenate([j, i])
+        adj = sp.csr_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n, n))
+        adj.sum_duplicates()
+        adj.data[:] = 1
+        return adj
     diff = positions[:, None, :] - positions[None, :, :]
     d2 = (diff * diff).sum(axis=-1)
     adj = d2 <= radius * radius
     np.fill_diagonal(adj, False)
-    if active is not None:
-        active = np.asarray(active, dtype=bool)
-        adj &= active[:, None] & active[None, :]
+    adj &= keep[:, None] & keep[None, :]
     return adj.astype(np.int8)
 
 
-def validate_adjacency(adjacency: np.ndarray, n_robots: int | None = None) -> np.ndarray:
+def validate_adjacency(adjacency, n_robots: int | None = None):
     """Check an adjacency matrix and return it as float64.
+
+    Parameters
+    ----------
+    adjacency : (n_robots, n_robots) array or scipy.sparse matrix
+    n_robots : int, optional
+        The expected size.
+
+    Returns
+    -------
+    (n_robots, n_robots) float64 array, or a canonical CSR float64 matrix for a sparse input
 
     Raises
     ------
     ValueError
         If it is not square, not 0/1, not symmetric, has self loops, or has the wrong size.
     """
-    a = np.asarray(adjacency)
-    if a.ndim != 2 or a.shape[0] != a.shape[1]:
-        raise ValueError(f"adjacency: must be a square (n_robots, n_robots) matrix, got {a.shape}")
-    if n_robots is not None and a.shape[0] != n_robots:
-        raise ValueError(f"adjacency: expected shape ({n_robots}, {n_robots}), got {a.shape}")
+    if sp.issparse(adjacency):
+        a = sp.csr_matrix(adjacency, dtype=np.float64, copy=True)
+        a.sum_duplicates()
+        a.eliminate_zeros()
+        shape = a.shape
+    else:
+        a = np.asarray(adjacency)
+        shape = a.shape
+    if len(shape) != 2 or shape[0] != shape[1]:
+        raise ValueError(f"adjacency: must be a square (n_robots, n_robots) matrix, got {shape}")
+    if n_robots is not None and shape[0] != n_robots:
+        raise ValueError(f"adjacency: expected shape ({n_robots}, {n_robots}), got {shape}")
+    if sp.issparse(a):
+        if not np.all(a.data == 1):
+            raise ValueError("adjacency: entries must be 0 or 1")
+        if (a != a.T).nnz:
+            raise ValueError("adjacency: must be symmetric (undirected graph)")
+        if np.any(a.diagonal() != 0):
+            raise ValueError("adjacency: must have no self loops (zero diagonal)")
+        a.sort_indices()
+        return a
     if not np.all((a == 0) | (a == 1)):
         raise ValueError("adjacency: entries must be 0 or 1")
     if not np.array_equal(a, a.T):
@@ -92,8 +171,24 @@ def validate_adjacency(adjacency: np.ndarray, n_robots: int | None = None) -> np
     return a.astype(np.float64)
 
 
-def floodmax(adjacency: np.ndarray, n_rounds: int) -> np.ndarray:
+def _neighbour_max(a: sp.csr_matrix, x: np.ndarray) -> np.ndarray:
+    """``max_{v in N[i]} x[v]`` per row of a canonical CSR adjacency (``-inf`` without neighbours)."""
+    out = np.full(a.shape[0], -np.inf)
+    starts = a.indptr[:-1]
+    has = a.indptr[1:] > starts
+    if has.any():
+        # rows without neighbours are skipped, so consecutive starts bound each row's entries
+        out[has] = np.maximum.reduceat(x[a.indices], starts[has])
+    return out
+
+
+def floodmax(adjacency, n_rounds: int) -> np.ndarray:
     """FloodMax (eq. 15) from ``delta0 = |N[i]| + 1``.
+
+    Parameters
+    ----------
+    adjacency : (n_robots, n_robots) array or scipy.sparse matrix
+    n_rounds : int
 
     Returns
     -------
@@ -101,6 +196,13 @@ def floodmax(adjacency: np.ndarray, n_rounds: int) -> np.ndarray:
         ``delta`` after each round, row 0 the initial values.
     """
     a = validate_adjacency(adjacency)
+    if sp.issparse(a):
+        delta = np.diff(a.indptr).astype(np.float64) + 1.0
+        out = [delta]
+        for _ in range(int(n_rounds)):
+            delta = np.maximum(delta, _neighbour_max(a, delta))
+            out.append(delta)
+        return np.array(out)
     mask = a > 0
     delta = a.sum(axis=1) + 1.0
     out = [delta]
@@ -111,15 +213,27 @@ def floodmax(adjacency: np.ndarray, n_rounds: int) -> np.ndarray:
     return np.array(out)
 
 
-def metropolis_weights(adjacency: np.ndarray) -> np.ndarray:
+def metropolis_weights(adjacency):
     """Metropolis-Hastings consensus weights ``W[i, v] = 1 / (1 + max(|N[i]|, |N[v]|))``.
+
+    Parameters
+    ----------
+    adjacency : (n_robots, n_robots) array or scipy.sparse matrix
 
     Returns
     -------
-    (n_robots, n_robots) float64
+    (n_robots, n_robots) float64 array (CSR matrix for a sparse adjacency)
         Symmetric, doubly stochastic, diagonal ``1 - sum`` of the row's off-diagonal entries.
     """
     a = validate_adjacency(adjacency)
+    if sp.issparse(a):
+        deg = np.diff(a.indptr).astype(np.float64)
+        rows = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
+        off = sp.csr_matrix(
+            (1.0 / (1.0 + np.maximum(deg[rows], deg[a.indices])), a.indices, a.indptr), shape=a.shape
+        )
+        diag = 1.0 - np.asarray(off.sum(axis=1)).ravel()
+        return (off + sp.diags(diag)).tocsr()
     deg = a.sum(axis=1)
     w = a / (1.0 + np.maximum(deg[:, None], deg[None, :]))
     np.fill_diagonal(w, 1.0 - w.sum(axis=1))
@@ -132,7 +246,7 @@ def _flatten(x: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
 
 
 def belief_consensus(
-    log_pi0: np.ndarray, adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax"
+    log_pi0: np.ndarray, adjacency, n_rounds: int, rule: str = "floodmax", method: str = "auto"
 ) -> tuple[np.ndarray, np.ndarray]:
     """Belief consensus (Algorithm 3) in log form.
 
@@ -141,12 +255,15 @@ def belief_consensus(
     log_pi0 : (n_robots, ...) float64
         Each robot's log belief: the compressed sampled matrix ``(n_cells * V, n_obs_samples)``
         or the observed vector ``(n_cells * V,)``, or any trailing shape.
-    adjacency : (n_robots, n_robots)
-        Symmetric 0/1 without self loops.
+    adjacency : (n_robots, n_robots) array or scipy.sparse matrix
+        Symmetric 0/1 without self loops. Several independent networks (worlds) flattened into one
+        robot axis are one block-diagonal adjacency; no robot's result depends on another block.
     n_rounds : int
         ``n_pi``; 0 returns the inputs with ``beta = 1``.
     rule : str
         ``"floodmax"`` (eq. 15, 17, 18; the paper's) or ``"metropolis"``.
+    method : str
+        ``"dense"``, ``"sparse"`` or ``"auto"`` (module docstring); the same results to rounding.
 
     Returns
     -------
@@ -155,12 +272,16 @@ def belief_consensus(
     beta : (n_robots,) float64
         ``1 / ||psi[i]||_inf``; ``beta[i] * log_pi[i]`` estimates ``sum_v log_pi0[v]``.
     """
-    log_pi, psi = consensus_with_weights(log_pi0, adjacency, n_rounds, rule)
+    log_pi, psi = consensus_with_weights(log_pi0, adjacency, n_rounds, rule, method)
+    if sp.issparse(psi):
+        return log_pi, 1.0 / psi.max(axis=1).toarray().ravel()
     return log_pi, 1.0 / psi.max(axis=1)
 
 
-def consensus_weights(adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax") -> np.ndarray:
+def consensus_weights(adjacency, n_rounds: int, rule: str = "floodmax") -> np.ndarray:
     """Every robot's consensus weights ``psi`` after ``n_rounds`` (eq. 15 then eq. 17 each round).
+
+    The dense reference form.
 
     Parameters
     ----------
@@ -174,7 +295,8 @@ def consensus_weights(adjacency: np.ndarray, n_rounds: int, rule: str = "floodma
     (n_robots, n_robots) float64
         Row ``i`` is robot ``i``'s indexed vector ``psi[i]`` (started at ``e_i``).
     """
-    a = np.asarray(adjacency, dtype=np.float64)
+    a = adjacency.toarray() if sp.issparse(adjacency) else adjacency
+    a = np.asarray(a, dtype=np.float64)
     nr = len(a)
     psi0 = np.eye(nr)
     psi = psi0.copy()
@@ -196,11 +318,16 @@ def consensus_weights(adjacency: np.ndarray, n_rounds: int, rule: str = "floodma
 
 
 def consensus_with_weights(
-    log_pi0: np.ndarray, adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax"
-) -> tuple[np.ndarray, np.ndarray]:
-    """As :func:`belief_consensus`, returning ``psi`` ``(n_robots, n_robots)`` instead of beta."""
+    log_pi0: np.ndarray, adjacency, n_rounds: int, rule: str = "floodmax", method: str = "auto"
+):
+    """As :func:`belief_consensus`, returning ``psi`` ``(n_robots, n_robots)`` instead of beta.
+
+    ``psi`` is a dense array from the dense form and a CSR matrix from the sparse form.
+    """
     if rule not in RULES:
         raise ValueError(f"rule: must be one of {RULES}, got {rule!r}")
+    if method not in METHODS:
+        raise ValueError(f"method: must be one of {METHODS}, got {method!r}")
     if int(n_rounds) != n_rounds or n_rounds < 0:
         raise ValueError(f"n_rounds: must be an integer >= 0, got {n_rounds}")
     l0, shape = _flatten(log_pi0)
@@ -208,6 +335,11 @@ def consensus_with_weights(
     a = validate_adjacency(adjacency, nr)
     if not np.all(np.isfinite(l0)):
         raise ValueError("log_pi0: must be finite")
+    if method == "auto":
+        method = "sparse" if sp.issparse(a) or nr >= AUTO_SPARSE_MIN else "dense"
+    if method == "sparse":
+        lpi, psi = _sparse_consensus(l0, sp.csr_matrix(a), int(n_rounds), rule)
+        return lpi.reshape(shape), psi
     psi = consensus_weights(a, n_rounds, rule)
     # Eq. (18) in log form is the same linear recursion as eq. (17) on psi, started at each
     # robot's own log pi_0 instead of e_i, so after n_rounds log pi[i] = sum_v psi[i, v] log pi_0[v]
@@ -217,3 +349,169 @@ def consensus_with_weights(
     psi_op = psi if np.count_nonzero(psi) > 0.25 * nr * nr else sp.csr_matrix(psi)
     lpi = np.asarray(psi_op @ l0)
     return lpi.reshape(shape), psi
+
+
+# --------------------------------------------------------------------- sparse form
+def _round_coefficients(a: sp.csr_matrix, n_rounds: int, rule: str):
+    """Per-round row coefficients of ``psi <- ca e_i + cb psi + cc (A' psi)`` (eq. 17).
+
+    For FloodMax ``A' = A``; for Metropolis ``A'`` holds the off-diagonal weights and ``cb`` the
+    diagonal, ``ca = 0``. Returns the operator and a list of ``(ca, cb, cc)`` arrays ``(n_r,)``.
+    """
+    nr = a.shape[0]
+    if rule == "metropolis":
+        w = metropolis_weights(a)
+        diag = w.diagonal()
+        off = (w - sp.diags(diag)).tocsr()
+        off.eliminate_zeros()
+        zero, one = np.zeros(nr), np.ones(nr)
+        return off, [(zero, diag, one)] * n_rounds
+    deg = np.diff(a.indptr).astype(np.float64)
+    deltas = floodmax(a, n_rounds)
+    coef = [
+        ((dn - d) / dn, (d - deg) / dn, 1.0 / dn) for d, dn in zip(deltas[:-1], deltas[1:])
+    ]
+    return a, coef
+
+
+def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str):
+    """Consensus over the connected components of ``a`` (module docstring, ``"sparse"``).
+
+    Parameters
+    ----------
+    l0 : (n_r, F) float64
+    a : (n_r, n_r) canonical CSR float64
+
+    Returns
+    -------
+    lpi : (n_r, F) float64
+    psi : (n_r, n_r) CSR float64
+    """
+    nr, nf = l0.shape
+    op, coef = _round_coefficients(a, n_rounds, rule)
+    n_comp, label = connected_components(a, directed=False)
+    size = np.bincount(label, minlength=n_comp)
+    # robots sorted by (size class, component): each component contiguous, similar sizes adjacent
+    klass = np.ceil(np.log2(size)).astype(np.int64)
+    order = np.lexsort((np.arange(nr), label, klass[label]))
+    comp_sorted = label[order]
+    first = np.r_[0, np.flatnonzero(np.diff(comp_sorted)) + 1]  # start of each component in order
+    comp_of_block = comp_sorted[first]
+    lpi = np.empty(l0.shape)  # C order: the contiguous fast path writes through reshaped views
+    psi_rows, psi_cols, psi_vals = [], [], []
+    for k in np.unique(klass):
+        blocks = np.flatnonzero(klass[comp_of_block] == k)  # components of this size class
+        starts = first[blocks]
+        sizes = size[comp_of_block[blocks]]
+        s = int(sizes.max())
+        # padded slots: robot order[starts[c] + r] sits at row c * s + r, r < sizes[c]
+        local = np.arange(s)
+        valid = local[None, :] < sizes[:, None]  # (n_blocks, s)
+        robots = np.full((len(blocks), s), -1)
+        robots[valid] = order[(starts[:, None] + local[None, :])[valid]]
+        if s > DENSE_BLOCK_MAX:
+            r, c, v = _csr_weights(op, coef, robots[valid])
+        else:
+            r, c, v = _block_weights(op, coef, robots, valid, l0, lpi)
+        psi_rows.append(r)
+        psi_cols.append(c)
+        psi_vals.append(v)
+    psi = sp.csr_matrix(
+        (np.concatenate(psi_vals), (np.concatenate(psi_rows), np.concatenate(psi_cols))),
+        shape=(nr, nr),
+    )
+    big = np.flatnonzero(size[label] > DENSE_BLOCK_MAX)
+    if len(big):
+        lpi[big] = psi[big] @ l0
+    return lpi, psi
+
+
+def _block_weights(op, coef, robots, valid, l0, lpi):
+    """Dense per-component weights for equally padded components, and their beliefs.
+
+    ``robots`` ``(n_blocks, s)`` lists each component's robots (``-1`` padding). The weights are
+    kept as ``P[c, r, t] = psi[robots[c, r], robots[c, t]]``; a neighbour of a robot is in its
+    component, so ``A psi`` only needs the adjacency restricted to the padded slots: dense blocks
+    ``(n_blocks, s, s)`` in a batched product when they are not too sparse, else one CSR matrix.
+    Writes ``lpi[robots]`` and returns ``psi``'s nonzeros as ``(rows, cols, values)``.
+    """
+    nb, s = robots.shape
+    flat = robots.ravel()
+    real = flat >= 0
+    slot = np.flatnonzero(real)
+    idx = flat[real]
+    sub = op[idx][:, idx].tocoo()  # block diagonal: one block per component
+    if sub.nnz * 16 >= nb * s * s:  # dense blocks: batched BLAS beats CSR from ~6 % fill on
+        a_blk = np.zeros((nb * s, s))
+        a_blk[slot[sub.row], slot[sub.col] % s] = sub.data
+        a_blk = a_blk.reshape(nb, s, s)
+
+        def times_a(x):
+            return np.matmul(a_blk, x)
+    else:
+        a_pad = sp.csr_matrix((sub.data, (slot[sub.row], slot[sub.col])), shape=(nb * s, nb * s))
+
+        def times_a(x):
+            return (a_pad @ x.reshape(nb * s, s)).reshape(nb, s, s)
+
+    # per-round coefficients on the padded slots (zero on padding: those rows stay zero)
+    ca, cb, cc = (np.zeros((len(coef), nb * s, 1)) for _ in range(3))
+    if coef:
+        stacked = np.array(coef)  # (n_rounds, 3, n_r)
+        ca[:, slot, 0], cb[:, slot, 0], cc[:, slot, 0] = (stacked[:, j][:, idx] for j in range(3))
+    shape3 = (len(coef), nb, s, 1)
+    ca, cb, cc = ca.reshape(shape3), cb.reshape(shape3), cc.reshape(shape3)
+    e = np.zeros((nb * s, s))
+    e[slot, slot % s] = 1.0  # psi0 = e_i in the component's local columns
+    e = e.reshape(nb, s, s)
+    p = e.copy()
+    for k in range(len(coef)):
+        # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v
+        ap = times_a(p)
+        ap *= cc[k]
+        p *= cb[k]
+        p += ap
+        p += ca[k] * e
+    # log pi = psi @ log pi0, one batched product per chunk of components
+    nf = l0.shape[1]
+    lo = int(robots[0, 0])
+    if valid.all() and np.array_equal(robots.ravel(), np.arange(lo, lo + nb * s)):
+        # contiguous equal components (e.g. connected worlds flattened in order): views, no copies
+        np.matmul(p, l0[lo : lo + nb * s].reshape(nb, s, nf), out=lpi[lo : lo + nb * s].reshape(nb, s, nf))
+    else:
+        step = max(1, int(_CHUNK_BYTES // max(1, s * nf * 8)))
+        for c0 in range(0, nb, step):
+            rb = robots[c0 : c0 + step]
+            rv = valid[c0 : c0 + step]
+            lb = np.zeros((len(rb), s, nf))
+            lb[rv] = l0[rb[rv]]
+            out = np.matmul(p[c0 : c0 + step], lb)
+            lpi[rb[rv]] = out[rv]
+    nz = p != 0
+    rows = np.broadcast_to(robots[:, :, None], p.shape)[nz]
+    cols = np.broadcast_to(robots[:, None, :], p.shape)[nz]
+    return rows, cols, p[nz]
+
+
+def _csr_weights(op, coef, members):
+    """Weights of one or more large components as a CSR matrix (fill: ``n_pi``-hop balls).
+
+    Returns ``psi[members]``'s nonzeros as ``(rows, cols, values)`` in global robot indices.
+    """
+    m = len(members)
+    eye = sp.identity(m, format="csr")
+    # the pattern of b + c A once; every round only refills its values
+    pattern = (op[members][:, members] + eye).tocsr()
+    pattern.sort_indices()
+    row = np.repeat(np.arange(m), np.diff(pattern.indptr))
+    on_diag = pattern.indices == row
+    p = eye
+    for ca, cb, cc in coef:
+        # eq. (17): psi <- a psi0 + (b + c A) psi, psi0 = I
+        step = pattern.copy()
+        step.data = np.where(on_diag, cb[members][row], cc[members][row] * pattern.data)
+        p = step @ p
+        if np.any(ca[members]):
+            p = p + sp.csr_matrix((ca[members], np.arange(m), np.arange(m + 1)), shape=(m, m))
+    p = p.tocoo()
+    return members[p.row], members[p.col], p.data
