@@ -76,8 +76,8 @@ def draw_indices(
     n : int
     common : bool
         Common random numbers: every robot uses the same uniform for its ``l``-th draw, so robots
-        with (nearly) the same belief draw (nearly) the same state for index ``l`` (DESIGN.md,
-        joint observation samples).
+        with (nearly) the same belief draw (nearly) the same state for index ``l`` (docs/ARCHITECTURE.md,
+        "Common random numbers").
 
     Returns
     -------
