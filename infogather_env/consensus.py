@@ -56,6 +56,7 @@ __all__ = [
     "RULES",
     "METHODS",
     "disk_graph",
+    "block_disk_graph",
     "validate_adjacency",
     "floodmax",
     "metropolis_weights",
@@ -121,6 +122,37 @@ def disk_graph(
     np.fill_diagonal(adj, False)
     adj &= keep[:, None] & keep[None, :]
     return adj.astype(np.int8)
+
+
+def block_disk_graph(positions: np.ndarray, radius: float, active: np.ndarray | None = None):
+    """Disk graphs of several independent worlds as one block-diagonal CSR adjacency.
+
+    Robot ``i`` of world ``w`` is row ``w * n_robots + i``; no link crosses worlds.
+
+    Parameters
+    ----------
+    positions : (n_worlds, n_robots, 2) float64
+    radius : float
+        As :func:`disk_graph` (inclusive).
+    active : (n_worlds, n_robots) bool, optional
+        Inactive robots have no links.
+
+    Returns
+    -------
+    (n_worlds * n_robots, n_worlds * n_robots) CSR int8
+        Block ``w`` equals ``disk_graph(positions[w], radius, active[w])``.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    nw, n = positions.shape[:2]
+    diff = positions[:, :, None, :] - positions[:, None, :, :]
+    link = (diff * diff).sum(axis=-1) <= radius * radius  # (n_worlds, n, n)
+    link[:, np.arange(n), np.arange(n)] = False
+    if active is not None:
+        act = np.asarray(active, dtype=bool).reshape(nw, n)
+        link &= act[:, :, None] & act[:, None, :]
+    w, i, j = np.nonzero(link)
+    rows, cols = w * n + i, w * n + j
+    return sp.csr_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(nw * n, nw * n))
 
 
 def validate_adjacency(adjacency, n_robots: int | None = None):

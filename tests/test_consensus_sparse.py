@@ -176,3 +176,21 @@ def test_sparse_adjacency_validation():
     dup = sp.coo_matrix((np.ones(4), ([0, 0, 1, 1], [1, 1, 0, 0])), shape=(3, 3))
     with pytest.raises(ValueError, match="0 or 1"):
         consensus.belief_consensus(l0, dup, 1)
+
+
+def test_block_disk_graph_is_the_worlds_disk_graphs_on_the_diagonal():
+    rng = np.random.default_rng(17)
+    pos = rng.uniform(0, 4, size=(5, 9, 2))
+    active = rng.random((5, 9)) > 0.2
+    for act in (None, active):
+        big = consensus.block_disk_graph(pos, 1.3, act)
+        assert sp.issparse(big) and big.dtype == np.int8 and big.shape == (45, 45)
+        blocks = [consensus.disk_graph(pos[w], 1.3, None if act is None else act[w]) for w in range(5)]
+        np.testing.assert_array_equal(big.toarray(), block_diagonal(blocks).toarray())
+    # and consensus over it is each world's consensus
+    l0 = rng.normal(size=(45, 3))
+    ls, bs = consensus.belief_consensus(l0, big, 4)
+    for w in range(5):
+        ld, bd = consensus.belief_consensus(l0[9 * w : 9 * w + 9], blocks[w], 4, method="dense")
+        np.testing.assert_allclose(ls[9 * w : 9 * w + 9], ld, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(bs[9 * w : 9 * w + 9], bd, rtol=1e-12)
