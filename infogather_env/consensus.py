@@ -33,7 +33,8 @@ Two implementations give the same results to float rounding:
     The adjacency as a ``scipy.sparse`` CSR matrix. ``psi[i, v]`` is zero unless ``i`` and ``v``
     are in the same connected component, so the robots are grouped by component (size ``s``) and
     each component's weights are one dense ``(s, s)`` block; components of similar size (within a
-    factor 2) are stacked and padded to the largest, so one batched product serves them all. Cost
+    factor 2) are stacked and padded to the largest, so one batched product serves them all
+    (components of at most ``_SMALL_BLOCK`` robots apply their weights as one CSR product). Cost
     ``O(n_pi nnz(A) s + sum s^2 F)``: linear in the number of components, e.g. the worlds of a
     world-batched simulation whose robots are flattened into one axis with a block-diagonal
     adjacency. Components larger than ``DENSE_BLOCK_MAX`` robots keep ``psi`` as a CSR matrix
@@ -73,6 +74,9 @@ AUTO_SPARSE_MIN = 256
 DENSE_BLOCK_MAX = 2048
 #: bytes of padded beliefs gathered per batched product in the sparse form
 _CHUNK_BYTES = 64 * 2**20
+#: components up to this size take ``log pi = psi @ log pi0`` as one CSR product (BLAS gains
+#: little on tiny blocks and the padded gather would cost more than the product)
+_SMALL_BLOCK = 32
 
 
 def disk_graph(
@@ -444,7 +448,7 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
         if s > DENSE_BLOCK_MAX:
             r, c, v = _csr_weights(op, coef, robots[valid])
         else:
-            r, c, v = _block_weights(op, coef, robots, valid, l0, lpi)
+            r, c, v = _block_weights(op, coef, robots, valid, l0, lpi if s > _SMALL_BLOCK else None)
         psi_rows.append(r)
         psi_cols.append(c)
         psi_vals.append(v)
@@ -452,9 +456,12 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
         (np.concatenate(psi_vals), (np.concatenate(psi_rows), np.concatenate(psi_cols))),
         shape=(nr, nr),
     )
-    big = np.flatnonzero(size[label] > DENSE_BLOCK_MAX)
-    if len(big):
-        lpi[big] = psi[big] @ l0
+    # the rows not already written by a batched dense product: one CSR product
+    rest = np.flatnonzero((size[label] <= _SMALL_BLOCK) | (size[label] > DENSE_BLOCK_MAX))
+    if len(rest) == nr:
+        lpi[:] = psi @ l0
+    elif len(rest):
+        lpi[rest] = psi[rest] @ l0
     return lpi, psi
 
 
@@ -465,7 +472,8 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
     kept as ``P[c, r, t] = psi[robots[c, r], robots[c, t]]``; a neighbour of a robot is in its
     component, so ``A psi`` only needs the adjacency restricted to the padded slots: dense blocks
     ``(n_blocks, s, s)`` in a batched product when they are not too sparse, else one CSR matrix.
-    Writes ``lpi[robots]`` and returns ``psi``'s nonzeros as ``(rows, cols, values)``.
+    Writes ``lpi[robots]`` (unless ``lpi`` is None) and returns ``psi``'s nonzeros as
+    ``(rows, cols, values)``.
     """
     nb, s = robots.shape
     flat = robots.ravel()
@@ -507,7 +515,9 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
     # log pi = psi @ log pi0, one batched product per chunk of components
     nf = l0.shape[1]
     lo = int(robots[0, 0])
-    if valid.all() and np.array_equal(robots.ravel(), np.arange(lo, lo + nb * s)):
+    if lpi is None:
+        pass
+    elif valid.all() and np.array_equal(robots.ravel(), np.arange(lo, lo + nb * s)):
         # contiguous equal components (e.g. connected worlds flattened in order): views, no copies
         np.matmul(p, l0[lo : lo + nb * s].reshape(nb, s, nf), out=lpi[lo : lo + nb * s].reshape(nb, s, nf))
     else:

@@ -18,13 +18,22 @@ def block_diagonal(graphs):
 
 # (n robots, seed, radius): connected, fragmented and nearly complete graphs, isolated robots
 RANDOM_GRAPHS = [(1, 0, 1.0), (7, 1, 3.0), (30, 2, 1.5), (30, 3, 4.0), (60, 4, 2.0), (45, 5, 12.0)]
-ROUNDS = [0, 1, 2, 5, 30]
+ROUNDS = [0, 1, 4, 30]
 
 
-@pytest.fixture(params=["blocks", "csr"])
+@pytest.fixture(params=["blocks", "blocks+csr_product", "csr"])
 def form(request, monkeypatch):
-    """Both sparse variants: dense per-component blocks, and CSR weights for large components."""
-    if request.param == "csr":
+    """Every sparse variant, forced on every component whatever its size.
+
+    ``blocks``: dense per-component weights and batched dense products; ``blocks+csr_product``:
+    the same weights, ``log pi`` as one CSR product (what small components use); ``csr``: CSR
+    weights (what components above ``DENSE_BLOCK_MAX`` use).
+    """
+    if request.param == "blocks":
+        monkeypatch.setattr(consensus, "_SMALL_BLOCK", 0)
+    elif request.param == "blocks+csr_product":
+        monkeypatch.setattr(consensus, "_SMALL_BLOCK", 10**9)
+    else:
         monkeypatch.setattr(consensus, "DENSE_BLOCK_MAX", 0)
     return request.param
 
@@ -64,6 +73,22 @@ def test_sparse_equals_dense_on_a_mixed_size_network(form):
             np.testing.assert_allclose(bs, bd, rtol=1e-12)
 
 
+def test_default_thresholds_mix_batched_and_csr_products():
+    """With the default thresholds a network with small and large components uses both products."""
+    n_big = consensus._SMALL_BLOCK + 8
+    path = np.diag(np.ones(n_big - 1), 1) + np.diag(np.ones(n_big - 1), -1)  # connected, > small
+    parts = [np.ones((3, 3)) - np.eye(3), path, np.zeros((1, 1)), random_disk_graph(20, 18, 3.0)]
+    a = block_diagonal(parts).toarray()
+    perm = np.random.default_rng(19).permutation(len(a))
+    a = a[np.ix_(perm, perm)]
+    l0 = np.random.default_rng(20).normal(size=(len(a), 5))
+    for rounds in (2, 50):
+        ld, bd = consensus.belief_consensus(l0, a, rounds, method="dense")
+        ls, bs = consensus.belief_consensus(l0, a, rounds, method="sparse")
+        np.testing.assert_allclose(ls, ld, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(bs, bd, rtol=1e-12)
+
+
 @pytest.mark.parametrize("rule", consensus.RULES)
 def test_block_diagonal_worlds_equal_each_world_alone(rule, form):
     """Several worlds flattened into one robot axis: each block is its own consensus."""
@@ -83,8 +108,9 @@ def test_block_diagonal_worlds_equal_each_world_alone(rule, form):
             start += len(g)
 
 
-def test_identical_connected_worlds_take_the_contiguous_path():
+def test_identical_connected_worlds_take_the_contiguous_path(monkeypatch):
     """Equal connected worlds in order (the batched engine's layout) give each world's result."""
+    monkeypatch.setattr(consensus, "_SMALL_BLOCK", 0)  # batched products even for these small worlds
     world = np.ones((6, 6)) - np.eye(6)
     world[0, 5] = world[5, 0] = 0  # not complete: consensus takes more than one round
     pair = np.ones((2, 2)) - np.eye(2)  # a smaller world first: the equal ones start at robot 2
