@@ -210,7 +210,9 @@ def sir_update(
     resampled = effective_sample_size(lw) < threshold * nx
     if resampled.any():
         rows = np.flatnonzero(resampled)
-        idx = systematic_resample(np.exp(lw[rows]), rng)
+        # a row-aware stream (engine.WorldStreams) draws the resampled rows from their worlds
+        row_rng = rng.subset(rows) if hasattr(rng, "subset") else rng
+        idx = systematic_resample(np.exp(lw[rows]), row_rng)
         new_states[rows] = np.take_along_axis(new_states[rows], idx[:, :, None], axis=1)
         lw[rows] = -np.log(nx)
     return new_states, lw, resampled

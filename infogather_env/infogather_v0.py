@@ -9,7 +9,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from .env import InfoGatherEnv, observation_layout
 
-__all__ = ["env", "parallel_env", "raw_env", "observation_layout", "InfoGatherEnv"]
+__all__ = ["env", "parallel_env", "raw_env", "vector_env", "observation_layout", "InfoGatherEnv"]
 
 
 def parallel_env(**kwargs) -> InfoGatherEnv:
@@ -28,3 +28,10 @@ def env(**kwargs):
     aec = wrappers.ClipOutOfBoundsWrapper(aec)
     aec = wrappers.OrderEnforcingWrapper(aec)
     return aec
+
+
+def vector_env(num_envs: int, scenario="indoor", max_cycles: int = 200, **options_and_overrides):
+    """``num_envs`` worlds stepped together (``InfoGatherVectorEnv``; options as ``parallel_env``)."""
+    from .vector_env import InfoGatherVectorEnv
+
+    return InfoGatherVectorEnv(num_envs, scenario=scenario, max_cycles=max_cycles, **options_and_overrides)

@@ -43,6 +43,20 @@ With ``safety_radius == 0`` the bodies have no shapes: pure integration,
 clamped to the arena. Inactive (failed) robots are taken out of the space: they
 neither move nor block anyone. Everything is deterministic: the same inputs
 give the same outputs.
+
+Many worlds at once
+-------------------
+:class:`BatchedPhysics` moves ``n_worlds`` independent worlds of ``n_robots`` robots, positions
+``(n_worlds, n_robots, 2)``; worlds never interact. A world in which no two active robots can
+come within the safety radius during the step (their distance at the start, less what their
+commands can carry them, ``|u[i]| T + |u[j]| T``, stays above the radius) has no contact in the
+step: its robots are integrated ``c += u dt`` per substep and clamped to the arena, in one numpy
+pass over all such worlds, which is bit for bit what pymunk computes without contacts (a test
+checks it). Only the other worlds step a pymunk space, each its own :class:`RobotPhysics`, so
+their contacts are solved as in a single world. A world's space lives while its steps have
+possible contacts and is built afresh from the current positions when contacts resume after a
+contact-free step (pymunk's contact cache has emptied by then when ``substeps >= 3``). World
+``k`` of a batch therefore moves exactly as a batch of one holding world ``k``.
 """
 
 from __future__ import annotations
@@ -51,7 +65,7 @@ import numpy as np
 import pymunk
 import pymunk.batch
 
-__all__ = ["RobotPhysics"]
+__all__ = ["RobotPhysics", "BatchedPhysics"]
 
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 _TOLERANCE = 1e-10  # a pair closer than radius - _TOLERANCE is a violation
@@ -387,3 +401,144 @@ def _enforce_radius(points, previous, radius, arena):
             return points
         robots = np.union1d(bad_i[keep], bad_j[keep])
         points[robots] = previous[robots]
+
+
+_CONTACT_MARGIN = 1e-6  # relative: a pair that may come this close to the radius uses pymunk
+
+
+class BatchedPhysics:
+    """Integrator dynamics (eq. 8) with a safety radius for ``n_worlds`` independent worlds.
+
+    See the module docstring ("Many worlds at once"): contact-free worlds are integrated in one
+    numpy pass, worlds with possible contacts in their own pymunk space.
+
+    Parameters
+    ----------
+    positions : (n_worlds, n_robots, 2) float64
+        Initial configurations; clamped to the arena.
+    safety_radius : float
+    arena : ((float, float), (float, float))
+    substeps : int
+
+    Attributes
+    ----------
+    n_worlds, n_robots, substeps : int
+    safety_radius : float
+    arena : (2, 2) float64
+    """
+
+    def __init__(self, positions, safety_radius, arena, substeps=10):
+        positions = np.array(positions, dtype=np.float64)
+        if positions.ndim != 3 or positions.shape[2] != 2 or not np.all(np.isfinite(positions)):
+            raise ValueError(
+                f"positions must be finite with shape (n_worlds, n_robots, 2), got {positions.shape}"
+            )
+        # the single-world checks of safety_radius, arena and substeps, with their messages
+        probe = RobotPhysics(np.zeros((0, 2)), safety_radius, arena, substeps)
+        self.safety_radius, self.arena, self.substeps = probe.safety_radius, probe.arena, probe.substeps
+        self.n_worlds, self.n_robots = positions.shape[:2]
+        self._positions = np.clip(positions, self.arena[0], self.arena[1])
+        self._removed = np.zeros(positions.shape[:2], dtype=bool)
+        self._spaces: list[RobotPhysics | None] = [None] * self.n_worlds
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Configurations, a fresh ``(n_worlds, n_robots, 2)`` float64 array."""
+        return self._positions.copy()
+
+    @property
+    def removed(self) -> np.ndarray:
+        """Robots taken out for good, a fresh ``(n_worlds, n_robots)`` bool array."""
+        return self._removed.copy()
+
+    def reset_worlds(self, worlds, positions) -> None:
+        """Start ``worlds`` afresh: new configurations, every robot back, no pymunk state.
+
+        Parameters
+        ----------
+        worlds : (n_worlds,) bool
+        positions : (n_robots, 2) or (count, n_robots, 2) float64
+            Clamped to the arena.
+        """
+        worlds = np.asarray(worlds, dtype=bool)
+        self._positions[worlds] = np.clip(positions, self.arena[0], self.arena[1])
+        self._removed[worlds] = False
+        for k in np.flatnonzero(worlds):
+            self._spaces[k] = None
+
+    def remove(self, robots) -> None:
+        """Take robots out of their worlds for good (failures).
+
+        Parameters
+        ----------
+        robots : (n_worlds, n_robots) bool
+        """
+        robots = np.asarray(robots, dtype=bool)
+        self._removed |= robots
+        for k, i in zip(*np.nonzero(robots)):
+            if self._spaces[k] is not None:
+                self._spaces[k].remove(i)
+
+    def step(self, velocities, duration, active=None) -> np.ndarray:
+        """Hold ``velocities`` for ``duration`` seconds and integrate every world.
+
+        Parameters
+        ----------
+        velocities : (n_worlds, n_robots, 2) float64
+            Commands in m/s; rows of inactive robots are ignored.
+        duration : float
+        active : (n_worlds, n_robots) bool, optional
+            Robots taking part (default: all not removed); the others stay and block nobody.
+
+        Returns
+        -------
+        positions : (n_worlds, n_robots, 2) float64
+            A fresh array.
+        """
+        shape = (self.n_worlds, self.n_robots)
+        velocities = np.asarray(velocities, dtype=np.float64)
+        if velocities.shape != (*shape, 2) or not np.all(np.isfinite(velocities)):
+            raise ValueError(
+                f"velocities must be finite with shape {(*shape, 2)}, got {velocities.shape}"
+            )
+        duration = float(duration)
+        if not np.isfinite(duration) or duration < 0.0:
+            raise ValueError(f"duration must be finite and >= 0, got {duration}")
+        act = np.ones(shape, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        if act.shape != shape:
+            raise ValueError(f"active must have shape {shape}, got {act.shape}")
+        act = act & ~self._removed
+        if duration == 0.0:
+            return self._positions.copy()
+        contact = self._contact_worlds(velocities, duration, act)
+        # contact-free worlds: c += u dt per substep, clamped to the arena (pymunk's arithmetic)
+        moving = act & ~contact[:, None]
+        if moving.any():
+            dt = duration / self.substeps
+            current = self._positions[moving]
+            step = velocities[moving] * dt
+            for _ in range(self.substeps):
+                np.clip(current + step, self.arena[0], self.arena[1], out=current)
+            self._positions[moving] = current
+        for k in np.flatnonzero(~contact):
+            self._spaces[k] = None
+        for k in np.flatnonzero(contact):  # only worlds with possible contacts
+            if self._spaces[k] is None:
+                world = RobotPhysics(self._positions[k], self.safety_radius, self.arena, self.substeps)
+                for i in np.flatnonzero(self._removed[k]):
+                    world.remove(i)
+                self._spaces[k] = world
+            self._positions[k] = self._spaces[k].step(velocities[k], duration, active=act[k])
+        return self._positions.copy()
+
+    def _contact_worlds(self, velocities, duration, act) -> np.ndarray:
+        """``(n_worlds,) bool``: worlds where two active robots may come within the radius."""
+        if self.safety_radius == 0.0 or self.n_robots < 2:
+            return np.zeros(self.n_worlds, dtype=bool)
+        diff = self._positions[:, :, None, :] - self._positions[:, None, :, :]
+        dist = np.sqrt(np.einsum("wijk,wijk->wij", diff, diff))
+        reach = np.sqrt(np.einsum("wik,wik->wi", velocities, velocities)) * duration
+        slack = dist - reach[:, :, None] - reach[:, None, :]
+        pair = act[:, :, None] & act[:, None, :] & ~np.eye(self.n_robots, dtype=bool)
+        close = slack < self.safety_radius * (1.0 + _CONTACT_MARGIN)
+        return np.any(close & pair, axis=(1, 2))

@@ -1,0 +1,63 @@
+"""Agent-steps per second of ``vector_env`` against the single environment, random actions.
+
+``python -m infogather_env.bench_vector --num-envs 1,16,64 --steps 30`` prints one row per
+setting. Run it with ``OMP_NUM_THREADS=1`` (the engine's kernels run single-threaded anyway).
+Timings are measurements, never test assertions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from . import infogather_v0
+
+__all__ = ["vector_rate", "single_rate", "main"]
+
+
+def vector_rate(num_envs: int, steps: int, scenario: str = "indoor", seed: int = 0, **overrides) -> float:
+    """Agent-steps per second of ``vector_env(num_envs, ...)`` over ``steps`` random-action steps."""
+    venv = infogather_v0.vector_env(num_envs, scenario=scenario, max_cycles=10**6, **overrides)
+    venv.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    n = len(venv.possible_agents)
+    actions = rng.uniform(-1.0, 1.0, (steps, num_envs, n, 2))
+    venv.step(actions[0])  # warm-up: first-touch allocations
+    start = time.perf_counter()
+    for a in actions[1:]:
+        venv.step(a)
+    return (steps - 1) * num_envs * n / (time.perf_counter() - start)
+
+
+def single_rate(steps: int, scenario: str = "indoor", seed: int = 0, **overrides) -> float:
+    """Agent-steps per second of ``parallel_env`` over ``steps`` random-action steps."""
+    env = infogather_v0.parallel_env(scenario=scenario, max_cycles=10**6, **overrides)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1.0, 1.0, (steps, len(env.possible_agents), 2))
+    env.step(dict(zip(env.agents, actions[0])))
+    start = time.perf_counter()
+    for a in actions[1:]:
+        env.step(dict(zip(env.agents, a)))
+    return (steps - 1) * len(env.possible_agents) / (time.perf_counter() - start)
+
+
+def main(argv=None) -> None:
+    """Command line: print agent-steps/s for the single env and each ``--num-envs``."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="indoor")
+    p.add_argument("--num-envs", default="1,16,64")
+    p.add_argument("--steps", type=int, default=30)
+    p.add_argument("--samples", type=int, default=100, help="n_state_samples = n_obs_samples")
+    args = p.parse_args(argv)
+    kw = {"n_state_samples": args.samples, "n_obs_samples": args.samples}
+    print(f"{'setting':>14} {'agent-steps/s':>14}")
+    print(f"{'single env':>14} {single_rate(args.steps, args.scenario, **kw):>14,.0f}")
+    for w in (int(x) for x in args.num_envs.split(",")):
+        print(f"{f'{w} worlds':>14} {vector_rate(w, args.steps, args.scenario, **kw):>14,.0f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,656 @@
+"""The world-batched engine: every state array with a leading world axis, one step for all worlds.
+
+:class:`EngineState` holds everything that changes during an episode, for ``n_worlds``
+independent worlds of the same :class:`~infogather_env.scenarios.Scenario`; :class:`EngineConfig`
+holds what does not (the scenario, the episode options). :func:`reset_worlds` starts episodes in
+some worlds and :func:`step` maps a state and the velocity commands to the next state and the
+step's outputs, following the paper's cycle (Fig. 5, Algorithm 1) exactly as the single
+environment does::
+
+    move (eq. 8) -> U[i] at the new configuration (eq. 11, the reward) -> observe
+    -> belief consensus (observed, eq. 21) -> SIR (Algorithm 2) -> ground truth evolves
+    -> marginals and entropy -> failures -> next observation samples and belief consensus
+       (sampled, eq. 19-20) -> U[i] and its gradient at c_k (eq. 11-12)
+
+The numerical kernels see the live robots of every world flattened into one robot axis
+(world-major, robots in index order within a world): sensors, sampling, SIR and the utility
+treat each robot independently, and consensus runs once over the block-diagonal adjacency of
+all worlds' disk graphs, which is consensus in each world separately. Physics moves every
+world in one call (:class:`~infogather_env.physics.BatchedPhysics`).
+
+Seeding: each world has its own ``numpy.random.Generator``. :class:`WorldStreams` gives the
+kernels one generator-like object over the flattened robot axis that draws each world's rows
+from that world's generator, in world order, with the shapes the single environment draws, so
+world ``k`` seeded with ``s`` follows the single environment reset with seed ``s``. Those draws
+(one call per world and draw site) are the only per-world Python loop of a step, besides the
+optional centralized reference and the pymunk step of worlds with possible contacts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from gymnasium.utils import seeding
+
+from . import belief, consensus, information, sensors
+from .exact import FactoredFilter
+from .physics import BatchedPhysics
+from .scenarios import Scenario, start_positions
+from .world import evolve_truth, sample_truth
+
+__all__ = [
+    "REWARDS",
+    "EngineConfig",
+    "EngineState",
+    "StepOutputs",
+    "WorldStreams",
+    "make_state",
+    "reset_worlds",
+    "step",
+    "observations",
+    "global_state",
+    "observation_layout",
+]
+
+REWARDS = ("utility", "entropy_drop")
+
+
+def observation_layout(n_cells: int, n_values: int = 2) -> dict[str, slice]:
+    """Named slices of an agent's observation vector (the environment's docstring table).
+
+    Returns
+    -------
+    dict of str -> slice
+        In order; the last slice's stop is the observation size.
+    """
+    sizes = [
+        ("position", 2),
+        ("sensor_radius", 1),
+        ("max_accuracy", 1),
+        ("marginals", n_cells * (n_values - 1)),
+        ("cell_offsets", 2 * n_cells),
+        ("n_neighbors", 1),
+        ("beta", 1),
+        ("utility", 1),
+        ("utility_gradient", 2),
+        ("time", 1),
+    ]
+    out, start = {}, 0
+    for name, size in sizes:
+        out[name] = slice(start, start + size)
+        start += size
+    return out
+
+
+# --------------------------------------------------------------------------- random streams
+class WorldStreams:
+    """One generator per world, seen as a generator over a world-major robot axis.
+
+    The kernels draw with ``rng.random(size)`` / ``rng.integers(low, high, size)`` where
+    ``size[0]`` is the number of rows (robots, or worlds); this object draws each world's rows
+    from that world's generator, in world order, with the shape the single environment would
+    draw for that world, and stacks them.
+
+    Parameters
+    ----------
+    rngs : sequence of numpy.random.Generator
+        One per world.
+    row_world : (n_rows,) int
+        The world of each row, non-decreasing.
+    shared : bool
+        Common random numbers: each world draws one row and every row of that world gets it
+        (the single environment's ``rng.random((1, n))`` broadcast over its robots).
+    """
+
+    def __init__(self, rngs, row_world: np.ndarray, shared: bool = False):
+        self._rngs = rngs
+        self.row_world = np.asarray(row_world, dtype=np.intp)
+        self._counts = np.bincount(self.row_world, minlength=len(rngs))
+        self._shared = shared
+
+    def _draw(self, size, draw) -> np.ndarray:
+        size = (size,) if np.isscalar(size) else tuple(size)
+        if size[0] != len(self.row_world):
+            raise ValueError(f"size: {len(self.row_world)} rows expected, got {size}")
+        parts = []
+        for k in np.flatnonzero(self._counts):
+            n = int(self._counts[k])
+            if self._shared:
+                parts.append(np.repeat(draw(self._rngs[k], (1, *size[1:])), n, axis=0))
+            else:
+                parts.append(draw(self._rngs[k], (n, *size[1:])))
+        return np.concatenate(parts) if parts else draw(np.random.default_rng(0), size)
+
+    def random(self, size) -> np.ndarray:
+        """Uniforms in [0, 1): ``(n_rows, ...)`` float64."""
+        return self._draw(size, lambda rng, shape: rng.random(shape))
+
+    def integers(self, low, high=None, size=None) -> np.ndarray:
+        """Integers in [low, high): ``(n_rows, ...)`` int64."""
+        return self._draw(size, lambda rng, shape: rng.integers(low, high, size=shape))
+
+    def subset(self, rows) -> WorldStreams:
+        """The streams of ``rows`` (ascending indices into this object's rows)."""
+        return WorldStreams(self._rngs, self.row_world[rows], self._shared)
+
+    def shared(self) -> WorldStreams:
+        """The same rows with common random numbers per world (see ``shared``)."""
+        return WorldStreams(self._rngs, self.row_world, True)
+
+
+# --------------------------------------------------------------------------- config and state
+@dataclass(frozen=True)
+class EngineConfig:
+    """What stays fixed over episodes: the scenario and the environment's options.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    n_worlds : int
+    max_cycles : int
+        Steps before truncation.
+    reward : str
+        ``"utility"`` or ``"entropy_drop"``.
+    team_reward : bool
+    centralized_reference : bool
+    fail_step : (n_robots,) int64
+        The step at which each robot fails, 0 for never.
+    """
+
+    scenario: Scenario
+    n_worlds: int = 1
+    max_cycles: int = 200
+    reward: str = "utility"
+    team_reward: bool = False
+    centralized_reference: bool = False
+    fail_step: np.ndarray = None
+
+    def __post_init__(self):
+        nr = self.scenario.n_robots
+        if isinstance(self.n_worlds, bool) or int(self.n_worlds) != self.n_worlds or self.n_worlds < 1:
+            raise ValueError(f"n_worlds: must be an integer >= 1, got {self.n_worlds!r}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward: must be one of {REWARDS}, got {self.reward!r}")
+        fail = np.zeros(nr, dtype=np.int64) if self.fail_step is None else np.asarray(self.fail_step)
+        if fail.shape != (nr,):
+            raise ValueError(f"fail_step: must have shape ({nr},), got {fail.shape}")
+        fail = fail.astype(np.int64)
+        fail.setflags(write=False)
+        object.__setattr__(self, "fail_step", fail)
+        object.__setattr__(self, "n_worlds", int(self.n_worlds))
+
+    @property
+    def layout(self) -> dict[str, slice]:
+        """The observation layout (:func:`observation_layout`)."""
+        return observation_layout(self.scenario.n_cells, self.scenario.n_values)
+
+    @property
+    def obs_dim(self) -> int:
+        """Length of one agent's observation."""
+        return self.layout["time"].stop
+
+    @property
+    def state_dim(self) -> int:
+        """Length of one world's global state (:func:`global_state`)."""
+        sc = self.scenario
+        return sc.n_robots * (4 + sc.n_cells * (sc.n_values - 1)) + sc.n_cells + 1
+
+    @property
+    def sensors(self) -> sensors.SensorArray:
+        """The sensors of every robot of every world, world-major: ``n_worlds * n_robots`` rows."""
+        sc = self.scenario
+        return sensors.SensorArray(
+            sc.partition.centers, np.tile(sc.sensor_radii, self.n_worlds),
+            np.tile(sc.max_accuracy, self.n_worlds), sc.min_accuracy, sc.sensor_profile,
+        )
+
+
+@dataclass
+class EngineState:
+    """Everything that changes in an episode, for ``W = n_worlds`` worlds of ``n_r`` robots.
+
+    Attributes
+    ----------
+    rngs : list of numpy.random.Generator
+        One per world.
+    num_steps : (W,) int64
+        Steps taken in the current episode.
+    positions : (W, n_r, 2) float64
+        ``c[i]``.
+    active : (W, n_r) bool
+        Robots that have not failed.
+    truth : (W, n_w) int8
+        The ground truth.
+    states : (W, n_r, n_x, n_w) int8
+        State samples ``x[i, j]``.
+    log_weights : (W, n_r, n_x) float64
+        Normalized log weights.
+    marginals : (W, n_r, n_w, V) float64
+        Cell marginals of the weighted samples.
+    entropy : (W, n_r) float64
+        Sum of the cell-marginal entropies, bits.
+    adjacency : (W, n_r, n_r) int8
+        Disk graph among the active robots at ``c_k`` (the sampled consensus's).
+    beta : (W, n_r) float64
+        Sampled consensus exponents (0 for failed robots).
+    utility_k : (W, n_r) float64
+        ``U[i](c_k)``, bits.
+    gradient_k : (W, n_r, 2) float64
+        ``dU[i]/dc[i]`` at ``c_k``, bits per metre (eq. 12).
+    utility_bits : (W, n_r) float64
+        ``U[i]`` at the configuration where the last observation was taken (the reward).
+    field : information.UtilityField
+        The step's utility field for the active robots, rows given by ``field_index``.
+    field_index : (W, n_r) int64
+        Row of each robot in ``field``, -1 for failed robots.
+    physics : BatchedPhysics
+        The robots' motion (its positions equal ``positions``).
+    reference : list of FactoredFilter or None
+        The exact centralized posterior per world (``centralized_reference=True``).
+    b_buffer : (W n_r, n_x, n_y) float64
+        Storage of eq. (11)'s ``B``, reused step after step.
+    """
+
+    rngs: list
+    num_steps: np.ndarray
+    positions: np.ndarray
+    active: np.ndarray
+    truth: np.ndarray
+    states: np.ndarray
+    log_weights: np.ndarray
+    marginals: np.ndarray
+    entropy: np.ndarray
+    adjacency: np.ndarray
+    beta: np.ndarray
+    utility_k: np.ndarray
+    gradient_k: np.ndarray
+    utility_bits: np.ndarray
+    field: information.UtilityField | None
+    field_index: np.ndarray
+    physics: BatchedPhysics
+    reference: list | None
+    b_buffer: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepOutputs:
+    """What one :func:`step` reports, per world and robot.
+
+    Attributes
+    ----------
+    live : (W, n_r) bool
+        Robots alive during the step (they get rewards and observations).
+    rewards : (W, n_r) float64
+        0 for robots not live.
+    terminated : (W, n_r) bool
+        Robots that failed at this step.
+    truncated : (W,) bool
+        Worlds whose episode reached ``max_cycles``.
+    """
+
+    live: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+
+
+# --------------------------------------------------------------------------- reset
+def make_state(config: EngineConfig) -> EngineState:
+    """An engine state with every array allocated; call :func:`reset_worlds` before stepping."""
+    sc = config.scenario
+    w, nr, nx, nw, v = config.n_worlds, sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values
+    start = np.broadcast_to(start_positions(sc), (w, nr, 2))
+    physics = BatchedPhysics(start, sc.safety_radius, sc.bounds, substeps=sc.physics_substeps)
+    return EngineState(
+        rngs=[seeding.np_random(None)[0] for _ in range(w)],
+        num_steps=np.zeros(w, dtype=np.int64),
+        positions=physics.positions,
+        active=np.zeros((w, nr), dtype=bool),
+        truth=np.zeros((w, nw), dtype=np.int8),
+        states=np.zeros((w, nr, nx, nw), dtype=np.int8),
+        log_weights=np.full((w, nr, nx), -np.log(nx)),
+        marginals=np.full((w, nr, nw, v), 1.0 / v),
+        entropy=np.zeros((w, nr)),
+        adjacency=np.zeros((w, nr, nr), dtype=np.int8),
+        beta=np.zeros((w, nr)),
+        utility_k=np.zeros((w, nr)),
+        gradient_k=np.zeros((w, nr, 2)),
+        utility_bits=np.zeros((w, nr)),
+        field=None,
+        field_index=np.full((w, nr), -1, dtype=np.int64),
+        physics=physics,
+        reference=[None] * w if config.centralized_reference else None,
+        b_buffer=np.empty((w * nr, nx, sc.n_obs_samples)),
+    )
+
+
+def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -> EngineState:
+    """Start new episodes in ``worlds``: ground truth, uniform beliefs, starts, step-0 consensus.
+
+    Draws as the single environment's ``reset``: the truth, the initial samples, then the first
+    sampled consensus, each from the world's own generator.
+
+    Parameters
+    ----------
+    worlds : (n_worlds,) bool
+        The worlds to reset; the others are untouched (their generators too).
+    seeds : sequence of (int or None), optional
+        One per world in ``worlds`` (in world order): a world given an int is reseeded with
+        ``gymnasium.utils.seeding.np_random(seed)``; ``None`` keeps its generator going.
+
+    Returns
+    -------
+    EngineState
+        ``state``, updated in place (its arrays are replaced or written).
+    """
+    sc = config.scenario
+    worlds = np.asarray(worlds, dtype=bool)
+    ks = np.flatnonzero(worlds)
+    seeds = [None] * len(ks) if seeds is None else list(seeds)
+    if len(seeds) != len(ks):
+        raise ValueError(f"seeds: one per reset world expected ({len(ks)}), got {len(seeds)}")
+    for k, seed in zip(ks, seeds):  # per-world draws, in the single environment's order
+        if seed is not None:
+            state.rngs[k] = seeding.np_random(int(seed))[0]
+        rng = state.rngs[k]
+        state.truth[k] = sample_truth(sc.n_cells, sc.n_values, rng)
+        state.states[k], state.log_weights[k] = belief.init_samples(
+            sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values, rng
+        )
+        if state.reference is not None:
+            state.reference[k] = FactoredFilter(sc.n_cells, sc.n_values, sc.stay_probability)
+    state.num_steps[worlds] = 0
+    state.active[worlds] = True
+    state.physics.reset_worlds(worlds, start_positions(sc))
+    state.positions = state.physics.positions
+    state.marginals[worlds] = belief.marginals(
+        state.states[worlds].reshape(-1, sc.n_state_samples, sc.n_cells),
+        state.log_weights[worlds].reshape(-1, sc.n_state_samples), sc.n_values,
+    ).reshape(len(ks), sc.n_robots, sc.n_cells, sc.n_values)
+    state.entropy[worlds] = belief.entropy_bits(state.marginals[worlds])
+    _sampled_consensus(config, state, worlds)
+    state.utility_bits[worlds] = state.utility_k[worlds]  # before any move, U at c_0
+    return state
+
+
+# --------------------------------------------------------------------------- step
+def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
+    """One step of every world (Algorithm 1), in the single environment's order.
+
+    Parameters
+    ----------
+    velocities : (n_worlds, n_robots, 2) float64
+        Velocity commands as a fraction of ``max_speed``, already clipped to [-1, 1]; rows of
+        failed robots are ignored.
+
+    Returns
+    -------
+    state : EngineState
+        The next state (``state`` updated in place: its utility field's buffer is reused).
+    outputs : StepOutputs
+    """
+    sc = config.scenario
+    w, nr = config.n_worlds, sc.n_robots
+    live = state.active.copy()
+    u = np.where(live[..., None], velocities, 0.0)
+    # eq. (8): integrator dynamics for T_s, velocities in U = [-max_speed, max_speed]^2
+    state.positions = state.physics.step(u * sc.max_speed, sc.sample_period, active=live)
+    flat = np.flatnonzero(live.ravel())
+    pos = state.positions.reshape(-1, 2)
+    # reward: U[i] (eq. 11) at the configuration where the observation is taken
+    state.utility_bits = np.zeros((w, nr))
+    if len(flat):
+        utility_new, _ = information.evaluate(
+            state.field, pos[flat], state.field_index.ravel()[flat], gradient=False
+        )
+        state.utility_bits.ravel()[flat] = utility_new * information.LOG2E
+        _observed_update(config, state, flat)
+    truth_rng = WorldStreams(state.rngs, np.arange(w))
+    state.truth = evolve_truth(state.truth, sc.truth_flip_probability, sc.n_values, truth_rng)
+    old_entropy = state.entropy
+    state.marginals = belief.marginals(
+        state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells),
+        state.log_weights.reshape(w * nr, sc.n_state_samples), sc.n_values,
+    ).reshape(w, nr, sc.n_cells, sc.n_values)
+    state.entropy = belief.entropy_bits(state.marginals)
+    state.num_steps = state.num_steps + 1
+
+    # rewards for the robots alive during this step
+    r = state.utility_bits.copy() if config.reward == "utility" else old_entropy - state.entropy
+    if config.team_reward:
+        n_live = live.sum(axis=1)
+        mean = np.where(live, r, 0.0).sum(axis=1) / np.maximum(n_live, 1)
+        r = np.broadcast_to(mean[:, None], (w, nr)).copy()
+    rewards = np.where(live, r, 0.0)
+
+    # failures: the robot is terminated and leaves the network
+    terminated = live & (config.fail_step[None, :] == state.num_steps[:, None])
+    if terminated.any():
+        state.active = state.active & ~terminated
+        state.physics.remove(terminated)
+    truncated = state.num_steps >= config.max_cycles
+    _sampled_consensus(config, state, np.ones(w, dtype=bool))
+    return state, StepOutputs(live=live, rewards=rewards, terminated=terminated, truncated=truncated)
+
+
+def _row_worlds(flat: np.ndarray, n_robots: int) -> np.ndarray:
+    return flat // n_robots
+
+
+def _block_adjacency(adjacency: np.ndarray, flat: np.ndarray):
+    """The live robots' block-diagonal adjacency ``(n, n)`` from per-world graphs.
+
+    Parameters
+    ----------
+    adjacency : (W, n_r, n_r) 0/1, zero for robots not in ``flat``
+    flat : (n,) int
+        Flat (world-major) indices of the live robots.
+    """
+    w, nr, _ = adjacency.shape
+    compact = np.full(w * nr, -1, dtype=np.intp)
+    compact[flat] = np.arange(len(flat))
+    k, i, j = np.nonzero(adjacency)
+    rows, cols = compact[k * nr + i], compact[k * nr + j]
+    n = len(flat)
+    if w == 1:
+        dense = np.zeros((n, n), dtype=np.int8)
+        dense[rows, cols] = 1
+        return dense
+    return _adjacency_operator(rows, cols, n)
+
+
+def _adjacency_operator(rows, cols, n):
+    """Sparse when ``consensus.belief_consensus`` takes it, else dense."""
+    if _SPARSE_CONSENSUS:
+        return sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
+    dense = np.zeros((n, n), dtype=np.int8)
+    dense[rows, cols] = 1
+    return dense
+
+
+def _consensus_takes_sparse() -> bool:
+    """Whether this ``consensus.belief_consensus`` accepts a ``scipy.sparse`` adjacency."""
+    probe = sp.csr_matrix(np.array([[0, 1], [1, 0]], dtype=np.int8))
+    try:
+        consensus.belief_consensus(np.zeros((2, 1)), probe, 1)
+    except (ValueError, TypeError):
+        return False
+    return True
+
+
+_SPARSE_CONSENSUS = _consensus_takes_sparse()
+
+
+def _disk_graphs(positions: np.ndarray, active: np.ndarray, radius: float) -> np.ndarray:
+    """Per-world ideal disk graphs among active robots: ``(W, n_r, n_r)`` int8 (as disk_graph)."""
+    diff = positions[:, :, None, :] - positions[:, None, :, :]
+    d2 = (diff * diff).sum(axis=-1)
+    adj = d2 <= radius * radius
+    adj &= ~np.eye(positions.shape[1], dtype=bool)
+    adj &= active[:, :, None] & active[:, None, :]
+    return adj.astype(np.int8)
+
+
+def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) -> None:
+    """Observe the ground truth, belief consensus (observed), SIR, centralized reference."""
+    sc = config.scenario
+    w, nr = config.n_worlds, sc.n_robots
+    if len(flat) == 0:
+        return
+    streams = WorldStreams(state.rngs, _row_worlds(flat, nr))
+    pos = state.positions.reshape(-1, 2)[flat]
+    q = config.sensors.accuracy(pos, flat)
+    truth = state.truth[_row_worlds(flat, nr)]
+    y = sensors.sample_observations(truth, q, sc.n_values, streams)
+    # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
+    live = np.zeros(w * nr, dtype=bool)
+    live[flat] = True
+    adj = _block_adjacency(_disk_graphs(state.positions, live.reshape(w, nr), sc.comm_radius), flat)
+    l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
+    lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
+    states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)
+    log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)
+    h = belief.one_hot(states[flat], sc.n_values)
+    log_p = beta[:, None] * (h @ lpi[:, :, None])[:, :, 0]  # log [p]_j = beta log [pi]_xi
+    # sequential importance resampling (Algorithm 2)
+    new_states, new_lw, _ = belief.sir_update(
+        states[flat], log_weights[flat], log_p, sc.stay_probability, sc.n_values, streams,
+        sc.resample_threshold,
+    )
+    states[flat], log_weights[flat] = new_states, new_lw
+    if state.reference is not None:
+        rows = _row_worlds(flat, nr)
+        for k in np.unique(rows):  # optional analysis: one small exact filter per world
+            state.reference[k].update(y[rows == k], q[rows == k])
+            state.reference[k].predict()
+
+
+def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndarray) -> None:
+    """Observation samples, belief consensus (sampled) and the utility field in ``worlds``.
+
+    The other worlds keep their field rows, consensus results and generators untouched.
+    """
+    sc = config.scenario
+    w, nr = config.n_worlds, sc.n_robots
+    chosen = state.active & worlds[:, None]
+    flat = np.flatnonzero(chosen.ravel())
+    adjacency = _disk_graphs(state.positions, chosen, sc.comm_radius)
+    state.adjacency = np.where(worlds[:, None, None], adjacency, state.adjacency)
+    for name in ("beta", "utility_k"):
+        arr = getattr(state, name).copy()
+        arr[worlds] = 0.0
+        setattr(state, name, arr)
+    state.gradient_k = state.gradient_k.copy()
+    state.gradient_k[worlds] = 0.0
+    keep = state.field_index.copy()
+    keep[worlds] = -1
+    if len(flat) == 0:
+        state.field_index = keep
+        if not (keep >= 0).any():
+            state.field = None
+        return
+    rows = _row_worlds(flat, nr)
+    streams = WorldStreams(state.rngs, rows)
+    pos = state.positions.reshape(-1, 2)[flat]
+    q = config.sensors.accuracy(pos, flat)
+    states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)[flat]
+    log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)[flat]
+    # Fig. 6, as belief.draw_observation_samples, with common random numbers per world
+    index_streams = streams.shared() if sc.common_random_numbers else streams
+    index = belief.draw_indices(log_weights, sc.n_obs_samples, index_streams)
+    drawn = np.take_along_axis(states, index[:, :, None], axis=1)
+    y = sensors.sample_observations(drawn, q, sc.n_values, streams)
+    adj = _block_adjacency(adjacency, flat)
+    l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
+    lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
+    everything = bool(worlds.all())
+    field, utility, grad = information.prepare(
+        states, log_weights, y, lpi, beta, pos, config.sensors.subset(flat), sc.n_values,
+        out=state.b_buffer if everything else None,
+    )
+    state.beta.ravel()[flat] = beta
+    state.utility_k.ravel()[flat] = utility * information.LOG2E
+    state.gradient_k.reshape(-1, 2)[flat] = grad * information.LOG2E
+    if everything or state.field is None:
+        index_of = np.full(w * nr, -1, dtype=np.int64)
+        index_of[flat] = np.arange(len(flat))
+        state.field, state.field_index = field, index_of.reshape(w, nr)
+        if not everything:  # first reset of a subset: rows of other worlds are never read
+            state.field_index[~worlds] = -1
+        return
+    state.field, state.field_index = _merge_fields(state.field, keep, field, flat)
+
+
+def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):
+    """One field holding ``old``'s rows where ``keep >= 0`` and ``new``'s for robots ``flat``."""
+    kept_flat = np.flatnonzero(keep.ravel() >= 0)
+    old_rows = keep.ravel()[kept_flat]
+
+    def join(a, b):
+        return np.concatenate([a[old_rows], b])
+
+    sensors_ = sensors.SensorArray(
+        old.sensors.centers, join(old.sensors.radii, new.sensors.radii),
+        join(old.sensors.max_accuracy, new.sensors.max_accuracy), old.sensors.min_accuracy,
+        old.sensors.profile,
+    )
+    field = dataclasses.replace(
+        old, states=join(old.states, new.states), obs_samples=join(old.obs_samples, new.obs_samples),
+        b=join(old.b, new.b), positions=join(old.positions, new.positions), sensors=sensors_,
+    )
+    index_of = np.full(keep.size, -1, dtype=np.int64)
+    index_of[kept_flat] = np.arange(len(kept_flat))
+    index_of[flat] = len(kept_flat) + np.arange(len(flat))
+    return field, index_of.reshape(keep.shape)
+
+
+# --------------------------------------------------------------------------- outputs
+def observations(config: EngineConfig, state: EngineState) -> np.ndarray:
+    """Every robot's observation, the single environment's layout: ``(W, n_r, obs_dim)`` float32.
+
+    Failed robots' rows are computed as for the others (callers mask them).
+    """
+    sc = config.scenario
+    lay = config.layout
+    w, nr = config.n_worlds, sc.n_robots
+    obs = np.zeros((w, nr, config.obs_dim), dtype=np.float32)
+    obs[..., lay["position"]] = state.positions
+    obs[..., lay["sensor_radius"]] = np.asarray(sc.sensor_radii)[:, None]
+    obs[..., lay["max_accuracy"]] = np.asarray(sc.max_accuracy)[:, None]
+    obs[..., lay["marginals"]] = state.marginals[..., 1:].reshape(w, nr, -1)
+    offsets = sc.partition.centers[None, None] - state.positions[:, :, None]
+    obs[..., lay["cell_offsets"]] = offsets.reshape(w, nr, -1)
+    obs[..., lay["n_neighbors"]] = state.adjacency.sum(axis=2, keepdims=True)
+    obs[..., lay["beta"]] = state.beta[..., None]
+    obs[..., lay["utility"]] = state.utility_k[..., None]
+    obs[..., lay["utility_gradient"]] = state.gradient_k
+    obs[..., lay["time"]] = np.minimum(1.0, state.num_steps / config.max_cycles)[:, None, None]
+    return obs
+
+
+def global_state(config: EngineConfig, state: EngineState) -> np.ndarray:
+    """Each world's global state for centralized critics: ``(W, state_dim)`` float32.
+
+    Positions ``(n_r, 2)``, alive flags ``(n_r,)``, ``beta`` ``(n_r,)``, every robot's marginals
+    ``(n_r, n_w (V - 1))``, the ground truth ``(n_w,)`` and ``k / max_cycles``, per world.
+    """
+    w = config.n_worlds
+    parts = [
+        state.positions.reshape(w, -1),
+        state.active.astype(np.float64),
+        state.beta,
+        state.marginals[..., 1:].reshape(w, -1),
+        state.truth.astype(np.float64),
+        np.minimum(1.0, state.num_steps / config.max_cycles)[:, None],
+    ]
+    return np.concatenate(parts, axis=1).astype(np.float32)
+
+
+def centralized_entropy_bits(state: EngineState) -> np.ndarray:
+    """``(W,)`` cell-marginal entropy of the exact centralized posterior (NaN without it)."""
+    if state.reference is None:
+        return np.full(len(state.rngs), np.nan)
+    return np.array([ref.marginal_entropy_bits() for ref in state.reference])

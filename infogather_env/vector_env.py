@@ -1,0 +1,281 @@
+"""Many worlds in one array program: ``InfoGatherVectorEnv`` (``infogather_v0.vector_env``).
+
+``num_envs`` independent worlds of the same scenario step together through the batched engine
+(``engine.py``); every array has a leading ``(num_envs, n_robots)`` shape.
+
+| Call                  | Returns                                                              |
+|-----------------------|----------------------------------------------------------------------|
+| `reset(seed=None)`    | `obs (num_envs, n_robots, obs_dim) float32`, `infos`                 |
+| `step(actions)`       | `obs`, `rewards`, `terminations`, `truncations` `(num_envs, n_robots)`, `infos` |
+| `state()`             | `(num_envs, state_dim) float32`, each world's global state           |
+| `render(world=0)`     | the chosen world's frame (``render_mode="rgb_array"``: `(H, W, 3) uint8`) |
+
+Observations, actions, rewards and the global state have the single environment's layout and
+meaning (``env.py``: ``observation_layout``); ``actions`` are ``(num_envs, n_robots, 2)``
+fractions of ``max_speed``, clipped to [-1, 1]; NaN, infinite or wrongly shaped actions raise
+``ValueError`` before any state changes.
+
+Seeding: ``reset(seed=s)`` seeds world ``k`` with ``s + k``; world ``k`` then follows exactly
+the trajectory of ``parallel_env(...)`` reset with seed ``s + k`` under the same actions. Its
+``e``-th automatic reset (``e = 1, 2, ...``) seeds it with ``s + k + e * num_envs``, so the
+episodes of all worlds together use the seeds ``s, s + 1, s + 2, ...`` once each.
+``reset()`` without a seed (and every automatic reset after it) keeps each world's generator
+going, as the single environment's ``reset()`` does.
+
+Failed robots (``failures=``): a robot's slot is masked from the step after it failed until its
+world resets: observation all zeros, reward 0, termination ``True`` (on the failing step it gets
+its real last observation and reward, with termination ``True``, as in the single env), infos 0.
+``infos["active"]`` marks the robots alive in the returned observations.
+
+Autoreset (stable-baselines3's same-step convention): a world whose episode ended in this
+step (truncated at ``max_cycles``, or every robot failed) is reset in the same call; the returned
+observation and infos are the new episode's first, and the ended episode's last are kept in
+``infos["final_observation"]`` ``(num_envs, n_robots, obs_dim)`` and ``infos["final_info"]`` (a
+dict of arrays like ``infos``), valid where ``infos["_final"]`` ``(num_envs,)`` is ``True``.
+
+Infos (arrays with a leading ``(num_envs, n_robots)``): ``entropy_bits``, ``utility_bits``,
+``n_neighbors`` (int64), ``beta``, ``position`` (``(..., 2)``), ``active`` (bool), and
+``centralized_entropy_bits`` with ``centralized_reference=True``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from . import engine
+from ._blas import single_threaded
+from .env import InfoGatherEnv
+from .scenarios import Scenario
+
+__all__ = ["InfoGatherVectorEnv"]
+
+
+class InfoGatherVectorEnv:
+    """``num_envs`` worlds of one scenario, stepped together (see the module docstring).
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of worlds, ``>= 1``.
+    scenario : str or Scenario
+    max_cycles : int
+    render_mode : str or None
+        ``"rgb_array"``, ``"human"`` or None.
+    reward : str
+        ``"utility"`` or ``"entropy_drop"``.
+    team_reward, centralized_reference : bool
+    failures : dict of str -> int, optional
+        ``{"robot_2": 5}``: robot_2 fails at step 5 in every world.
+    **scenario_overrides
+        Any Scenario field.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4, "autoreset_mode": "same_step"}
+
+    def __init__(
+        self,
+        num_envs: int,
+        scenario: str | Scenario = "indoor",
+        max_cycles: int = 200,
+        render_mode: str | None = None,
+        reward: str = "utility",
+        team_reward: bool = False,
+        centralized_reference: bool = False,
+        failures: dict[str, int] | None = None,
+        **scenario_overrides: Any,
+    ):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        # the single environment checks every option and builds the spaces: one source of truth
+        single = InfoGatherEnv(
+            scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
+            team_reward=team_reward, centralized_reference=centralized_reference,
+            failures=failures, **scenario_overrides,
+        )
+        sc = single.scenario
+        self.num_envs = int(num_envs)
+        self.scenario = sc
+        self.max_cycles = single.max_cycles
+        self.render_mode = render_mode
+        self.possible_agents = list(single.possible_agents)
+        fail_step = np.zeros(sc.n_robots, dtype=np.int64)
+        for i, k in single.failures.items():
+            fail_step[i] = k
+        self.config = engine.EngineConfig(
+            scenario=sc,
+            n_worlds=self.num_envs,
+            max_cycles=self.max_cycles,
+            reward=single.reward_mode,
+            team_reward=single.team_reward,
+            centralized_reference=single.centralized_reference,
+            fail_step=fail_step,
+        )
+        self.layout = self.config.layout
+        agent = self.possible_agents[0]
+        self.single_observation_space = single.observation_space(agent)
+        self.single_action_space = single.action_space(agent)
+        self.single_state_space = single.state_space
+        self._state: engine.EngineState | None = None
+        self._next_seed: np.ndarray | None = None  # per world, or None: keep the generators
+        self._renderer = None
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start every world: world ``k`` seeded with ``seed + k`` (module docstring).
+
+        Returns
+        -------
+        obs : (num_envs, n_robots, obs_dim) float32
+        infos : dict of arrays with a leading (num_envs, n_robots)
+        """
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+            raise ValueError(f"seed: must be an integer or None, got {seed!r}")
+        with single_threaded():
+            if self._state is None:
+                self._state = engine.make_state(self.config)
+            every = np.ones(self.num_envs, dtype=bool)
+            if seed is None:
+                self._next_seed = None
+                seeds = None
+            else:
+                seeds = int(seed) + np.arange(self.num_envs)
+                self._next_seed = seeds + self.num_envs
+            engine.reset_worlds(self.config, self._state, every, seeds)
+            live = self._state.active.copy()
+            return self._observations(live), self._infos(live)
+
+    def _validate_actions(self, actions) -> np.ndarray:
+        shape = (self.num_envs, len(self.possible_agents), 2)
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions: must be a numeric array of shape {shape}") from None
+        if a.shape != shape:
+            raise ValueError(f"actions: must have shape {shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions: must be finite (no NaN or infinity)")
+        return np.clip(a, -1.0, 1.0)
+
+    def step(self, actions):
+        """Step every world; worlds whose episode ended are reset in the same call.
+
+        Parameters
+        ----------
+        actions : (num_envs, n_robots, 2) array
+            Velocity commands as fractions of ``max_speed`` (clipped to [-1, 1]).
+
+        Returns
+        -------
+        obs : (num_envs, n_robots, obs_dim) float32
+        rewards : (num_envs, n_robots) float64
+        terminations, truncations : (num_envs, n_robots) bool
+        infos : dict of arrays (module docstring), with ``final_observation``, ``final_info``
+            and ``_final`` for the worlds that were reset.
+        """
+        if self._state is None:
+            raise RuntimeError("step() called before reset()")
+        u = self._validate_actions(actions)  # raises before any state changes
+        with single_threaded():
+            return self._step(u)
+
+    def _step(self, u: np.ndarray):
+        state = self._state
+        dead_before = ~state.active
+        state, out = engine.step(self.config, state, u)
+        live = out.live
+        obs = self._observations(live)
+        infos = self._infos(live)
+        rewards = out.rewards
+        terminations = out.terminated | dead_before
+        truncations = live & out.truncated[:, None]
+        ended = out.truncated | ~state.active.any(axis=1)
+        infos["_final"] = ended
+        if ended.any():
+            infos["final_observation"] = np.where(ended[:, None, None], obs, 0.0).astype(np.float32)
+            infos["final_info"] = {
+                key: np.where(ended.reshape(-1, *([1] * (val.ndim - 1))), val, np.zeros_like(val))
+                for key, val in infos.items() if key != "_final"
+            }
+            seeds = None
+            if self._next_seed is not None:
+                seeds = self._next_seed[ended]
+                self._next_seed = np.where(ended, self._next_seed + self.num_envs, self._next_seed)
+            engine.reset_worlds(self.config, state, ended, seeds)
+            fresh = state.active.copy()
+            fresh_obs = self._observations(fresh)
+            fresh_infos = self._infos(fresh)
+            obs[ended] = fresh_obs[ended]
+            for key, val in fresh_infos.items():
+                infos[key][ended] = val[ended]
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    # ------------------------------------------------------------------ outputs
+    def _observations(self, mask: np.ndarray) -> np.ndarray:
+        obs = engine.observations(self.config, self._state)
+        obs[~mask] = 0.0
+        return obs
+
+    def _infos(self, mask: np.ndarray) -> dict[str, np.ndarray]:
+        st = self._state
+        infos = {
+            "entropy_bits": np.where(mask, st.entropy, 0.0),
+            "utility_bits": np.where(mask, st.utility_bits, 0.0),
+            "n_neighbors": np.where(mask, st.adjacency.sum(axis=2), 0).astype(np.int64),
+            "beta": np.where(mask, st.beta, 0.0),
+            "position": np.where(mask[..., None], st.positions, 0.0),
+            "active": st.active.copy(),
+        }
+        if self.config.centralized_reference:
+            central = engine.centralized_entropy_bits(st)
+            infos["centralized_entropy_bits"] = np.where(mask, central[:, None], 0.0)
+        return infos
+
+    def state(self) -> np.ndarray:
+        """Every world's global state (the single env's ``state()``): ``(num_envs, state_dim)`` float32."""
+        if self._state is None:
+            raise RuntimeError("state() called before reset()")
+        return engine.global_state(self.config, self._state)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, world: int = 0):
+        """Draw world ``world`` (Fig. 10 style); ``rgb_array`` returns an (H, W, 3) uint8 array."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; nothing drawn")
+            return None
+        if self._state is None:
+            raise RuntimeError("call reset() before render()")
+        if isinstance(world, bool) or not isinstance(world, (int, np.integer)) or not (
+            0 <= world < self.num_envs
+        ):
+            raise ValueError(f"world: must be an integer in 0..{self.num_envs - 1}, got {world!r}")
+        from .render import Renderer
+
+        sc, st = self.scenario, self._state
+        if self._renderer is None:
+            self._renderer = Renderer(
+                sc.partition.polygons, sc.bounds, render_mode=self.render_mode,
+                fps=self.metadata["render_fps"], n_values=sc.n_values,
+            )
+        marg = st.marginals[world, :, :, 1:] @ np.arange(1, sc.n_values) / (sc.n_values - 1)
+        active = st.active[world]
+        return self._renderer.draw(
+            truth=st.truth[world],
+            positions=st.positions[world],
+            marginals=marg,
+            sensor_radii=np.asarray(sc.sensor_radii),
+            adjacency=st.adjacency[world],
+            active=active,
+            step=int(st.num_steps[world]),
+            entropy_bits=float(st.entropy[world][active].mean()) if active.any() else 0.0,
+        )
+
+    def close(self) -> None:
+        """Close the renderer's window, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
