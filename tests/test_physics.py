@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from infogather_env.physics import RobotPhysics
+from infogather_env.physics import BatchedPhysics, RobotPhysics
 
 ARENA = ((0.0, 0.0), (10.0, 10.0))
 TOL = 1e-9
@@ -257,3 +257,116 @@ def test_100_robots_random_walk_keep_the_radius():
     for velocities in commands:
         out = physics.step(velocities, 1.0)
     assert min_distance(out) >= 1.0 - TOL
+
+
+# ------------------------------------------------------------------ many worlds at once
+def world_commands(n_worlds, n_robots, steps, seed, speed=1.0):
+    """Random velocity commands ``(steps, n_worlds, n_robots, 2)``."""
+    return np.random.default_rng(seed).uniform(-speed, speed, (steps, n_worlds, n_robots, 2))
+
+
+def test_batched_far_apart_worlds_are_bit_for_bit_pymunk():
+    # robots far apart: every world takes the numpy path, which must equal pymunk's integration
+    start = np.array([[[2.0, 2.0], [8.0, 2.0], [5.0, 8.0]], [[1.0, 9.0], [9.0, 9.0], [5.0, 1.0]]])
+    commands = world_commands(2, 3, 8, seed=1, speed=0.4)
+    batch = BatchedPhysics(start, 0.3, ARENA, substeps=10)
+    singles = [RobotPhysics(start[k], 0.3, ARENA, substeps=10) for k in range(2)]
+    for u in commands:
+        out = batch.step(u, 0.5)
+        for k, single in enumerate(singles):
+            np.testing.assert_array_equal(out[k], single.step(u[k], 0.5))
+    assert all(space is None for space in batch._spaces)  # no pymunk space was needed
+
+
+def crowd_worlds(n_worlds=3, n_robots=9, radius=0.7):
+    """Grids of robots per world, shifted so that worlds overlap one another."""
+    grid = np.stack(np.meshgrid([3.0, 5.0, 7.0], [3.0, 5.0, 7.0]), -1).reshape(-1, 2)[:n_robots]
+    return np.stack([grid + 0.3 * k for k in range(n_worlds)]), radius
+
+
+def test_batched_world_equals_its_own_single_world_run_with_contacts():
+    start, radius = crowd_worlds()
+    commands = world_commands(3, 9, 15, seed=2, speed=2.0)
+    batch = BatchedPhysics(start, radius, ARENA)
+    alone = [BatchedPhysics(start[k : k + 1], radius, ARENA) for k in range(3)]
+    used_pymunk = 0
+    for u in commands:
+        out = batch.step(u, 0.5)
+        used_pymunk += sum(space is not None for space in batch._spaces)
+        for k, world in enumerate(alone):
+            np.testing.assert_array_equal(out[k], world.step(u[k : k + 1], 0.5)[0])
+            assert min_distance(out[k]) >= radius - TOL
+            assert inside(out[k])
+    assert used_pymunk > 0  # the crowds did collide
+
+
+def test_batched_contacts_match_the_single_world_physics():
+    # head-on pairs: pymunk solves the contacts exactly as RobotPhysics does
+    start = np.array([[[3.0, 5.0], [7.0, 5.0]], [[2.0, 2.0], [2.0, 8.0]]])
+    u = np.array([[[2.0, 0.0], [-2.0, 0.0]], [[0.0, 1.5], [0.0, -1.5]]])
+    batch = BatchedPhysics(start, 0.5, ARENA)
+    singles = [RobotPhysics(start[k], 0.5, ARENA) for k in range(2)]
+    for _ in range(12):
+        out = batch.step(u, 0.5)
+        for k, single in enumerate(singles):
+            np.testing.assert_allclose(out[k], single.step(u[k], 0.5), rtol=0, atol=1e-12)
+    assert min_distance(out[0]) < 0.5 + 1e-3  # they met
+
+
+def test_batched_worlds_never_interact():
+    # world 1 has a robot exactly on world 0's robot: no push, both run straight
+    start = np.array([[[5.0, 5.0]], [[5.0, 5.0]]])
+    batch = BatchedPhysics(start, 1.0, ARENA)
+    out = batch.step(np.array([[[0.5, 0.0]], [[-0.5, 0.0]]]), 2.0)
+    np.testing.assert_allclose(out[:, 0], [[6.0, 5.0], [4.0, 5.0]], atol=1e-12)
+
+
+def test_batched_worlds_driven_to_a_point_keep_the_radius():
+    radius = 0.6
+    rng = np.random.default_rng(4)
+    start = np.stack([feasible_start(12, radius, seed=s) for s in range(4)])
+    batch = BatchedPhysics(start, radius, ARENA)
+    centre = np.array([5.0, 5.0])
+    for _ in range(25):
+        towards = centre - batch.positions
+        norm = np.linalg.norm(towards, axis=-1, keepdims=True)
+        u = 3.0 * towards / np.maximum(norm, 1e-12) + rng.uniform(-0.5, 0.5, towards.shape)
+        out = batch.step(u, 0.5)
+        for k in range(4):
+            assert min_distance(out[k]) >= radius - TOL
+            assert inside(out[k])
+    assert np.linalg.norm(out - centre, axis=-1).min() < radius
+
+
+def test_batched_remove_and_reset_worlds():
+    start = np.array([[[4.0, 5.0], [5.0, 5.0]], [[4.0, 5.0], [5.0, 5.0]]])
+    batch = BatchedPhysics(start, 0.5, ARENA)
+    batch.remove(np.array([[False, True], [False, False]]))
+    out = batch.step(np.tile([1.0, 0.0], (2, 2, 1)), 2.0)
+    np.testing.assert_array_equal(out[0, 1], [5.0, 5.0])  # failed: stays, blocks nobody
+    np.testing.assert_allclose(out[0, 0], [6.0, 5.0], atol=1e-12)
+    np.testing.assert_allclose(out[1], [[6.0, 5.0], [7.0, 5.0]], atol=1e-12)
+    # an active mask cannot bring it back; reset_worlds does
+    out = batch.step(np.ones((2, 2, 2)), 1.0, active=np.ones((2, 2), dtype=bool))
+    np.testing.assert_array_equal(out[0, 1], [5.0, 5.0])
+    batch.reset_worlds(np.array([True, False]), [[1.0, 1.0], [3.0, 3.0]])
+    assert not batch.removed.any()
+    np.testing.assert_array_equal(batch.positions[0], [[1.0, 1.0], [3.0, 3.0]])
+    out = batch.step(np.ones((2, 2, 2)), 1.0)
+    np.testing.assert_allclose(out[0], [[2.0, 2.0], [4.0, 4.0]], atol=1e-12)
+
+
+def test_batched_invalid_arguments():
+    with pytest.raises(ValueError, match="positions"):
+        BatchedPhysics(np.zeros((2, 2)), 0.5, ARENA)
+    with pytest.raises(ValueError, match="safety_radius"):
+        BatchedPhysics(np.zeros((1, 2, 2)), -1.0, ARENA)
+    batch = BatchedPhysics(np.zeros((2, 3, 2)), 0.5, ARENA)
+    with pytest.raises(ValueError, match="velocities"):
+        batch.step(np.zeros((2, 2, 2)), 1.0)
+    with pytest.raises(ValueError, match="velocities"):
+        batch.step(np.full((2, 3, 2), np.inf), 1.0)
+    with pytest.raises(ValueError, match="duration"):
+        batch.step(np.zeros((2, 3, 2)), np.nan)
+    with pytest.raises(ValueError, match="active"):
+        batch.step(np.zeros((2, 3, 2)), 1.0, active=np.ones(3, dtype=bool))
