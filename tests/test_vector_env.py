@@ -1,0 +1,185 @@
+"""Tests of infogather_v0.vector_env: world k equals parallel_env reset with seed s + k."""
+
+import numpy as np
+import pytest
+
+from infogather_env import InfoGatherVectorEnv, infogather_v0
+
+SMALL = {"n_state_samples": 60, "n_obs_samples": 60}
+# float32 observations of the same float64 numbers, up to rounding in the consensus products
+RTOL, ATOL = 2e-6, 1e-6
+
+
+def random_actions(n_steps, n_worlds, n_robots, seed=0):
+    """Commands ``(n_steps, n_worlds, n_robots, 2)``, some out of range (they are clipped)."""
+    return np.random.default_rng(seed).uniform(-1.3, 1.3, (n_steps, n_worlds, n_robots, 2))
+
+
+def compare(venv_out, single_out, k):
+    """World ``k`` of a vector step against one parallel_env step (live agents only)."""
+    obs, rewards, terms, truncs, infos = venv_out
+    s_obs, s_rew, s_term, s_trunc, s_infos = single_out
+    final = infos.get("_final", np.zeros(len(obs), dtype=bool))[k]
+    src_obs = infos["final_observation"] if final else obs
+    src_infos = infos["final_info"] if final else infos
+    for agent in s_obs:
+        i = int(agent.split("_")[1])
+        np.testing.assert_allclose(src_obs[k, i], s_obs[agent], rtol=RTOL, atol=ATOL, err_msg=agent)
+        np.testing.assert_allclose(rewards[k, i], s_rew[agent], rtol=1e-6, atol=1e-9, err_msg=agent)
+        assert terms[k, i] == s_term[agent] and truncs[k, i] == s_trunc[agent]
+        for key, val in s_infos[agent].items():
+            np.testing.assert_allclose(src_infos[key][k, i], val, rtol=1e-6, atol=1e-9, err_msg=key)
+
+
+def check_against_singles(n_worlds, n_steps, seed=5, **kw):
+    """Run a vector env and one parallel_env per world side by side; compare every output."""
+    venv = infogather_v0.vector_env(n_worlds, **kw)
+    obs, infos = venv.reset(seed=seed)
+    singles = [infogather_v0.parallel_env(**kw) for _ in range(n_worlds)]
+    for k, env in enumerate(singles):
+        s_obs, s_infos = env.reset(seed=seed + k)
+        compare((obs, np.zeros(obs.shape[:2]), *np.zeros((2, *obs.shape[:2]), bool), infos),
+                (s_obs, dict.fromkeys(s_obs, 0.0), *[dict.fromkeys(s_obs, False)] * 2, s_infos), k)
+    actions = random_actions(n_steps, n_worlds, len(venv.possible_agents))
+    for a in actions:
+        out = venv.step(a)
+        for k, env in enumerate(singles):
+            compare(out, env.step({agent: a[k, env._index[agent]] for agent in env.agents}), k)
+    return venv, singles
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"scenario": "indoor", "failures": {"robot_1": 4, "robot_3": 9}},
+        {"scenario": "outdoor", "reward": "entropy_drop"},
+        {"scenario": "swarm100", "n_robots": 12, "team_reward": True},
+        {"scenario": "indoor", "n_consensus_rounds": 0, "common_random_numbers": True},
+        {"scenario": "indoor", "n_consensus_rounds": 10, "consensus_rule": "metropolis",
+         "centralized_reference": True, "failures": {"robot_0": 3}},
+        {"scenario": "indoor", "common_random_numbers": True, "reward": "entropy_drop", "team_reward": True},
+    ],
+    ids=["indoor-failures", "outdoor-entropy", "swarm12-team", "rounds0-crn", "rounds10-metro", "crn-team"],
+)
+def test_each_world_follows_parallel_env_with_its_seed(kw):
+    check_against_singles(3, 25, **kw, **SMALL)
+
+
+def test_autoreset_restarts_with_the_next_seed_of_the_worlds_stream():
+    n_worlds, seed, cycles = 2, 7, 6
+    venv = infogather_v0.vector_env(n_worlds, max_cycles=cycles, **SMALL)
+    out = venv.reset(seed=seed)
+    actions = random_actions(3 * cycles, n_worlds, 5, seed=3)
+    for episode in range(3):
+        # episode e of world k is parallel_env reset with seed s + k + e * num_envs
+        singles = [infogather_v0.parallel_env(max_cycles=cycles, **SMALL) for _ in range(n_worlds)]
+        for k, env in enumerate(singles):
+            first, _ = env.reset(seed=seed + k + episode * n_worlds)
+            # the observation returned by reset, or by the previous episode's last step
+            for agent, o in first.items():
+                np.testing.assert_allclose(out[0][k, int(agent[6:])], o, rtol=RTOL, atol=ATOL)
+        for t in range(cycles):
+            a = actions[episode * cycles + t]
+            out = venv.step(a)
+            last = t == cycles - 1
+            np.testing.assert_array_equal(out[4]["_final"], [last] * n_worlds)
+            assert out[3].all() == last and out[3].any() == last  # truncations
+            for k, env in enumerate(singles):
+                compare(out, env.step({agent: a[k, env._index[agent]] for agent in env.agents}), k)
+        assert np.all(out[4]["final_info"]["entropy_bits"] > 0)
+        assert np.all(out[0][:, :, venv.layout["time"]] == 0.0)  # the new episodes' first obs
+
+
+def test_failed_robots_slots_are_masked_until_their_world_resets():
+    venv = infogather_v0.vector_env(2, max_cycles=5, failures={"robot_2": 2}, **SMALL)
+    obs, infos = venv.reset(seed=0)
+    assert infos["active"].all()
+    for t in range(1, 6):
+        obs, rewards, terms, truncs, infos = venv.step(np.full((2, 5, 2), 0.5))
+        if t == 2:  # the failing step: its real last observation and reward
+            assert terms[:, 2].all() and np.any(obs[:, 2] != 0, axis=-1).all() and np.all(rewards[:, 2] != 0)
+        if 2 < t < 5:
+            assert terms[:, 2].all() and np.all(obs[:, 2] == 0) and np.all(rewards[:, 2] == 0)
+            assert not infos["active"][:, 2].any() and np.all(infos["entropy_bits"][:, 2] == 0)
+        assert not terms[:, [0, 1, 3, 4]].any() and not truncs[:, 2].any()
+    assert infos["_final"].all() and infos["active"].all()  # reset: robot_2 is back
+    assert np.any(obs[:, 2] != 0, axis=-1).all()
+
+
+def test_all_robots_failed_ends_the_episode():
+    venv = infogather_v0.vector_env(2, failures={f"robot_{i}": 2 for i in range(5)}, **SMALL)
+    venv.reset(seed=1)
+    _, _, terms, truncs, infos = venv.step(np.zeros((2, 5, 2)))
+    assert not infos["_final"].any()
+    _, _, terms, truncs, infos = venv.step(np.zeros((2, 5, 2)))
+    assert terms.all() and not truncs.any() and infos["_final"].all() and infos["active"].all()
+
+
+def test_actions_are_validated_before_any_state_changes_and_clipped():
+    venv = infogather_v0.vector_env(2, **SMALL)
+    twin = infogather_v0.vector_env(2, **SMALL)
+    venv.reset(seed=3)
+    twin.reset(seed=3)
+    for bad in (np.zeros((2, 5)), np.zeros((3, 5, 2)), np.full((2, 5, 2), np.nan), "left"):
+        with pytest.raises(ValueError, match="actions"):
+            venv.step(bad)
+    inf = np.zeros((2, 5, 2))
+    inf[1, 3, 0] = np.inf
+    with pytest.raises(ValueError, match="actions"):
+        venv.step(inf)
+    a = np.full((2, 5, 2), 7.0)
+    a[0, 0] = -3.0
+    got, want = venv.step(a), twin.step(np.clip(a, -1, 1))
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [({"num_envs": 0}, "num_envs"), ({"reward": "bits"}, "reward"), ({"max_cycles": 0}, "max_cycles"),
+     ({"failures": {"robot_9": 1}}, "failures"), ({"n_robots": 0}, "n_robots"),
+     ({"render_mode": "video"}, "render_mode")],
+)
+def test_invalid_options(kwargs, message):
+    args = {"num_envs": 2, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        infogather_v0.vector_env(**args)
+
+
+def test_spaces_state_render_and_fresh_arrays():
+    venv = infogather_v0.vector_env(3, render_mode="rgb_array", **SMALL)
+    env = infogather_v0.parallel_env(render_mode="rgb_array", **SMALL)
+    assert isinstance(venv, InfoGatherVectorEnv) and venv.num_envs == 3
+    assert venv.possible_agents == env.possible_agents
+    assert venv.single_observation_space == env.observation_space("robot_0")
+    assert venv.single_action_space == env.action_space("robot_0")
+    obs, infos = venv.reset(seed=10)
+    env.reset(seed=11)
+    assert obs.shape == (3, 5, venv.single_observation_space.shape[0]) and obs.dtype == np.float32
+    assert all(venv.single_observation_space.contains(o) for o in obs.reshape(-1, obs.shape[-1]))
+    assert infos["position"].shape == (3, 5, 2) and infos["n_neighbors"].dtype == np.int64
+    a = random_actions(1, 3, 5)[0]
+    out = venv.step(a)
+    env.step({agent: a[1, i] for i, agent in enumerate(env.possible_agents)})
+    state = venv.state()
+    assert state.shape == (3, env.state_space.shape[0]) and state.dtype == np.float32
+    np.testing.assert_allclose(state[1], env.state(), rtol=RTOL, atol=ATOL)
+    np.testing.assert_array_equal(venv.render(world=1), env.render())
+    with pytest.raises(ValueError, match="world"):
+        venv.render(world=3)
+    out[0][:] = -5.0
+    out[4]["position"][:] = -5.0
+    assert not np.any(venv.step(a)[0] == -5.0)  # fresh arrays every call
+    venv.close()
+
+
+def test_reset_without_seed_and_step_before_reset():
+    venv = infogather_v0.vector_env(2, **SMALL)
+    with pytest.raises(RuntimeError):
+        venv.step(np.zeros((2, 5, 2)))
+    first, _ = venv.reset()
+    second, _ = venv.reset()
+    assert not np.array_equal(first, second)  # the generators went on
+    a, _ = venv.reset(seed=4)
+    b, _ = infogather_v0.vector_env(2, **SMALL).reset(seed=4)
+    np.testing.assert_array_equal(a, b)
