@@ -1,8 +1,9 @@
 """Agent-steps per second of ``vector_env`` against the single environment, random actions.
 
 ``python -m infogather_env.bench_vector --num-envs 1,16,64 --steps 30`` prints one row per
-setting. Run it with ``OMP_NUM_THREADS=1`` (the engine's kernels run single-threaded anyway).
-Timings are measurements, never test assertions.
+setting, timed in this process's CPU seconds (``time.process_time``: steady on a shared machine).
+Run it with ``OMP_NUM_THREADS=1`` (the kernels run single-threaded anyway). Timings are
+measurements, never test assertions.
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ def vector_rate(num_envs: int, steps: int, scenario: str = "indoor", seed: int =
     n = len(venv.possible_agents)
     actions = rng.uniform(-1.0, 1.0, (steps, num_envs, n, 2))
     venv.step(actions[0])  # warm-up: first-touch allocations
-    start = time.perf_counter()
+    start = time.process_time()
     for a in actions[1:]:
         venv.step(a)
-    return (steps - 1) * num_envs * n / (time.perf_counter() - start)
+    return (steps - 1) * num_envs * n / (time.process_time() - start)
 
 
 def single_rate(steps: int, scenario: str = "indoor", seed: int = 0, **overrides) -> float:
@@ -38,10 +39,10 @@ def single_rate(steps: int, scenario: str = "indoor", seed: int = 0, **overrides
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1.0, 1.0, (steps, len(env.possible_agents), 2))
     env.step(dict(zip(env.agents, actions[0])))
-    start = time.perf_counter()
+    start = time.process_time()
     for a in actions[1:]:
         env.step(dict(zip(env.agents, a)))
-    return (steps - 1) * len(env.possible_agents) / (time.perf_counter() - start)
+    return (steps - 1) * len(env.possible_agents) / (time.process_time() - start)
 
 
 def main(argv=None) -> None:

@@ -48,15 +48,16 @@ Many worlds at once
 -------------------
 :class:`BatchedPhysics` moves ``n_worlds`` independent worlds of ``n_robots`` robots, positions
 ``(n_worlds, n_robots, 2)``; worlds never interact. A world in which no two active robots can
-come within the safety radius during the step (their distance at the start, less what their
-commands can carry them, ``|u[i]| T + |u[j]| T``, stays above the radius) has no contact in the
-step: its robots are integrated ``c += u dt`` per substep and clamped to the arena, in one numpy
-pass over all such worlds, which is bit for bit what pymunk computes without contacts (a test
-checks it). Only the other worlds step a pymunk space, each its own :class:`RobotPhysics`, so
-their contacts are solved as in a single world. A world's space lives while its steps have
-possible contacts and is built afresh from the current positions when contacts resume after a
-contact-free step (pymunk's contact cache has emptied by then when ``substeps >= 3``). World
-``k`` of a batch therefore moves exactly as a batch of one holding world ``k``.
+come within the safety radius during the step (each pair's closest approach on its straight
+relative path, or, for a robot stopped by a wall, the start distance less ``|u[i]| T + |u[j]| T``,
+stays above the radius) has no contact in the step: its robots are integrated ``c += u dt`` per
+substep and clamped to the arena, in one numpy pass over all such worlds, which is bit for bit
+what pymunk computes without contacts (a test checks it). Only the other worlds step a pymunk
+space, each its own :class:`RobotPhysics`, so their contacts are solved as in a single world.
+A world's space lives while its steps have possible contacts and is built afresh from the
+current positions when contacts resume after a contact-free step (pymunk's contact cache has
+emptied by then when ``substeps >= 3``). World ``k`` of a batch therefore moves exactly as a
+batch of one holding world ``k``.
 """
 
 from __future__ import annotations
@@ -532,13 +533,29 @@ class BatchedPhysics:
         return self._positions.copy()
 
     def _contact_worlds(self, velocities, duration, act) -> np.ndarray:
-        """``(n_worlds,) bool``: worlds where two active robots may come within the radius."""
+        """``(n_worlds,) bool``: worlds where two active robots may come within the radius.
+
+        Without contacts a robot that stays clear of the arena's walls moves on a straight
+        segment, so a pair's closest approach is the distance from the origin to the segment
+        ``d0 + t (u[i] - u[j])``, ``0 <= t <= T``; a robot clamped by a wall moves less than
+        ``|u| T``, which bounds the approach of its pairs.
+        """
         if self.safety_radius == 0.0 or self.n_robots < 2:
             return np.zeros(self.n_worlds, dtype=bool)
-        diff = self._positions[:, :, None, :] - self._positions[:, None, :, :]
-        dist = np.sqrt(np.einsum("wijk,wijk->wij", diff, diff))
+        pos = self._positions
+        end = pos + velocities * duration
+        free = np.all((end >= self.arena[0]) & (end <= self.arena[1]), axis=-1)  # (W, n)
+        d0 = pos[:, :, None, :] - pos[:, None, :, :]
+        rel = velocities[:, :, None, :] - velocities[:, None, :, :]
+        vv = np.einsum("wijk,wijk->wij", rel, rel)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.clip(-np.einsum("wijk,wijk->wij", d0, rel) / vv, 0.0, duration)
+        t = np.where(vv > 0, t, 0.0)
+        closest = d0 + rel * t[..., None]
+        segment = np.sqrt(np.einsum("wijk,wijk->wij", closest, closest))
         reach = np.sqrt(np.einsum("wik,wik->wi", velocities, velocities)) * duration
-        slack = dist - reach[:, :, None] - reach[:, None, :]
+        bound = np.sqrt(np.einsum("wijk,wijk->wij", d0, d0)) - reach[:, :, None] - reach[:, None, :]
+        approach = np.where(free[:, :, None] & free[:, None, :], segment, bound)
         pair = act[:, :, None] & act[:, None, :] & ~np.eye(self.n_robots, dtype=bool)
-        close = slack < self.safety_radius * (1.0 + _CONTACT_MARGIN)
+        close = approach < self.safety_radius * (1.0 + _CONTACT_MARGIN)
         return np.any(close & pair, axis=(1, 2))

@@ -370,3 +370,23 @@ def test_batched_invalid_arguments():
         batch.step(np.zeros((2, 3, 2)), np.nan)
     with pytest.raises(ValueError, match="active"):
         batch.step(np.zeros((2, 3, 2)), 1.0, active=np.ones(3, dtype=bool))
+
+
+def test_batched_contact_test_never_misses_a_contact():
+    # many two-robot worlds a step from touching, some heading into a wall: wherever the batch
+    # skips pymunk, pymunk itself finds no contact (same positions as a RobotPhysics step)
+    rng = np.random.default_rng(5)
+    n_worlds, radius = 300, 0.5
+    first = rng.uniform(0.0, 10.0, (n_worlds, 2))
+    first[::3, 0] = 0.1  # a third start by the left wall: clamped there
+    angle = rng.uniform(0, 2 * np.pi, n_worlds)
+    gap = rng.uniform(radius, 1.6, (n_worlds, 1)) * np.c_[np.cos(angle), np.sin(angle)]
+    start = np.stack([first, first + gap], axis=1)
+    start = start[np.all((start[:, 1] >= 0) & (start[:, 1] <= 10), axis=1)]  # both inside
+    u = rng.uniform(-1.0, 1.0, start.shape)
+    batch = BatchedPhysics(start, radius, ARENA)
+    out = batch.step(u, 1.0)
+    skipped = [k for k, space in enumerate(batch._spaces) if space is None]
+    assert 0 < len(skipped) < len(start)
+    for k in range(len(start)):
+        np.testing.assert_allclose(out[k], RobotPhysics(start[k], radius, ARENA).step(u[k], 1.0), atol=1e-12)
