@@ -250,21 +250,24 @@ class RobotPhysics:
         self._sync_membership(active)
         if duration == 0.0 or len(self._order) == 0:
             return self._positions.copy()
-
-        order = self._order
-        dt = duration / self.substeps
-        command = np.ascontiguousarray(velocities[order]).ravel()
-        current = self._positions[order]
-        for _ in range(self.substeps):
-            self._set_bodies(pymunk.batch.BodyFields.VELOCITY, command)
-            self.space.step(dt)  # eq. (8): c += u dt, with pymunk contacts
-            moved = np.clip(self._get_positions(), self.arena[0], self.arena[1])
-            if self.safety_radius > 0.0:
-                moved = _enforce_radius(moved, current, self.safety_radius, self.arena)
-            self._set_bodies(pymunk.batch.BodyFields.POSITION, np.ascontiguousarray(moved).ravel())
-            current = moved
-        self._positions[order] = current
+        _substeps([self], velocities[None], duration)
         return self._positions.copy()
+
+    def _advance(self, velocities, dt) -> np.ndarray:
+        """One pymunk substep: ``(n_robots, 2)`` positions, robots in the space moved and clamped."""
+        command = np.ascontiguousarray(velocities[self._order]).ravel()
+        self._set_bodies(pymunk.batch.BodyFields.VELOCITY, command)
+        self.space.step(dt)  # eq. (8): c += u dt, with pymunk contacts
+        moved = self._positions.copy()
+        moved[self._order] = np.clip(self._get_positions(), self.arena[0], self.arena[1])
+        return moved
+
+    def _settle(self, positions) -> None:
+        """Write the substep's final positions ``(n_robots, 2)`` into the bodies."""
+        self._positions = positions
+        self._set_bodies(
+            pymunk.batch.BodyFields.POSITION, np.ascontiguousarray(positions[self._order]).ravel()
+        )
 
     def _sync_membership(self, active) -> None:
         """Add/remove bodies so that the space holds exactly the active robots."""
@@ -301,6 +304,30 @@ class RobotPhysics:
         pymunk.batch.set_space_bodies(self.space, field, self._set_buffer)
 
 
+def _substeps(worlds, velocities, duration) -> None:
+    """Integrate the pymunk worlds together, substep by substep (their spaces already synced).
+
+    Parameters
+    ----------
+    worlds : list of RobotPhysics
+        Same safety radius, arena and substeps.
+    velocities : (len(worlds), n_robots, 2) float64
+    duration : float
+        ``> 0``.
+    """
+    first = worlds[0]
+    dt = duration / first.substeps
+    current = np.stack([w._positions for w in worlds])
+    member = np.stack([w._in_space for w in worlds])
+    for _ in range(first.substeps):
+        moved = np.stack([w._advance(v, dt) for w, v in zip(worlds, velocities)])
+        if first.safety_radius > 0.0:
+            moved = _enforce_radius(moved, current, member, first.safety_radius, first.arena)
+        for w, m in zip(worlds, moved):
+            w._settle(m.copy())
+        current = moved
+
+
 def _as_positions(values, name) -> np.ndarray:
     """Check that ``values`` is a finite (n, 2) array; return a float64 copy."""
     values = np.array(values, dtype=np.float64)
@@ -314,7 +341,7 @@ def _as_positions(values, name) -> np.ndarray:
 def _pair_directions(delta, dist, i, j, n):
     """Return unit vectors from robot j to robot i: (n_pairs, 2) float64.
 
-    Coincident robots get a deterministic direction from their indices
+    Coincident robots get a deterministic direction from their indices in their world
     (antisymmetric in i and j, so the two pushes stay opposite).
     """
     tiny = dist <= 1e-300
@@ -328,57 +355,63 @@ def _pair_directions(delta, dist, i, j, n):
     return unit
 
 
-def _square_distances(points):
-    """Return squared pairwise distances, ``inf`` on the diagonal: (n, n) float64."""
-    dx = np.subtract.outer(points[:, 0], points[:, 0])
-    dy = np.subtract.outer(points[:, 1], points[:, 1])
+def _square_distances(points, pair):
+    """Squared distances within each world, ``inf`` off ``pair``: (n_worlds, n, n) float64."""
+    dx = points[:, :, None, 0] - points[:, None, :, 0]
+    dy = points[:, :, None, 1] - points[:, None, :, 1]
     dx *= dx
     dy *= dy
     dx += dy
-    np.fill_diagonal(dx, np.inf)
+    dx[~pair] = np.inf
     return dx
 
 
 def _pairs_below(square_distances, threshold):
-    """Return the pairs ``i < j`` closer than ``threshold``: two (n_pairs,) intp."""
-    i, j = np.nonzero(square_distances < threshold * threshold)
+    """Return the pairs ``i < j`` of a world closer than ``threshold``: three (n_pairs,) intp."""
+    w, i, j = np.nonzero(square_distances < threshold * threshold)
     upper = i < j
-    return i[upper], j[upper]
+    return w[upper], i[upper], j[upper]
 
 
-def _enforce_radius(points, previous, radius, arena):
-    """Project ``points`` so that no two are closer than ``radius``, inside ``arena``.
+def _enforce_radius(points, previous, member, radius, arena):
+    """Project ``points`` so that no two members of a world are closer than ``radius``.
+
+    Every world is projected on its own (pairs never cross worlds); a world's result does not
+    depend on the others': a world without violations is left as it is by every pass.
 
     Parameters
     ----------
-    points : (n, 2) float64
+    points : (n_worlds, n, 2) float64
         Positions after the pymunk substep, already clamped to the arena.
-    previous : (n, 2) float64
+    previous : (n_worlds, n, 2) float64
         Positions at the start of the substep (feasible by induction); robots
         the projection cannot place return there.
+    member : (n_worlds, n) bool
+        Robots taking part (in the space); the others neither move nor block.
     radius : float
         Safety radius, ``> 0``.
     arena : (2, 2) float64
 
     Returns
     -------
-    points : (n, 2) float64
+    points : (n_worlds, n, 2) float64
         A new array.
     """
-    n = len(points)
+    n_worlds, n, _ = points.shape
     points = points.copy()
     if n < 2:
         return points
+    pair = member[:, :, None] & member[:, None, :] & ~np.eye(n, dtype=bool)
     limit = radius - _TOLERANCE  # closer than this is a violation
     push_to = radius * (1.0 + _PUSH_MARGIN)
     for _ in range(_CANDIDATE_LISTS):
-        square = _square_distances(points)
+        square = _square_distances(points, pair)
         if square.min() >= limit * limit:
             return points
         # candidate pairs: every pair this projection may bring into contact
-        ci, cj = _pairs_below(square, 2.0 * radius)
+        cw, ci, cj = _pairs_below(square, 2.0 * radius)
         for sweep in range(_SWEEPS):
-            delta = points[ci] - points[cj]
+            delta = points[cw, ci] - points[cw, cj]
             dist = np.sqrt(np.einsum("pk,pk->p", delta, delta))
             hit = dist < limit
             if not np.any(hit):
@@ -389,19 +422,24 @@ def _enforce_radius(points, previous, radius, arena):
             # isolated pair ends at the radius), then over-relaxed
             factor = 0.5 if sweep == 0 else 0.5 * _OVER_RELAXATION
             push = unit * (factor * (push_to - dist[hit]))[:, None]
-            shift = np.empty((n, 2))
+            fi, fj = cw[hit] * n + hi, cw[hit] * n + hj
+            shift = np.empty((n_worlds * n, 2))
             for k in range(2):
-                shift[:, k] = np.bincount(hi, push[:, k], n) - np.bincount(hj, push[:, k], n)
-            np.clip(points + shift, arena[0], arena[1], out=points)
+                shift[:, k] = np.bincount(fi, push[:, k], n_worlds * n) - np.bincount(
+                    fj, push[:, k], n_worlds * n
+                )
+            np.clip(points + shift.reshape(n_worlds, n, 2), arena[0], arena[1], out=points)
     # fallback: robots still in a violating pair that was feasible go back
-    was_close = _square_distances(previous) < limit * limit
+    was_close = _square_distances(previous, pair) < limit * limit
     while True:
-        bad_i, bad_j = _pairs_below(_square_distances(points), limit)
-        keep = ~was_close[bad_i, bad_j]
+        bw, bi, bj = _pairs_below(_square_distances(points, pair), limit)
+        keep = ~was_close[bw, bi, bj]
         if not np.any(keep):
             return points
-        robots = np.union1d(bad_i[keep], bad_j[keep])
-        points[robots] = previous[robots]
+        back = np.zeros((n_worlds, n), dtype=bool)
+        back[bw[keep], bi[keep]] = True
+        back[bw[keep], bj[keep]] = True
+        points[back] = previous[back]
 
 
 _CONTACT_MARGIN = 1e-6  # relative: a pair that may come this close to the radius uses pymunk
@@ -523,13 +561,18 @@ class BatchedPhysics:
             self._positions[moving] = current
         for k in np.flatnonzero(~contact):
             self._spaces[k] = None
+        worlds = []
         for k in np.flatnonzero(contact):  # only worlds with possible contacts
             if self._spaces[k] is None:
                 world = RobotPhysics(self._positions[k], self.safety_radius, self.arena, self.substeps)
                 for i in np.flatnonzero(self._removed[k]):
                     world.remove(i)
                 self._spaces[k] = world
-            self._positions[k] = self._spaces[k].step(velocities[k], duration, active=act[k])
+            self._spaces[k]._sync_membership(act[k])
+            worlds.append(self._spaces[k])
+        if worlds:
+            _substeps(worlds, velocities[contact], duration)  # one projection for all of them
+            self._positions[contact] = np.stack([w._positions for w in worlds])
         return self._positions.copy()
 
     def _contact_worlds(self, velocities, duration, act) -> np.ndarray:
