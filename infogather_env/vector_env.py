@@ -33,6 +33,10 @@ observation and infos are the new episode's first, and the ended episode's last 
 ``infos["final_observation"]`` ``(num_envs, n_robots, obs_dim)`` and ``infos["final_info"]`` (a
 dict of arrays like ``infos``), valid where ``infos["_final"]`` ``(num_envs,)`` is ``True``.
 
+Spaces: ``single_observation_space`` and ``single_action_space`` are one agent's (the single
+env's); ``observation_space`` ``(num_envs, n_robots, obs_dim)`` and ``action_space``
+``(num_envs, n_robots, 2)`` are the batched ones.
+
 Infos (arrays with a leading ``(num_envs, n_robots)``): ``entropy_bits``, ``utility_bits``,
 ``n_neighbors`` (int64), ``beta``, ``position`` (``(..., 2)``), ``active`` (bool), and
 ``centralized_entropy_bits`` with ``centralized_reference=True``.
@@ -118,6 +122,8 @@ class InfoGatherVectorEnv:
         self.single_observation_space = single.observation_space(agent)
         self.single_action_space = single.action_space(agent)
         self.single_state_space = single.state_space
+        self.observation_space = _batched_box(self.single_observation_space, (self.num_envs, sc.n_robots))
+        self.action_space = _batched_box(self.single_action_space, (self.num_envs, sc.n_robots))
         self._state: engine.EngineState | None = None
         self._next_seed: np.ndarray | None = None  # per world, or None: keep the generators
         self._renderer = None
@@ -279,3 +285,10 @@ class InfoGatherVectorEnv:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _batched_box(box: gymnasium.spaces.Box, lead: tuple[int, ...]) -> gymnasium.spaces.Box:
+    """``box`` repeated over leading axes ``lead`` (shape ``lead + box.shape``)."""
+    low = np.broadcast_to(box.low, lead + box.shape)
+    high = np.broadcast_to(box.high, lead + box.shape)
+    return gymnasium.spaces.Box(low, high, dtype=box.dtype)

@@ -153,7 +153,10 @@ def test_spaces_state_render_and_fresh_arrays():
     assert venv.possible_agents == env.possible_agents
     assert venv.single_observation_space == env.observation_space("robot_0")
     assert venv.single_action_space == env.action_space("robot_0")
+    assert venv.observation_space.shape == (3, 5, venv.single_observation_space.shape[0])
+    assert venv.action_space.shape == (3, 5, 2)
     obs, infos = venv.reset(seed=10)
+    assert venv.observation_space.contains(obs)
     env.reset(seed=11)
     assert obs.shape == (3, 5, venv.single_observation_space.shape[0]) and obs.dtype == np.float32
     assert all(venv.single_observation_space.contains(o) for o in obs.reshape(-1, obs.shape[-1]))
