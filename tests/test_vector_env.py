@@ -186,3 +186,20 @@ def test_reset_without_seed_and_step_before_reset():
     a, _ = venv.reset(seed=4)
     b, _ = infogather_v0.vector_env(2, **SMALL).reset(seed=4)
     np.testing.assert_array_equal(a, b)
+
+
+def test_bench_vector_measures_and_restores_the_kernels():
+    from infogather_env import bench_vector, consensus, information, physics
+
+    def kernels():
+        return (information.prepare, information.evaluate, consensus.belief_consensus,
+                physics.BatchedPhysics.step)
+
+    originals = kernels()
+    small = {"n_state_samples": 20, "n_obs_samples": 20}
+    assert bench_vector.vector_rate(2, 3, **small) > 0
+    assert bench_vector.single_rate(3, **small) > 0
+    parts = bench_vector.breakdown(2, 3, **small)
+    assert len(parts) == 4 and all(np.isfinite(v) for v in parts.values())
+    assert parts["utility (information.prepare, evaluate)"] > 0  # the timers saw the kernels
+    assert kernels() == originals
