@@ -24,6 +24,14 @@ from that world's generator, in world order, with the shapes the single environm
 world ``k`` seeded with ``s`` follows the single environment reset with seed ``s``. Those draws
 (one call per world and draw site) are the only per-world Python loop of a step, besides the
 optional centralized reference and the pymunk step of worlds with possible contacts.
+
+Use::
+
+    config = EngineConfig(scenarios.get("indoor"), n_worlds=8, max_cycles=200)
+    state = make_state(config)
+    reset_worlds(config, state, np.ones(8, dtype=bool), seeds=range(8))
+    state, out = step(config, state, velocities)  # (8, n_r, 2), fractions of max_speed
+    obs = observations(config, state)             # (8, n_r, obs_dim) float32
 """
 
 from __future__ import annotations
