@@ -60,6 +60,7 @@ __all__ = [
     "step",
     "observations",
     "global_state",
+    "centralized_entropy_bits",
     "observation_layout",
 ]
 

@@ -101,8 +101,9 @@ def assert_same_world(config, state, k, ref, rewards=None):
         {"scenario": "swarm100", "n_robots": 12, "n_consensus_rounds": 10},
     ],
 )
-def test_each_world_is_the_single_env_with_its_seed(kw):
-    n_worlds, steps, seed = 3, 25, 11
+@pytest.mark.parametrize("n_worlds", [1, 3])
+def test_each_world_is_the_single_env_with_its_seed(kw, n_worlds):
+    steps, seed = 25, 11
     config, state = make_engine(n_worlds, **kw, **SMALL)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, n_worlds, config.scenario.n_robots, 2))
     engine.reset_worlds(config, state, np.ones(n_worlds, dtype=bool), seed + np.arange(n_worlds))
