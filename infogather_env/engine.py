@@ -37,6 +37,7 @@ Use::
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -473,13 +474,14 @@ def _block_adjacency(adjacency: np.ndarray, flat: np.ndarray):
 
 def _adjacency_operator(rows, cols, n):
     """Sparse when ``consensus.belief_consensus`` takes it, else dense."""
-    if _SPARSE_CONSENSUS:
+    if _consensus_takes_sparse():
         return sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
     dense = np.zeros((n, n), dtype=np.int8)
     dense[rows, cols] = 1
     return dense
 
 
+@functools.cache
 def _consensus_takes_sparse() -> bool:
     """Whether this ``consensus.belief_consensus`` accepts a ``scipy.sparse`` adjacency."""
     probe = sp.csr_matrix(np.array([[0, 1], [1, 0]], dtype=np.int8))
@@ -489,8 +491,6 @@ def _consensus_takes_sparse() -> bool:
         return False
     return True
 
-
-_SPARSE_CONSENSUS = _consensus_takes_sparse()
 
 
 def _disk_graphs(positions: np.ndarray, active: np.ndarray, radius: float) -> np.ndarray:
