@@ -43,6 +43,21 @@ With ``safety_radius == 0`` the bodies have no shapes: pure integration,
 clamped to the arena. Inactive (failed) robots are taken out of the space: they
 neither move nor block anyone. Everything is deterministic: the same inputs
 give the same outputs.
+
+Many worlds at once
+-------------------
+:class:`BatchedPhysics` moves ``n_worlds`` independent worlds of ``n_robots`` robots, positions
+``(n_worlds, n_robots, 2)``; worlds never interact. A world in which no two active robots can
+come within the safety radius during the step (each pair's closest approach on its straight
+relative path, or, for a robot stopped by a wall, the start distance less ``|u[i]| T + |u[j]| T``,
+stays above the radius) has no contact in the step: its robots are integrated ``c += u dt`` per
+substep and clamped to the arena, in one numpy pass over all such worlds, which is bit for bit
+what pymunk computes without contacts (a test checks it). Only the other worlds step a pymunk
+space, each its own :class:`RobotPhysics`, so their contacts are solved as in a single world.
+A world's space lives while its steps have possible contacts and is built afresh from the
+current positions when contacts resume after a contact-free step (pymunk's contact cache has
+emptied by then when ``substeps >= 3``). World ``k`` of a batch therefore moves exactly as a
+batch of one holding world ``k``.
 """
 
 from __future__ import annotations
@@ -51,7 +66,7 @@ import numpy as np
 import pymunk
 import pymunk.batch
 
-__all__ = ["RobotPhysics"]
+__all__ = ["RobotPhysics", "BatchedPhysics"]
 
 _GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 _TOLERANCE = 1e-10  # a pair closer than radius - _TOLERANCE is a violation
@@ -235,21 +250,24 @@ class RobotPhysics:
         self._sync_membership(active)
         if duration == 0.0 or len(self._order) == 0:
             return self._positions.copy()
-
-        order = self._order
-        dt = duration / self.substeps
-        command = np.ascontiguousarray(velocities[order]).ravel()
-        current = self._positions[order]
-        for _ in range(self.substeps):
-            self._set_bodies(pymunk.batch.BodyFields.VELOCITY, command)
-            self.space.step(dt)  # eq. (8): c += u dt, with pymunk contacts
-            moved = np.clip(self._get_positions(), self.arena[0], self.arena[1])
-            if self.safety_radius > 0.0:
-                moved = _enforce_radius(moved, current, self.safety_radius, self.arena)
-            self._set_bodies(pymunk.batch.BodyFields.POSITION, np.ascontiguousarray(moved).ravel())
-            current = moved
-        self._positions[order] = current
+        _substeps([self], velocities[None], duration)
         return self._positions.copy()
+
+    def _advance(self, velocities, dt) -> np.ndarray:
+        """One pymunk substep: ``(n_robots, 2)`` positions, robots in the space moved and clamped."""
+        command = np.ascontiguousarray(velocities[self._order]).ravel()
+        self._set_bodies(pymunk.batch.BodyFields.VELOCITY, command)
+        self.space.step(dt)  # eq. (8): c += u dt, with pymunk contacts
+        moved = self._positions.copy()
+        moved[self._order] = np.clip(self._get_positions(), self.arena[0], self.arena[1])
+        return moved
+
+    def _settle(self, positions) -> None:
+        """Write the substep's final positions ``(n_robots, 2)`` into the bodies."""
+        self._positions = positions
+        self._set_bodies(
+            pymunk.batch.BodyFields.POSITION, np.ascontiguousarray(positions[self._order]).ravel()
+        )
 
     def _sync_membership(self, active) -> None:
         """Add/remove bodies so that the space holds exactly the active robots."""
@@ -286,6 +304,30 @@ class RobotPhysics:
         pymunk.batch.set_space_bodies(self.space, field, self._set_buffer)
 
 
+def _substeps(worlds, velocities, duration) -> None:
+    """Integrate the pymunk worlds together, substep by substep (their spaces already synced).
+
+    Parameters
+    ----------
+    worlds : list of RobotPhysics
+        Same safety radius, arena and substeps.
+    velocities : (len(worlds), n_robots, 2) float64
+    duration : float
+        ``> 0``.
+    """
+    first = worlds[0]
+    dt = duration / first.substeps
+    current = np.stack([w._positions for w in worlds])
+    member = np.stack([w._in_space for w in worlds])
+    for _ in range(first.substeps):
+        moved = np.stack([w._advance(v, dt) for w, v in zip(worlds, velocities)])
+        if first.safety_radius > 0.0:
+            moved = _enforce_radius(moved, current, member, first.safety_radius, first.arena)
+        for w, m in zip(worlds, moved):
+            w._settle(m.copy())
+        current = moved
+
+
 def _as_positions(values, name) -> np.ndarray:
     """Check that ``values`` is a finite (n, 2) array; return a float64 copy."""
     values = np.array(values, dtype=np.float64)
@@ -299,7 +341,7 @@ def _as_positions(values, name) -> np.ndarray:
 def _pair_directions(delta, dist, i, j, n):
     """Return unit vectors from robot j to robot i: (n_pairs, 2) float64.
 
-    Coincident robots get a deterministic direction from their indices
+    Coincident robots get a deterministic direction from their indices in their world
     (antisymmetric in i and j, so the two pushes stay opposite).
     """
     tiny = dist <= 1e-300
@@ -313,57 +355,63 @@ def _pair_directions(delta, dist, i, j, n):
     return unit
 
 
-def _square_distances(points):
-    """Return squared pairwise distances, ``inf`` on the diagonal: (n, n) float64."""
-    dx = np.subtract.outer(points[:, 0], points[:, 0])
-    dy = np.subtract.outer(points[:, 1], points[:, 1])
+def _square_distances(points, pair):
+    """Squared distances within each world, ``inf`` off ``pair``: (n_worlds, n, n) float64."""
+    dx = points[:, :, None, 0] - points[:, None, :, 0]
+    dy = points[:, :, None, 1] - points[:, None, :, 1]
     dx *= dx
     dy *= dy
     dx += dy
-    np.fill_diagonal(dx, np.inf)
+    dx[~pair] = np.inf
     return dx
 
 
 def _pairs_below(square_distances, threshold):
-    """Return the pairs ``i < j`` closer than ``threshold``: two (n_pairs,) intp."""
-    i, j = np.nonzero(square_distances < threshold * threshold)
+    """Return the pairs ``i < j`` of a world closer than ``threshold``: three (n_pairs,) intp."""
+    w, i, j = np.nonzero(square_distances < threshold * threshold)
     upper = i < j
-    return i[upper], j[upper]
+    return w[upper], i[upper], j[upper]
 
 
-def _enforce_radius(points, previous, radius, arena):
-    """Project ``points`` so that no two are closer than ``radius``, inside ``arena``.
+def _enforce_radius(points, previous, member, radius, arena):
+    """Project ``points`` so that no two members of a world are closer than ``radius``.
+
+    Every world is projected on its own (pairs never cross worlds); a world's result does not
+    depend on the others': a world without violations is left as it is by every pass.
 
     Parameters
     ----------
-    points : (n, 2) float64
+    points : (n_worlds, n, 2) float64
         Positions after the pymunk substep, already clamped to the arena.
-    previous : (n, 2) float64
+    previous : (n_worlds, n, 2) float64
         Positions at the start of the substep (feasible by induction); robots
         the projection cannot place return there.
+    member : (n_worlds, n) bool
+        Robots taking part (in the space); the others neither move nor block.
     radius : float
         Safety radius, ``> 0``.
     arena : (2, 2) float64
 
     Returns
     -------
-    points : (n, 2) float64
+    points : (n_worlds, n, 2) float64
         A new array.
     """
-    n = len(points)
+    n_worlds, n, _ = points.shape
     points = points.copy()
     if n < 2:
         return points
+    pair = member[:, :, None] & member[:, None, :] & ~np.eye(n, dtype=bool)
     limit = radius - _TOLERANCE  # closer than this is a violation
     push_to = radius * (1.0 + _PUSH_MARGIN)
     for _ in range(_CANDIDATE_LISTS):
-        square = _square_distances(points)
+        square = _square_distances(points, pair)
         if square.min() >= limit * limit:
             return points
         # candidate pairs: every pair this projection may bring into contact
-        ci, cj = _pairs_below(square, 2.0 * radius)
+        cw, ci, cj = _pairs_below(square, 2.0 * radius)
         for sweep in range(_SWEEPS):
-            delta = points[ci] - points[cj]
+            delta = points[cw, ci] - points[cw, cj]
             dist = np.sqrt(np.einsum("pk,pk->p", delta, delta))
             hit = dist < limit
             if not np.any(hit):
@@ -374,16 +422,183 @@ def _enforce_radius(points, previous, radius, arena):
             # isolated pair ends at the radius), then over-relaxed
             factor = 0.5 if sweep == 0 else 0.5 * _OVER_RELAXATION
             push = unit * (factor * (push_to - dist[hit]))[:, None]
-            shift = np.empty((n, 2))
+            fi, fj = cw[hit] * n + hi, cw[hit] * n + hj
+            shift = np.empty((n_worlds * n, 2))
             for k in range(2):
-                shift[:, k] = np.bincount(hi, push[:, k], n) - np.bincount(hj, push[:, k], n)
-            np.clip(points + shift, arena[0], arena[1], out=points)
+                shift[:, k] = np.bincount(fi, push[:, k], n_worlds * n) - np.bincount(
+                    fj, push[:, k], n_worlds * n
+                )
+            np.clip(points + shift.reshape(n_worlds, n, 2), arena[0], arena[1], out=points)
     # fallback: robots still in a violating pair that was feasible go back
-    was_close = _square_distances(previous) < limit * limit
+    was_close = _square_distances(previous, pair) < limit * limit
     while True:
-        bad_i, bad_j = _pairs_below(_square_distances(points), limit)
-        keep = ~was_close[bad_i, bad_j]
+        bw, bi, bj = _pairs_below(_square_distances(points, pair), limit)
+        keep = ~was_close[bw, bi, bj]
         if not np.any(keep):
             return points
-        robots = np.union1d(bad_i[keep], bad_j[keep])
-        points[robots] = previous[robots]
+        back = np.zeros((n_worlds, n), dtype=bool)
+        back[bw[keep], bi[keep]] = True
+        back[bw[keep], bj[keep]] = True
+        points[back] = previous[back]
+
+
+_CONTACT_MARGIN = 1e-6  # relative: a pair that may come this close to the radius uses pymunk
+
+
+class BatchedPhysics:
+    """Integrator dynamics (eq. 8) with a safety radius for ``n_worlds`` independent worlds.
+
+    See the module docstring ("Many worlds at once"): contact-free worlds are integrated in one
+    numpy pass, worlds with possible contacts in their own pymunk space.
+
+    Parameters
+    ----------
+    positions : (n_worlds, n_robots, 2) float64
+        Initial configurations; clamped to the arena.
+    safety_radius : float
+    arena : ((float, float), (float, float))
+    substeps : int
+
+    Attributes
+    ----------
+    n_worlds, n_robots, substeps : int
+    safety_radius : float
+    arena : (2, 2) float64
+    """
+
+    def __init__(self, positions, safety_radius, arena, substeps=10):
+        positions = np.array(positions, dtype=np.float64)
+        if positions.ndim != 3 or positions.shape[2] != 2 or not np.all(np.isfinite(positions)):
+            raise ValueError(
+                f"positions must be finite with shape (n_worlds, n_robots, 2), got {positions.shape}"
+            )
+        # the single-world checks of safety_radius, arena and substeps, with their messages
+        probe = RobotPhysics(np.zeros((0, 2)), safety_radius, arena, substeps)
+        self.safety_radius, self.arena, self.substeps = probe.safety_radius, probe.arena, probe.substeps
+        self.n_worlds, self.n_robots = positions.shape[:2]
+        self._positions = np.clip(positions, self.arena[0], self.arena[1])
+        self._removed = np.zeros(positions.shape[:2], dtype=bool)
+        self._spaces: list[RobotPhysics | None] = [None] * self.n_worlds
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Configurations, a fresh ``(n_worlds, n_robots, 2)`` float64 array."""
+        return self._positions.copy()
+
+    @property
+    def removed(self) -> np.ndarray:
+        """Robots taken out for good, a fresh ``(n_worlds, n_robots)`` bool array."""
+        return self._removed.copy()
+
+    def reset_worlds(self, worlds, positions) -> None:
+        """Start ``worlds`` afresh: new configurations, every robot back, no pymunk state.
+
+        Parameters
+        ----------
+        worlds : (n_worlds,) bool
+        positions : (n_robots, 2) or (count, n_robots, 2) float64
+            Clamped to the arena.
+        """
+        worlds = np.asarray(worlds, dtype=bool)
+        self._positions[worlds] = np.clip(positions, self.arena[0], self.arena[1])
+        self._removed[worlds] = False
+        for k in np.flatnonzero(worlds):
+            self._spaces[k] = None
+
+    def remove(self, robots) -> None:
+        """Take robots out of their worlds for good (failures).
+
+        Parameters
+        ----------
+        robots : (n_worlds, n_robots) bool
+        """
+        robots = np.asarray(robots, dtype=bool)
+        self._removed |= robots
+        for k, i in zip(*np.nonzero(robots)):
+            if self._spaces[k] is not None:
+                self._spaces[k].remove(i)
+
+    def step(self, velocities, duration, active=None) -> np.ndarray:
+        """Hold ``velocities`` for ``duration`` seconds and integrate every world.
+
+        Parameters
+        ----------
+        velocities : (n_worlds, n_robots, 2) float64
+            Commands in m/s; rows of inactive robots are ignored.
+        duration : float
+        active : (n_worlds, n_robots) bool, optional
+            Robots taking part (default: all not removed); the others stay and block nobody.
+
+        Returns
+        -------
+        positions : (n_worlds, n_robots, 2) float64
+            A fresh array.
+        """
+        shape = (self.n_worlds, self.n_robots)
+        velocities = np.asarray(velocities, dtype=np.float64)
+        if velocities.shape != (*shape, 2) or not np.all(np.isfinite(velocities)):
+            raise ValueError(
+                f"velocities must be finite with shape {(*shape, 2)}, got {velocities.shape}"
+            )
+        duration = float(duration)
+        if not np.isfinite(duration) or duration < 0.0:
+            raise ValueError(f"duration must be finite and >= 0, got {duration}")
+        act = np.ones(shape, dtype=bool) if active is None else np.asarray(active, dtype=bool)
+        if act.shape != shape:
+            raise ValueError(f"active must have shape {shape}, got {act.shape}")
+        act = act & ~self._removed
+        if duration == 0.0:
+            return self._positions.copy()
+        contact = self._contact_worlds(velocities, duration, act)
+        # contact-free worlds: c += u dt per substep, clamped to the arena (pymunk's arithmetic)
+        moving = act & ~contact[:, None]
+        if moving.any():
+            dt = duration / self.substeps
+            current = self._positions[moving]
+            step = velocities[moving] * dt
+            for _ in range(self.substeps):
+                np.clip(current + step, self.arena[0], self.arena[1], out=current)
+            self._positions[moving] = current
+        for k in np.flatnonzero(~contact):
+            self._spaces[k] = None
+        worlds = []
+        for k in np.flatnonzero(contact):  # only worlds with possible contacts
+            if self._spaces[k] is None:
+                world = RobotPhysics(self._positions[k], self.safety_radius, self.arena, self.substeps)
+                for i in np.flatnonzero(self._removed[k]):
+                    world.remove(i)
+                self._spaces[k] = world
+            self._spaces[k]._sync_membership(act[k])
+            worlds.append(self._spaces[k])
+        if worlds:
+            _substeps(worlds, velocities[contact], duration)  # one projection for all of them
+            self._positions[contact] = np.stack([w._positions for w in worlds])
+        return self._positions.copy()
+
+    def _contact_worlds(self, velocities, duration, act) -> np.ndarray:
+        """``(n_worlds,) bool``: worlds where two active robots may come within the radius.
+
+        Without contacts a robot that stays clear of the arena's walls moves on a straight
+        segment, so a pair's closest approach is the distance from the origin to the segment
+        ``d0 + t (u[i] - u[j])``, ``0 <= t <= T``; a robot clamped by a wall moves less than
+        ``|u| T``, which bounds the approach of its pairs.
+        """
+        if self.safety_radius == 0.0 or self.n_robots < 2:
+            return np.zeros(self.n_worlds, dtype=bool)
+        pos = self._positions
+        end = pos + velocities * duration
+        free = np.all((end >= self.arena[0]) & (end <= self.arena[1]), axis=-1)  # (W, n)
+        d0 = pos[:, :, None, :] - pos[:, None, :, :]
+        rel = velocities[:, :, None, :] - velocities[:, None, :, :]
+        vv = np.einsum("wijk,wijk->wij", rel, rel)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.clip(-np.einsum("wijk,wijk->wij", d0, rel) / vv, 0.0, duration)
+        t = np.where(vv > 0, t, 0.0)
+        closest = d0 + rel * t[..., None]
+        segment = np.sqrt(np.einsum("wijk,wijk->wij", closest, closest))
+        reach = np.sqrt(np.einsum("wik,wik->wi", velocities, velocities)) * duration
+        bound = np.sqrt(np.einsum("wijk,wijk->wij", d0, d0)) - reach[:, :, None] - reach[:, None, :]
+        approach = np.where(free[:, :, None] & free[:, None, :], segment, bound)
+        pair = act[:, :, None] & act[:, None, :] & ~np.eye(self.n_robots, dtype=bool)
+        close = approach < self.safety_radius * (1.0 + _CONTACT_MARGIN)
+        return np.any(close & pair, axis=(1, 2))
