@@ -260,7 +260,7 @@ class EngineState:
         The robots' motion (its positions equal ``positions``).
     reference : list of FactoredFilter or None
         The exact centralized posterior per world (``centralized_reference=True``).
-    b_buffer : (W n_r, n_x, n_y) float64
+    b_buffer : (W n_r, n_x, n_y) float64 or float32 (``Scenario.dtype``)
         Storage of eq. (11)'s ``B``, reused step after step.
     """
 
@@ -333,7 +333,7 @@ def make_state(config: EngineConfig) -> EngineState:
         field_index=np.full((w, nr), -1, dtype=np.int64),
         physics=physics,
         reference=[None] * w if config.centralized_reference else None,
-        b_buffer=np.empty((w * nr, nx, sc.n_obs_samples)),
+        b_buffer=np.empty((w * nr, nx, sc.n_obs_samples), dtype=sc.dtype),
     )
 
 
@@ -578,7 +578,7 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
     everything = bool(worlds.all())
     field, utility, grad = information.prepare(
         states, log_weights, y, lpi, beta, pos, config.sensors.subset(flat), sc.n_values,
-        out=state.b_buffer if everything else None,
+        out=state.b_buffer if everything else None, dtype=sc.dtype,
     )
     state.beta.ravel()[flat] = beta
     state.utility_k.ravel()[flat] = utility * information.LOG2E
@@ -608,7 +608,9 @@ def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):
     )
     field = dataclasses.replace(
         old, states=join(old.states, new.states), obs_samples=join(old.obs_samples, new.obs_samples),
-        b=join(old.b, new.b), positions=join(old.positions, new.positions), sensors=sensors_,
+        b_unscaled=join(old.b_unscaled, new.b_unscaled), row_scale=join(old.row_scale, new.row_scale),
+        positions=join(old.positions, new.positions), sensors=sensors_,
+        _token=[0], _generation=0,  # a joined copy: it aliases no reused buffer
     )
     index_of = np.full(keep.size, -1, dtype=np.int64)
     index_of[kept_flat] = np.arange(len(kept_flat))

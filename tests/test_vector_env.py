@@ -58,8 +58,10 @@ def check_against_singles(n_worlds, n_steps, seed=5, **kw):
         {"scenario": "indoor", "n_consensus_rounds": 10, "consensus_rule": "metropolis",
          "centralized_reference": True, "failures": {"robot_0": 3}},
         {"scenario": "indoor", "common_random_numbers": True, "reward": "entropy_drop", "team_reward": True},
+        {"scenario": "indoor", "dtype": "float32"},
     ],
-    ids=["indoor-failures", "outdoor-entropy", "swarm12-team", "rounds0-crn", "rounds10-metro", "crn-team"],
+    ids=["indoor-failures", "outdoor-entropy", "swarm12-team", "rounds0-crn", "rounds10-metro", "crn-team",
+         "float32"],
 )
 def test_each_world_follows_parallel_env_with_its_seed(kw):
     check_against_singles(3, 25, **kw, **SMALL)
