@@ -1,0 +1,114 @@
+import math
+import subprocess
+import sys
+
+import pytest
+
+from infogather_env import bench_peers
+
+# Tiny budgets: a few timed steps after a short warm-up; the wall budget is only a safety net.
+TINY = dict(seconds=30.0, max_steps=5, warmup_steps=2)
+
+
+def _check_ok_row(row, peer, n_agents, num_envs):
+    assert row["status"] == "ok"
+    assert row["peer"] == peer
+    assert row["n_agents"] == n_agents
+    assert row["num_envs"] == num_envs
+    assert row["steps"] == TINY["max_steps"]
+    # the accounting: one step is every agent of every world acting once
+    assert row["agent_steps"] == row["steps"] * n_agents * num_envs
+    for key in ("agent_steps_per_s", "us_per_agent_step", "wall_agent_steps_per_s"):
+        assert math.isfinite(row[key]) and row[key] > 0, key
+    assert row["us_per_agent_step"] == pytest.approx(1e6 / row["agent_steps_per_s"])
+    assert row["agent_steps_per_s"] == pytest.approx(row["agent_steps"] / row["cpu_s"])
+    assert row["wall_agent_steps_per_s"] == pytest.approx(row["agent_steps"] / row["wall_s"])
+
+
+def test_pursuit_rate():
+    pytest.importorskip("pettingzoo.sisl.pursuit_v5")
+    _check_ok_row(bench_peers.bench_pursuit(**TINY), "pursuit", n_agents=8, num_envs=1)
+
+
+def test_simple_spread_rate():
+    pytest.importorskip("mpe2")
+    _check_ok_row(bench_peers.bench_simple_spread(**TINY), "simple_spread", n_agents=3, num_envs=1)
+
+
+def test_simple_spread_resets_between_episodes():
+    pytest.importorskip("mpe2")
+    # simple_spread ends every 25 cycles: 60 steps cross two resets and every step still counts 3
+    row = bench_peers.bench_simple_spread(seconds=30.0, max_steps=60, warmup_steps=0)
+    assert row["status"] == "ok"
+    assert row["steps"] == 60 and row["agent_steps"] == 60 * 3
+
+
+def test_transport_rate_and_torch_threads_restored():
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("vmas")
+    before = torch.get_num_threads()
+    _check_ok_row(bench_peers.bench_transport(**TINY, num_envs=32), "transport", n_agents=4, num_envs=32)
+    assert torch.get_num_threads() == before
+
+
+@pytest.mark.parametrize("bench, modules", [
+    (bench_peers.bench_pursuit, ["pettingzoo.sisl.pursuit_v5", "pettingzoo.sisl.pursuit_v4"]),
+    (bench_peers.bench_simple_spread, ["mpe2", "mpe2.simple_spread_v3"]),
+    (bench_peers.bench_transport, ["vmas"]),
+])
+def test_missing_peer_gives_a_row(monkeypatch, bench, modules):
+    for name in modules:  # None in sys.modules makes `import name` raise ImportError
+        monkeypatch.setitem(sys.modules, name, None)
+    row = bench(**TINY)
+    assert row["status"].startswith("not installed")
+    assert row["agent_steps_per_s"] is None and row["steps"] == 0
+
+
+def test_peer_rows_one_per_peer_and_table(monkeypatch):
+    for name in ("pettingzoo.sisl.pursuit_v5", "pettingzoo.sisl.pursuit_v4", "mpe2",
+                 "mpe2.simple_spread_v3", "vmas"):
+        monkeypatch.setitem(sys.modules, name, None)
+    rows = bench_peers.peer_rows(seconds=1.0)
+    assert [r["peer"] for r in rows] == list(bench_peers.PEERS)
+    table = bench_peers.format_table(rows)
+    assert table.count("not installed") == len(bench_peers.PEERS)
+
+
+def test_table_of_a_measured_row():
+    row = bench_peers._row("transport", "vmas.transport", version="vmas 9", n_agents=4, num_envs=32,
+                           agent_steps_per_s=20_000.0, us_per_agent_step=50.0,
+                           wall_agent_steps_per_s=4_000.0)
+    line = bench_peers.format_table([row]).splitlines()[2]
+    assert line.split() == ["transport", "4", "32", "20,000", "50.0", "4,000", "vmas", "9"]
+
+
+@pytest.mark.parametrize("kw, word", [
+    (dict(seconds=0), "seconds"), (dict(seconds=float("nan")), "seconds"),
+    (dict(max_steps=0), "max_steps"), (dict(max_steps=2.5), "max_steps"),
+    (dict(warmup_steps=-1), "warmup_steps"),
+])
+def test_bad_budget_raises(kw, word):
+    for bench in (*bench_peers.PEERS.values(), bench_peers.peer_rows):
+        with pytest.raises(ValueError, match=word):
+            bench(**kw)
+
+
+def test_bad_num_envs_raises():
+    with pytest.raises(ValueError, match="num_envs"):
+        bench_peers.bench_transport(num_envs=0)
+
+
+def test_import_is_light():
+    code = ("import sys, infogather_env.bench_peers; "
+            "print([m for m in ('torch', 'vmas', 'mpe2', 'pettingzoo.sisl') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_main_prints_table(monkeypatch, capsys):
+    for name in ("mpe2", "mpe2.simple_spread_v3", "vmas"):
+        monkeypatch.setitem(sys.modules, name, None)
+    pytest.importorskip("pettingzoo.sisl.pursuit_v5")
+    assert bench_peers.main(["--seconds", "30", "--max-steps", "2", "--warmup-steps", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "pursuit" in out and out.count("not installed") == 2
