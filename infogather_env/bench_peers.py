@@ -13,9 +13,11 @@ peer               environment                                 agents  worlds  a
 
 All three use their default arguments. An **agent-step** is one agent acting once in one world:
 a parallel step of pursuit is 8 agent-steps, one batched step of VMAS transport over 32 worlds is
-32 x 4 = 128. Random actions are drawn the way each library offers them (``action_space(agent)
-.sample()`` for the PettingZoo API, ``env.get_random_actions()`` for VMAS) and their cost is
-included, as are the resets when episodes end (simple_spread every 25 steps, pursuit every 500).
+32 x 4 = 128. Random actions are drawn inside the timed loop: ``action_space(agent).sample()``
+for the PettingZoo API, and for VMAS one ``torch.rand`` over ``(n_agents, num_envs, 2)`` scaled to
+the action box (as a batched policy would hand them over; VMAS's own ``get_random_actions``, a
+loop over agents and action components, would add about 40 % to the step). The resets when
+episodes end are timed too (simple_spread every 25 steps, pursuit every 500).
 
 Method. After ``warmup_steps`` untimed steps, the loop runs until ``seconds`` of wall time have
 passed or ``max_steps`` steps are done, whichever comes first. The rate is agent-steps divided
@@ -226,14 +228,20 @@ def bench_transport(seconds: float = 2.0, max_steps: int | None = None, warmup_s
         torch = importlib.import_module("torch")
     except ImportError as exc:
         return _missing("transport", env_name, exc, "vmas")
+    import numpy as np
 
     with _torch_single_thread(torch), single_threaded():
         env = vmas.make_env("transport", num_envs=num_envs, device="cpu", seed=seed)
         env.reset()
         n_agents = env.n_agents
+        # uniform actions in each agent's box, drawn in one call: (n_agents, 1, action_size)
+        low = torch.as_tensor(np.stack([space.low for space in env.action_space]))[:, None, :]
+        high = torch.as_tensor(np.stack([space.high for space in env.action_space]))[:, None, :]
+        generator = torch.Generator().manual_seed(seed)
 
         def step() -> int:
-            _, _, dones, _ = env.step(env.get_random_actions())
+            u = low + (high - low) * torch.rand((n_agents, num_envs, low.shape[-1]), generator=generator)
+            _, _, dones, _ = env.step(list(u.unbind(0)))
             for index in torch.nonzero(dones).flatten().tolist():  # rare: the task was solved
                 env.reset_at(index)
             return num_envs * n_agents
