@@ -33,18 +33,34 @@ state. Every step each robot (Fig. 5, Algorithm 1):
 One ``Box(float32)`` of the same shape for every agent; the layout is exported as named slices
 by :func:`observation_layout` (``OBS`` below is ``observation_layout(n_cells, V)``):
 
-| Slice              | Size         | Observation                                        | Min   | Max  |
-|--------------------|--------------|----------------------------------------------------|-------|------|
-| `position`         | 2            | own position ``c[i]`` (m)                          | arena | arena|
-| `sensor_radius`    | 1            | own footprint radius ``r[i]`` (m)                  | 0     | inf  |
-| `max_accuracy`     | 1            | own ``p_max[i]``                                   | 0     | 1    |
-| `marginals`        | n_w (V - 1)  | own ``P[i](X[m] = v)``, v = 1 .. V-1, cell-major   | 0     | 1    |
-| `cell_offsets`     | 2 n_w        | cell centre minus own position (m), cell-major     | -inf  | inf  |
-| `n_neighbors`      | 1            | ``|N[i]|`` in the disk graph                       | 0     | n_r  |
-| `beta`             | 1            | consensus exponent ``beta[i]``                     | 0     | n_r  |
-| `utility`          | 1            | ``U[i](c_k)`` (bits)                               | -inf  | inf  |
-| `utility_gradient` | 2            | ``dU[i]/dc[i]`` at ``c_k`` (bits / m, eq. 12)      | -inf  | inf  |
-| `time`             | 1            | ``k / max_cycles``                                 | 0     | 1    |
+| Slice              | Size         | Observation                                        | Min        | Max        |
+|--------------------|--------------|----------------------------------------------------|------------|------------|
+| `position`         | 2            | own position ``c[i]`` (m)                          | arena low  | arena high |
+| `sensor_radius`    | 1            | own footprint radius ``r[i]`` (m)                  | 0          | max r      |
+| `max_accuracy`     | 1            | own ``p_max[i]``                                   | 0          | 1          |
+| `marginals`        | n_w (V - 1)  | own ``P[i](X[m] = v)``, v = 1 .. V-1, cell-major   | 0          | 1          |
+| `cell_offsets`     | 2 n_w        | cell centre minus own position (m), cell-major     | ctr - high | ctr - low  |
+| `n_neighbors`      | 1            | ``|N[i]|`` in the disk graph                       | 0          | n_r        |
+| `beta`             | 1            | consensus exponent ``beta[i]``                     | 0          | n_r        |
+| `utility`          | 1            | ``U[i](c_k)`` (bits)                               | 0          | ``U_max``  |
+| `utility_gradient` | 2            | ``dU[i]/dc[i]`` at ``c_k`` (bits / m, eq. 12)      | ``-G_max`` | ``G_max``  |
+| `time`             | 1            | ``k / max_cycles``                                 | 0          | 1          |
+
+Every bound is finite, one per slice (per axis and per cell for positions and offsets): the
+arena ``bounds`` (physics keeps robots inside it), the cell centres ``ctr`` minus a position
+in it, the largest sensor radius. At ``c_k`` the ratio in eq. (11) is 1, so ``U[i](c_k)`` is
+the mutual information between the state-sample index (weights ``w``) and the observation-
+sample index ``l`` (likelihoods ``p̌``, rows normalized over ``l``), and ``p̌[j]`` depends on
+``x[j]`` only: ``0 <= U <= U_max = log2 min(n_x, n_y, V**n_w)`` (rounding below 0 is clipped).
+For the gradient, eq. (12) reads ``dU/dc = sum_m dq_m/dc / (q_m (1 - q_m)) sum_{j,l} F[j,l]
+[x[j,m] = y[l,m]]`` with ``F = B - p̌ sum_l B`` at ``c_k``; ``sum |B| <= U + 2/e`` nats (each
+negative term ``w p̌ log(p̌/m)`` is at least ``-w m / e``), so ``sum |F| <= 2 (U + 2/e)``,
+while ``|dq/dc| <= 2 (p_max - q_min) / r`` for both profiles (``|g'| <= 2``) and
+``q (1 - q)`` is smallest at an end of ``[q_min, p_max]``. Hence ``G_max = n_w * max_i 2 (p_max[i]
+- q_min) / r[i] / min q(1 - q) * 2 (U_max + 2/e)`` (in bits): guaranteed, but loose by orders
+of magnitude (indoor: about 1900 bits/m, typical values are a few bits/m), so do not
+normalize by it: use running statistics (Stable-Baselines3's ``VecNormalize``) instead.
+:func:`observation_bounds` gives the arrays.
 
 Everything in a robot's observation is its own data or its neighbourhood's (the paper's
 knowledge model, Remark 1), so policies stay decentralized. ``state()`` gives the global state
@@ -54,15 +70,21 @@ truth and the time.
 ### Actions
 
 ``Box(-1, 1, (2,), float32)``: the velocity command as a fraction of ``max_speed`` per axis
-(``U = [-max_speed, max_speed]^2``); out-of-range values are clipped. NaN, infinite or wrongly
-shaped actions and unknown agent ids raise ``ValueError`` before any state changes; a live agent
-missing from the action dict stands still.
+(``U = [-max_speed, max_speed]^2``); out-of-range values are clipped. Any real (integer or
+float) array-like of shape ``(2,)`` is accepted. NaN or infinite values, wrong shapes, strings,
+booleans, complex numbers, masked arrays and unknown agent ids raise ``ValueError`` before any
+state changes; a live agent missing from the action dict stands still.
 
 ### Rewards
 
-``reward="utility"`` (default): ``U[i]`` in bits (eq. 11) at the configuration where the
-observation was taken. ``reward="entropy_drop"``: bits by which the robot's belief entropy
-(sum of cell-marginal entropies) fell this step. ``team_reward=True`` gives every robot the mean.
+``reward="utility"`` (default): ``U[i]`` in bits (eq. 11) at the configuration ``c_{k+1}``
+where the observation was taken, evaluated with the previous step's samples and ``B``. There the
+ratio ``P̌(c_{k+1}) / P̌(c_k)`` of eq. (11) is not 1, so the reward is an importance-weighted
+*estimator* of the mutual information, not a mutual information itself: it can be slightly
+negative (about -0.02 bits under random motion on the indoor preset), unlike the observation's
+``utility`` at ``c_k``, which is >= 0. ``reward="entropy_drop"``: bits by which the robot's
+belief entropy (sum of cell-marginal entropies) fell this step. ``team_reward=True`` gives every
+robot the mean.
 
 ### Infos
 
@@ -75,6 +97,14 @@ observation was taken. ``reward="entropy_drop"``: bits by which the robot's beli
 ``InfoGatherEnv(scenario="indoor", max_cycles=200, render_mode=None, reward="utility",
 team_reward=False, centralized_reference=False, failures=None, **scenario_overrides)``:
 ``scenario`` is a preset's name or a ``Scenario``; keyword overrides replace its fields.
+The memory the env will allocate is estimated at construction (:func:`memory_estimate_bytes`)
+and a scenario needing more than the machine's available memory (or ``MEMORY_CAP_BYTES`` where
+that is unknown) is refused with a ``ValueError`` giving the estimate. ``n_state_samples=1``
+(a belief of one state: the utility is identically 0) and ``stay_probability=1`` (no
+transition noise: resampled duplicates never diversify again, so a belief that has lost the
+truth cannot recover it) are degenerate: the env warns once with a ``UserWarning``.
+``reset(seed=...)`` takes ``None`` or any integer >= 0 (Python or numpy). ``copy.deepcopy(env)``
+copies the whole episode (the pymunk space included): both copies continue identically.
 ``failures={"robot_2": 5}`` makes robot_2 fail at step 5: it is terminated, leaves the network,
 and the others carry on. No other termination; truncation at ``max_cycles``.
 
@@ -86,6 +116,10 @@ and the others carry on. No other termination; truncation at ``max_cycles``.
 from __future__ import annotations
 
 from typing import Any
+
+import copy
+import os
+import warnings
 
 import gymnasium
 import numpy as np
@@ -99,9 +133,19 @@ from .physics import RobotPhysics
 from .scenarios import Scenario, get, start_positions
 from .world import evolve_truth, sample_truth
 
-__all__ = ["InfoGatherEnv", "observation_layout", "REWARDS"]
+__all__ = [
+    "InfoGatherEnv",
+    "observation_layout",
+    "observation_bounds",
+    "check_action",
+    "memory_estimate_bytes",
+    "MEMORY_CAP_BYTES",
+    "REWARDS",
+]
 
 REWARDS = ("utility", "entropy_drop")
+#: memory limit of an env where the machine's available memory cannot be read
+MEMORY_CAP_BYTES = 64 * 2**30
 
 
 def observation_layout(n_cells: int, n_values: int = 2) -> dict[str, slice]:
@@ -129,6 +173,124 @@ def observation_layout(n_cells: int, n_values: int = 2) -> dict[str, slice]:
         out[name] = slice(start, start + size)
         start += size
     return out
+
+
+def utility_bound_bits(sc: Scenario) -> float:
+    """``U_max = log2 min(n_x, n_y, V**n_w)``: the mutual information's bound (module docstring)."""
+    return float(min(np.log2(sc.n_state_samples), np.log2(sc.n_obs_samples),
+                     sc.n_cells * np.log2(sc.n_values)))
+
+
+def gradient_bound_bits(sc: Scenario) -> float:
+    """``G_max``: a guaranteed (loose) bound on ``|dU/dc|`` per axis, bits / m (module docstring)."""
+    p_max = np.asarray(sc.max_accuracy)
+    q_min = min(sc.min_accuracy, 1.0 / sc.n_values)  # the lowest accuracy inside a footprint
+    q_ends = np.array([q_min, p_max.max()])
+    min_var = float((q_ends * (1.0 - q_ends)).min())  # q (1 - q) is concave: least at an end
+    slope = float((2.0 * (p_max - q_min) / np.asarray(sc.sensor_radii)).max())
+    f_sum = 2.0 * (utility_bound_bits(sc) / information.LOG2E + 2.0 / np.e)  # nats
+    return float(sc.n_cells * slope / min_var * f_sum * information.LOG2E)
+
+
+def observation_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of an agent's observation, ``(obs_size,)`` float64 each."""
+    lay = observation_layout(sc.n_cells, sc.n_values)
+    lo_xy, hi_xy = (np.asarray(b, dtype=np.float64) for b in sc.bounds)
+    centers = sc.partition.centers
+    n = lay["time"].stop
+    low, high = np.zeros(n), np.zeros(n)
+    low[lay["position"]], high[lay["position"]] = lo_xy, hi_xy
+    high[lay["sensor_radius"]] = max(sc.sensor_radii)
+    high[lay["max_accuracy"]] = 1.0
+    high[lay["marginals"]] = 1.0
+    low[lay["cell_offsets"]] = (centers - hi_xy).ravel()
+    high[lay["cell_offsets"]] = (centers - lo_xy).ravel()
+    high[lay["n_neighbors"]] = high[lay["beta"]] = sc.n_robots
+    high[lay["utility"]] = utility_bound_bits(sc)
+    g = gradient_bound_bits(sc)
+    low[lay["utility_gradient"]], high[lay["utility_gradient"]] = -g, g
+    high[lay["time"]] = 1.0
+    return low, high
+
+
+def state_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of ``state()``, ``(state_size,)`` float64 each."""
+    nr, nw, v = sc.n_robots, sc.n_cells, sc.n_values
+    lo_xy, hi_xy = (np.asarray(b, dtype=np.float64) for b in sc.bounds)
+    low = [np.tile(lo_xy, nr), np.zeros(nr), np.zeros(nr), np.zeros(nr * nw * (v - 1)),
+           np.zeros(nw), [0.0]]
+    high = [np.tile(hi_xy, nr), np.ones(nr), np.full(nr, float(nr)), np.ones(nr * nw * (v - 1)),
+            np.full(nw, v - 1.0), [1.0]]
+    return np.concatenate(low), np.concatenate(high)
+
+
+def memory_estimate_bytes(sc: Scenario) -> int:
+    """Bytes the env allocates for its largest arrays (a lower estimate of its footprint).
+
+    Particle states ``(n_r, n_x, n_w)`` int8 and their one-hot form ``(n_r, n_x, n_w V)``
+    float64 (eq. 21), eq. (11)'s ``B`` ``(n_r, n_x, n_y)`` float64, the observation samples
+    ``(n_r, n_y, n_w)`` and their log-likelihoods before and after consensus
+    ``2 x (n_r, n_w V, n_y)`` float64, and per-sample weights.
+    """
+    nr, nx, ny = sc.n_robots, sc.n_state_samples, sc.n_obs_samples
+    nw, v = sc.n_cells, sc.n_values
+    states = 2 * nr * nx * nw  # int8, before and after resampling
+    one_hot = 8 * nr * nx * nw * v
+    b = 8 * nr * nx * ny
+    obs = 8 * nr * ny * nw + 2 * 8 * nr * nw * v * ny
+    weights = 3 * 8 * nr * nx
+    return int(states + one_hot + b + obs + weights)
+
+
+def _available_memory_bytes() -> int | None:
+    """``MemAvailable`` from /proc/meminfo (Linux), else None."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_memory(sc: Scenario) -> None:
+    need = memory_estimate_bytes(sc)
+    avail = _available_memory_bytes()
+    limit, what = (avail, "the available memory") if avail else (MEMORY_CAP_BYTES, "MEMORY_CAP_BYTES")
+    if need > limit:
+        raise ValueError(
+            f"n_state_samples={sc.n_state_samples}, n_obs_samples={sc.n_obs_samples}, "
+            f"n_robots={sc.n_robots}, n_cells={sc.n_cells}: the env would allocate about "
+            f"{need / 2**30:.3g} GiB, more than {what} ({limit / 2**30:.3g} GiB)"
+        )
+
+
+def _warn_degenerate(sc: Scenario) -> None:
+    if sc.n_state_samples == 1:
+        warnings.warn(
+            "n_state_samples=1: the belief is a single state, so the utility is identically 0 "
+            "and the marginals carry no uncertainty", UserWarning, stacklevel=3,
+        )
+    if sc.stay_probability == 1.0:
+        warnings.warn(
+            "stay_probability=1: the transition model adds no noise, so resampled duplicate "
+            "states never diversify and a belief that has lost the truth cannot recover it",
+            UserWarning, stacklevel=3,
+        )
+
+
+def _check_seed(seed) -> int | None:
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed: must be None or an integer >= 0, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed: must be None or an integer >= 0, got {seed!r}")
+    return int(seed)
 
 
 class InfoGatherEnv(ParallelEnv, EzPickle):
@@ -190,6 +352,8 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.possible_agents = [f"robot_{i}" for i in range(sc.n_robots)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.failures = self._check_failures(failures)
+        _check_memory(sc)
+        _warn_degenerate(sc)
         self.agents: list[str] = []
 
         self.sensors = sensors.SensorArray(
@@ -218,27 +382,14 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
 
     def _build_spaces(self) -> None:
         sc = self.scenario
-        (x0, y0), (x1, y1) = sc.bounds
-        n = self.layout["time"].stop
-        low = np.full(n, -np.inf, dtype=np.float32)
-        high = np.full(n, np.inf, dtype=np.float32)
-        lay = self.layout
-        low[lay["position"]], high[lay["position"]] = (x0, y0), (x1, y1)
-        low[lay["sensor_radius"]], low[lay["max_accuracy"]], high[lay["max_accuracy"]] = 0, 0, 1
-        low[lay["marginals"]], high[lay["marginals"]] = 0, 1
-        for key in ("n_neighbors", "beta"):
-            low[lay[key]], high[lay[key]] = 0, sc.n_robots
-        low[lay["time"]], high[lay["time"]] = 0, 1
-        obs_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
+        low, high = observation_bounds(sc)
+        obs_space = gymnasium.spaces.Box(low.astype(np.float32), high.astype(np.float32))
         act_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
-        nr, nw, v = sc.n_robots, sc.n_cells, sc.n_values
-        state_n = nr * (4 + nw * (v - 1)) + nw + 1
-        s_low = np.full(state_n, -np.inf, dtype=np.float32)
-        s_high = np.full(state_n, np.inf, dtype=np.float32)
-        s_low[2 * nr :], s_high[2 * nr :] = 0.0, float(max(nr, v - 1, 1))
-        self.state_space = gymnasium.spaces.Box(s_low, s_high, dtype=np.float32)
+        s_low, s_high = state_bounds(sc)
+        self.state_space = gymnasium.spaces.Box(s_low.astype(np.float32), s_high.astype(np.float32))
+        self._utility_max = high[self.layout["utility"]][0]
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         """The (shared) observation space."""
@@ -251,6 +402,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     # ------------------------------------------------------------------ reset / step
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode: ground truth, uniform beliefs, start positions, step-0 consensus."""
+        seed = _check_seed(seed)
         with single_threaded():
             return self._reset(seed)
 
@@ -288,18 +440,18 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             raise ValueError("actions: must be a dict {agent: action}")
         u = np.zeros((self.scenario.n_robots, 2))
         for agent, act in actions.items():
-            if agent not in self._index:
+            if not isinstance(agent, str) or agent not in self._index:
                 raise ValueError(f"actions: unknown agent {agent!r}")
-            try:
-                a = np.asarray(act, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError(f"actions[{agent!r}]: must be numeric, got {act!r}") from None
-            if a.shape != (2,):
-                raise ValueError(f"actions[{agent!r}]: must have shape (2,), got {a.shape}")
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"actions[{agent!r}]: must be finite, got {a}")
-            u[self._index[agent]] = np.clip(a, -1.0, 1.0)
+            u[self._index[agent]] = check_action(act, f"actions[{agent!r}]")
         return u
+
+    def __deepcopy__(self, memo):
+        """The whole episode (the pymunk space included); the copy has no window of its own."""
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        for key, value in self.__dict__.items():
+            new.__dict__[key] = None if key == "_renderer" else copy.deepcopy(value, memo)
+        return new
 
     def step(self, actions: dict):
         """Move, observe, observed consensus, SIR, next sampled consensus (Algorithm 1)."""
@@ -430,7 +582,8 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         obs[:, lay["cell_offsets"]] = offsets.reshape(nr, -1)
         obs[:, lay["n_neighbors"]] = self.adjacency.sum(axis=1, keepdims=True)
         obs[:, lay["beta"]] = self.beta[:, None]
-        obs[:, lay["utility"]] = self.utility_k[:, None]
+        # U(c_k) is a mutual information: clip the rounding outside [0, U_max]
+        obs[:, lay["utility"]] = np.clip(self.utility_k, 0.0, self._utility_max)[:, None]
         obs[:, lay["utility_gradient"]] = self.gradient_k
         obs[:, lay["time"]] = min(1.0, self.num_steps / self.max_cycles)
         return {a: obs[self._index[a]].copy() for a in self.agents}
@@ -540,7 +693,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             adjacency=self.adjacency,
             active=self.active,
             step=self.num_steps,
-            entropy_bits=float(self.entropy[self.active].mean()),
+            entropy_bits=float(self.entropy[self.active].mean()) if self.active.any() else 0.0,
         )
 
     def close(self) -> None:
@@ -548,3 +701,37 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def check_action(action, name: str = "action") -> np.ndarray:
+    """One robot's command, validated and clipped to ``[-1, 1]``: ``(2,)`` float64.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` when ``action`` is not a finite real array-like of shape ``(2,)``.
+    """
+    a = _real_array(action, name)
+    if a.shape != (2,):
+        raise ValueError(f"{name}: must have shape (2,), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: must be finite, got {a}")
+    return np.clip(a, -1.0, 1.0)
+
+
+def _real_array(value, name: str) -> np.ndarray:
+    """``value`` as a float64 array if it holds real numbers (no bool, complex, text, mask)."""
+    if isinstance(value, np.ma.MaskedArray):
+        raise ValueError(f"{name}: masked arrays are not accepted, got {value!r}")
+    if isinstance(value, (list, tuple)) and any(isinstance(v, (bool, np.bool_)) for v in value):
+        raise ValueError(f"{name}: must be real numbers, not booleans, got {value!r}")
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: must be real numbers, got {value!r}") from None
+    if raw.dtype.kind not in "iuf":
+        kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}.get(
+            raw.dtype.kind, f"dtype {raw.dtype}"
+        )
+        raise ValueError(f"{name}: must be real numbers (int or float), got {kind}: {value!r}")
+    return raw.astype(np.float64)

@@ -1,15 +1,21 @@
 """PettingZoo module convention: ``env()``, ``parallel_env()``, ``raw_env``.
 
 ``parallel_env(**kwargs)`` is the native ``InfoGatherEnv``; ``raw_env`` its AEC form through
-``parallel_to_aec``; ``env()`` adds the standard wrappers.
+``parallel_to_aec``; ``env()`` adds :class:`ActionCheckWrapper` and PettingZoo's
+``OrderEnforcingWrapper``.
 """
 
+from __future__ import annotations
+
+import numpy as np
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from .env import InfoGatherEnv, observation_layout
+from .env import InfoGatherEnv, check_action, observation_layout
 
-__all__ = ["env", "parallel_env", "raw_env", "observation_layout", "InfoGatherEnv"]
+__all__ = [
+    "env", "parallel_env", "raw_env", "observation_layout", "InfoGatherEnv", "ActionCheckWrapper",
+]
 
 
 def parallel_env(**kwargs) -> InfoGatherEnv:
@@ -22,9 +28,27 @@ def raw_env(**kwargs):
     return parallel_to_aec(InfoGatherEnv(**kwargs))
 
 
+class ActionCheckWrapper(wrappers.BaseWrapper):
+    """Validate each agent's action at its own AEC step, as the parallel env does.
+
+    In place of PettingZoo's ``ClipOutOfBoundsWrapper``, which asserts on bad shapes and warns
+    on every float64 action (``Box.contains`` checks the dtype): a bad action raises the
+    parallel env's ``ValueError`` at once, before the AEC buffer holds it; a good one is clipped
+    to ``[-1, 1]`` and cast to the space's float32, silently. Terminated or truncated agents
+    step with ``None`` as PettingZoo requires.
+    """
+
+    def step(self, action) -> None:
+        agent = self.agent_selection
+        dead = self.terminations.get(agent, False) or self.truncations.get(agent, False)
+        if not dead:
+            action = check_action(action, f"action for {agent!r}").astype(np.float32)
+        super().step(action)
+
+
 def env(**kwargs):
-    """AEC environment with PettingZoo's standard wrappers."""
+    """AEC environment with the action check and PettingZoo's order enforcement."""
     aec = raw_env(**kwargs)
-    aec = wrappers.ClipOutOfBoundsWrapper(aec)
+    aec = ActionCheckWrapper(aec)
     aec = wrappers.OrderEnforcingWrapper(aec)
     return aec

@@ -251,6 +251,21 @@ class RobotPhysics:
         self._positions[order] = current
         return self._positions.copy()
 
+    def __deepcopy__(self, memo):
+        """An independent copy: the pymunk space (bodies, shapes, cached contacts) included."""
+        import copy
+
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        native = ("_get_buffer", "_set_buffer", "_id_to_index", "_order")
+        for key, value in self.__dict__.items():
+            if key not in native:
+                new.__dict__[key] = copy.deepcopy(value, memo)
+        new._get_buffer, new._set_buffer = pymunk.batch.Buffer(), pymunk.batch.Buffer()
+        new._id_to_index = {body.id: i for i, body in enumerate(new.bodies)}
+        new._refresh_order()
+        return new
+
     def _sync_membership(self, active) -> None:
         """Add/remove bodies so that the space holds exactly the active robots."""
         wanted = np.asarray(active, dtype=bool) & ~self._removed
@@ -266,7 +281,10 @@ class RobotPhysics:
             else:
                 self.space.remove(*objects)
         self._in_space = wanted
-        # native iteration order of the bodies, used by the batched get/set
+        self._refresh_order()
+
+    def _refresh_order(self) -> None:
+        """Native iteration order of the bodies, used by the batched get/set."""
         self._get_buffer.clear()
         pymunk.batch.get_space_bodies(self.space, pymunk.batch.BodyFields.BODY_ID, self._get_buffer)
         ids = memoryview(self._get_buffer.int_buf()).cast("P").tolist()

@@ -172,11 +172,15 @@ class Scenario:
                 pts = np.asarray(self.start, dtype=np.float64)
             except (TypeError, ValueError):
                 raise ValueError("start: must be a name or a sequence of (x, y)") from None
-            if pts.shape != (self.n_robots, 2) or not np.all(np.isfinite(pts)):
+            if pts.shape != (self.n_robots, 2):
                 raise ValueError(
-                    f"start: needs one finite (x, y) per robot, shape ({self.n_robots}, 2), "
+                    f"start: needs one (x, y) per robot, shape ({self.n_robots}, 2), "
                     f"got {pts.shape}"
                 )
+            bad = np.argwhere(~np.isfinite(pts))
+            if len(bad):
+                where = ", ".join(f"start[{i}][{k}]={pts[i, k]}" for i, k in bad[:4])
+                raise ValueError(f"start: positions must be finite, got {where}")
             _set(self, "start", tuple(tuple(map(float, p)) for p in pts))
         # arena
         if self.arena is not None:

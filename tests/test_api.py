@@ -62,9 +62,9 @@ KWARGS = [c[1] for c in COMBINATIONS]
 RENDERED = ["indoor", "outdoor", "swarm100", "failure"]
 DOCUMENTED = ["indoor", "outdoor", "n_robots_8", "three_values"]
 
-# the observation's cell offsets and utilities are unbounded by nature
+# every observation and state bound is finite: PettingZoo's checks must not warn about it
 pytestmark = pytest.mark.filterwarnings(
-    "ignore:Agent's (minimum|maximum) observation space value is:UserWarning"
+    "error:Agent's (minimum|maximum) observation space value is:UserWarning"
 )
 
 
@@ -120,7 +120,7 @@ def test_pettingzoo_state(kwargs):
     aec = infogather_v0.env(**with_max_cycles(kwargs, 5))
     par = infogather_v0.parallel_env(**with_max_cycles(kwargs, 5))
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the checker warns about unbounded (inf) positions
+        warnings.simplefilter("error")  # finite state bounds: not even a warning
         state_test(aec, par, num_cycles=4)
 
 
