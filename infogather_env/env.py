@@ -115,11 +115,10 @@ and the others carry on. No other termination; truncation at ``max_cycles``.
 
 from __future__ import annotations
 
-from typing import Any
-
 import copy
 import os
 import warnings
+from typing import Any
 
 import gymnasium
 import numpy as np

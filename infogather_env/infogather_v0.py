@@ -39,6 +39,7 @@ class ActionCheckWrapper(wrappers.BaseWrapper):
     """
 
     def step(self, action) -> None:
+        """Check (``ValueError``) and clip a live agent's action, then step."""
         agent = self.agent_selection
         dead = self.terminations.get(agent, False) or self.truncations.get(agent, False)
         if not dead:
