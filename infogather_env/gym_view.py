@@ -2,11 +2,14 @@
 
 Importing ``infogather_env`` registers (once) the ids
 
-| id                         | scenario   | robots | action shape | observation shape |
-|----------------------------|------------|--------|--------------|-------------------|
-| ``infogather/Indoor-v0``   | indoor     | 5      | ``(10,)``    | ``(5 * 40,)``     |
-| ``infogather/Outdoor-v0``  | outdoor    | 5      | ``(10,)``    | ``(5 * 125,)``    |
-| ``infogather/Swarm100-v0`` | swarm100   | 100    | ``(200,)``   | ``(100 * 40,)``   |
+| id                         | scenario   | robots | cells | action shape | observation shape |
+|----------------------------|------------|--------|-------|--------------|-------------------|
+| ``infogather/Indoor-v0``   | indoor     | 5      | 10    | ``(10,)``    | ``(200,)``        |
+| ``infogather/Outdoor-v0``  | outdoor    | 5      | 58    | ``(10,)``    | ``(920,)``        |
+| ``infogather/Swarm100-v0`` | swarm100   | 100    | 10    | ``(200,)``   | ``(4000,)``       |
+
+(``n_r * (10 + 3 n_w)`` with the presets' binary cells: ``n_r`` times the parallel env's
+observation size.)
 
 >>> import gymnasium, infogather_env
 >>> env = gymnasium.make("infogather/Indoor-v0", max_cycles=100, n_consensus_rounds=10)
@@ -22,8 +25,8 @@ is ``action[2 i : 2 i + 2]``; commands to failed robots are ignored.
 env's layout, ``observation_layout``) in ``obs[i * obs_size : (i + 1) * obs_size]``. The
 robots' observations are used rather than ``state()``, which holds the ground truth that no
 robot can see. A failed robot keeps its slot, filled with zeros, so the shape never changes
-(its zero ``sensor_radius`` marks it: a live robot's radius is positive); the bounds are
-widened to contain 0.
+(its zero ``sensor_radius`` marks it: a live robot's radius is positive); the bounds are the
+parallel env's finite per-slice bounds (see ``infogather_env.env``), widened to contain 0.
 
 ### Rewards
 
