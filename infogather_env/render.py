@@ -16,7 +16,9 @@ The world-to-screen transform keeps the arena's aspect ratio: the image is
 ``size`` pixels wide and ``size * height / width`` pixels high, with y up on
 screen (the transform flips y itself; no pygame or pymunk global is touched).
 ``"rgb_array"`` draws on an off-screen ``pygame.Surface`` and needs no display;
-``"human"`` opens a window (headless with ``SDL_VIDEODRIVER=dummy``).
+``"human"`` opens a window (headless with ``SDL_VIDEODRIVER=dummy``); pygame has a single
+display, so several ``"human"`` renderers share one window, each drawing its frames in turn,
+and closing one leaves the others drawing (the display is quit when the last one closes).
 pygame is imported lazily, so the rest of the package works without it.
 """
 
@@ -36,6 +38,8 @@ _FAILED = (200, 200, 200)
 _FAILED_CROSS = (110, 110, 110)
 _TEXT = (20, 20, 140)
 _DASH_PIXELS = 6.0  # length of one dash (and of one gap) of a sensor circle
+# pygame has one display: the "human" renderers share it, and the last one to close quits it
+_open_windows = 0
 
 
 def _import_pygame():
@@ -236,6 +240,9 @@ class Renderer:
 
         if self.render_mode == "human":
             pygame.event.pump()
+            self._window = pygame.display.get_surface()
+            if self._window is None or self._window.get_size() != (self.width, self.height):
+                self._window = pygame.display.set_mode((self.width, self.height))
             self._window.blit(canvas, (0, 0))
             pygame.display.flip()
             self._clock.tick(self.fps)
@@ -249,7 +256,10 @@ class Renderer:
             return
         self._closed = True
         if self._window is not None:
-            self._pygame.display.quit()  # only the display this renderer opened
+            global _open_windows
+            _open_windows -= 1
+            if _open_windows == 0:
+                self._pygame.display.quit()  # no other renderer is using the display
         self._window = None
         self._canvas = None
         self._clock = None
@@ -261,10 +271,12 @@ class Renderer:
             return self._pygame
         pygame = _import_pygame()
         if self.render_mode == "human":
+            global _open_windows
             pygame.display.init()
             pygame.display.set_caption("infogather")
             self._window = pygame.display.set_mode((self.width, self.height))
             self._clock = pygame.time.Clock()
+            _open_windows += 1
         self._canvas = pygame.Surface((self.width, self.height))
         self._miniature = self._miniature_index(pygame)
         try:

@@ -186,3 +186,42 @@ def test_missing_pygame_raises_dependency_not_installed(monkeypatch):
     r = Renderer(square_cells(), ARENA)  # constructing needs no pygame
     with pytest.raises(DependencyNotInstalled, match="pip install"):
         r.draw(**frame())
+
+
+def test_closing_one_of_two_human_envs_leaves_the_other_drawing():
+    pygame = pytest.importorskip("pygame")
+    from infogather_env import infogather_v0
+
+    small = {"n_state_samples": 16, "n_obs_samples": 16}
+    env1 = infogather_v0.parallel_env(render_mode="human", **small)
+    env2 = infogather_v0.parallel_env(render_mode="human", **small)
+    env1.reset(seed=0)
+    env2.reset(seed=1)
+    env1.render()
+    env2.render()
+    env1.close()
+    assert pygame.display.get_init()  # env2 still has its window
+    env2.step({a: np.ones(2) for a in env2.agents})  # human mode renders every step
+    assert env2.render() is None
+    assert pygame.display.get_surface() is not None
+    env2.close()
+    assert not pygame.display.get_init()  # the last one quits the display
+
+
+def test_rendering_after_every_robot_failed():
+    import warnings
+
+    from infogather_env import infogather_v0
+
+    env = infogather_v0.parallel_env(
+        render_mode="rgb_array", n_state_samples=16, n_obs_samples=16,
+        failures={f"robot_{i}": 1 for i in range(5)},
+    )
+    env.reset(seed=0)
+    env.step({a: np.zeros(2) for a in env.agents})
+    assert env.agents == []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "mean of empty slice"
+        image = env.render()
+    assert image.dtype == np.uint8 and image.ndim == 3
+    env.close()
