@@ -104,7 +104,10 @@ that is unknown) is refused with a ``ValueError`` giving the estimate. ``n_state
 transition noise: resampled duplicates never diversify again, so a belief that has lost the
 truth cannot recover it) are degenerate: the env warns once with a ``UserWarning``.
 ``reset(seed=...)`` takes ``None`` or any integer >= 0 (Python or numpy). ``copy.deepcopy(env)``
-copies the whole episode (the pymunk space included): both copies continue identically.
+copies the whole episode (the pymunk space included): both copies continue identically. To
+that end the original's pymunk space is re-created from the same snapshot; with robots in
+contact this changes its motion at the contact solver's precision (about 1e-3 m) against an
+env never copied. ``pickle`` keeps the constructor arguments only (a fresh env).
 ``failures={"robot_2": 5}`` makes robot_2 fail at step 5: it is terminated, leaves the network,
 and the others carry on. No other termination; truncation at ``max_cycles``.
 
@@ -445,11 +448,18 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         return u
 
     def __deepcopy__(self, memo):
-        """The whole episode (the pymunk space included); the copy has no window of its own."""
+        """The whole episode (the pymunk space included); the copy has no window of its own.
+
+        pymunk restores a copied space's cached contacts, but not bit for bit like the live
+        space, so the original's space is replaced by a second copy of the same snapshot:
+        both envs then continue identically under the same actions.
+        """
         new = object.__new__(type(self))
         memo[id(self)] = new
         for key, value in self.__dict__.items():
             new.__dict__[key] = None if key == "_renderer" else copy.deepcopy(value, memo)
+        if getattr(self, "physics", None) is not None:
+            self.physics = copy.deepcopy(self.physics)
         return new
 
     def step(self, actions: dict):
