@@ -216,3 +216,22 @@ def test_torchrl_pettingzoo_wrapper_rolls_out():
     space = par.observation_space("robot_0")
     o = obs.numpy()
     assert np.all((o >= space.low) & (o <= space.high))
+
+
+def test_rounding_below_zero_is_clipped_out_of_the_observed_utility():
+    # robots far from every cell: U(c_k) = 0 exactly in theory, and sum B rounds to about
+    # -2e-15 for some robots; the observation must stay in its space (low = 0)
+    far = [[x, -30.0] for x in (0.0, 3.0, 6.0, 9.0, 12.0)]
+    env = infogather_v0.parallel_env(
+        start=far, arena=((-40, -40), (40, 40)), n_state_samples=32, n_obs_samples=32
+    )
+    lay, space = env.layout, env.observation_space("robot_0")
+    obs, _ = env.reset(seed=0)
+    lowest = 0.0
+    for _ in range(3):
+        assert np.all(np.abs(env.utility_k) < 1e-12)
+        lowest = min(lowest, env.utility_k.min())
+        for o in obs.values():
+            assert o[lay["utility"]][0] == 0.0 and space.contains(o)
+        obs, *_ = env.step({a: np.zeros(2) for a in env.agents})
+    assert lowest < 0  # the case the clip exists for
