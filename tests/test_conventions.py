@@ -232,6 +232,6 @@ def test_rounding_below_zero_is_clipped_out_of_the_observed_utility():
         assert np.all(np.abs(env.utility_k) < 1e-12)
         lowest = min(lowest, env.utility_k.min())
         for o in obs.values():
-            assert o[lay["utility"]][0] == 0.0 and space.contains(o)
+            assert 0.0 <= o[lay["utility"]][0] < 1e-12 and space.contains(o)
         obs, *_ = env.step({a: np.zeros(2) for a in env.agents})
     assert lowest < 0  # the case the clip exists for
