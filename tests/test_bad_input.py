@@ -115,14 +115,16 @@ def test_nan_start_names_the_bad_values():
 
 
 FLOAT_FIELDS = [f.name for f in dataclasses.fields(scenarios.Scenario) if f.type in ("float", float)]
+INT_FIELDS = [f.name for f in dataclasses.fields(scenarios.Scenario) if f.type in ("int", int)]
 
 
 def test_every_float_field_is_covered():
     assert {"min_accuracy", "comm_radius", "stay_probability", "resample_threshold"} <= set(FLOAT_FIELDS)
+    assert {"n_robots", "n_state_samples", "physics_substeps"} <= set(INT_FIELDS)
 
 
 @pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
-@pytest.mark.parametrize("field", FLOAT_FIELDS + ["sensor_radii", "max_accuracy"])
+@pytest.mark.parametrize("field", FLOAT_FIELDS + INT_FIELDS + ["sensor_radii", "max_accuracy"])
 def test_set_field_to_nan_or_inf_names_the_field(field, value):
     if field == "comm_radius" and value == "inf":
         pytest.skip("comm_radius=inf is allowed: a fully connected network")

@@ -106,10 +106,11 @@ def test_utility_bound_holds_where_it_binds():
     assert np.all(u <= 2.0) and np.all(u > 0)
 
 
+@pytest.mark.parametrize("profile", ["quadratic", "smooth_edge"])
 @pytest.mark.parametrize("kwargs", [KWARGS[0], KWARGS[2]], ids=[IDS[0], IDS[2]])
-def test_gradient_bound_derivation_steps(kwargs):
-    """The two inequalities behind G_max, on the env's own B and gradient (nats)."""
-    env = infogather_v0.parallel_env(start="center", **kwargs)
+def test_gradient_bound_derivation_steps(kwargs, profile):
+    """The inequalities behind U_max and G_max, on the env's own B and gradient (nats)."""
+    env = infogather_v0.parallel_env(start="center", sensor_profile=profile, **kwargs)
     env.reset(seed=4)
     rng = np.random.default_rng(4)
     for _ in range(4):
@@ -202,6 +203,7 @@ def test_aec_clips_like_the_parallel_env():
 
 
 # ------------------------------------------------------------------ TorchRL
+@pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested using version")
 def test_torchrl_pettingzoo_wrapper_rolls_out():
     pytest.importorskip("torchrl")
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
