@@ -139,6 +139,9 @@ __all__ = [
     "InfoGatherEnv",
     "observation_layout",
     "observation_bounds",
+    "state_bounds",
+    "utility_bound_bits",
+    "gradient_bound_bits",
     "check_action",
     "memory_estimate_bytes",
     "MEMORY_CAP_BYTES",
@@ -622,6 +625,8 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
 
         Positions ``(n_r, 2)``, alive flags ``(n_r,)``, ``beta`` ``(n_r,)``, every robot's
         marginals ``(n_r, n_w (V - 1))``, the ground truth ``(n_w,)`` and ``k / max_cycles``.
+        ``state_space`` bounds them slice by slice (:func:`state_bounds`): the arena per axis,
+        [0, 1], [0, n_r], [0, 1], [0, V - 1] and [0, 1].
         """
         if not self._initialized:
             raise RuntimeError("state() called before reset()")

@@ -264,13 +264,17 @@ _arrays = hnp.arrays(
     dtype=st.sampled_from([np.float32, np.float64, np.int8, np.int64, np.bool_, np.complex64, "U2"]),
     shape=hnp.array_shapes(min_dims=0, max_dims=2, max_side=3),
 )
-_actions = st.one_of(_arrays, st.lists(_values, max_size=3), st.tuples(_values, _values), _values)
+_good = hnp.arrays(np.float64, (2,), elements=st.floats(-5, 5))
+_actions = st.one_of(
+    _good, _arrays, st.lists(_values, max_size=3), st.tuples(_values, _values), _values
+)
+_known = st.dictionaries(st.sampled_from(_ENV.possible_agents), _actions, max_size=5)
 _keys = st.one_of(st.sampled_from(_ENV.possible_agents), st.text(max_size=8), st.integers())
-_dicts = st.dictionaries(_keys, _actions, max_size=6)
+_any_keys = st.dictionaries(_keys, _actions, max_size=6)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(actions=st.one_of(_dicts, _actions))
+@settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(actions=st.one_of(_known, _known, _any_keys, _actions))
 def test_any_action_dict_steps_or_raises_value_error_leaving_state_unchanged(actions):
     env = _ENV
     clone = copy.deepcopy(env)
