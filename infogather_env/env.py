@@ -73,7 +73,8 @@ truth and the time.
 (``U = [-max_speed, max_speed]^2``); out-of-range values are clipped. Any real (integer or
 float) array-like of shape ``(2,)`` is accepted. NaN or infinite values, wrong shapes, strings,
 booleans, complex numbers, masked arrays and unknown agent ids raise ``ValueError`` before any
-state changes; a live agent missing from the action dict stands still.
+state changes; a live agent missing from the action dict stands still. The AEC form
+(``infogather_v0.env()``) checks each action at its agent's own turn, with the same errors.
 
 ### Rewards
 
@@ -143,6 +144,7 @@ __all__ = [
     "utility_bound_bits",
     "gradient_bound_bits",
     "check_action",
+    "check_seed",
     "memory_estimate_bytes",
     "MEMORY_CAP_BYTES",
     "REWARDS",
@@ -288,7 +290,8 @@ def _warn_degenerate(sc: Scenario) -> None:
         )
 
 
-def _check_seed(seed) -> int | None:
+def check_seed(seed) -> int | None:
+    """``seed`` as a Python int (any integer type >= 0 accepted), or None; else ``ValueError``."""
     if seed is None:
         return None
     if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
@@ -407,7 +410,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     # ------------------------------------------------------------------ reset / step
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode: ground truth, uniform beliefs, start positions, step-0 consensus."""
-        seed = _check_seed(seed)
+        seed = check_seed(seed)
         with single_threaded():
             return self._reset(seed)
 

@@ -57,7 +57,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .env import InfoGatherEnv
+from .env import InfoGatherEnv, check_seed
 from .scenarios import Scenario
 
 __all__ = ["CentralizedGymEnv", "GYM_IDS", "register_envs"]
@@ -141,6 +141,7 @@ class CentralizedGymEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Reset the parallel env (seeded like it) and return the joint observation."""
+        seed = check_seed(seed)  # numpy integers too; negative or non-integer: ValueError
         super().reset(seed=seed)
         observations, infos = self.par_env.reset(seed=seed, options=options)
         return self._flat_obs(observations), self._info(infos)

@@ -126,3 +126,19 @@ def test_a_single_agent_algorithm_trains_on_the_view():
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(action)
     env.close()
+
+
+def test_numpy_integer_seeds_and_bad_seeds():
+    env = make()
+    obs_np, _ = env.reset(seed=np.int64(3))
+    obs_int, _ = make().reset(seed=3)
+    np.testing.assert_array_equal(obs_np, obs_int)
+    for bad in (-1, 1.5, "3"):
+        with pytest.raises(ValueError, match="seed"):
+            env.reset(seed=bad)
+
+
+def test_bounds_are_finite():
+    env = make()
+    assert np.all(np.isfinite(env.observation_space.low))
+    assert np.all(np.isfinite(env.observation_space.high))
