@@ -145,6 +145,7 @@ __all__ = [
     "gradient_bound_bits",
     "check_action",
     "check_seed",
+    "as_real_array",
     "memory_estimate_bytes",
     "MEMORY_CAP_BYTES",
     "REWARDS",
@@ -728,7 +729,7 @@ def check_action(action, name: str = "action") -> np.ndarray:
     ValueError
         Naming ``name`` when ``action`` is not a finite real array-like of shape ``(2,)``.
     """
-    a = _real_array(action, name)
+    a = as_real_array(action, name)
     if a.shape != (2,):
         raise ValueError(f"{name}: must have shape (2,), got {a.shape}")
     if not np.all(np.isfinite(a)):
@@ -736,7 +737,7 @@ def check_action(action, name: str = "action") -> np.ndarray:
     return np.clip(a, -1.0, 1.0)
 
 
-def _real_array(value, name: str) -> np.ndarray:
+def as_real_array(value, name: str) -> np.ndarray:
     """``value`` as a float64 array if it holds real numbers (no bool, complex, text, mask)."""
     if isinstance(value, np.ma.MaskedArray):
         raise ValueError(f"{name}: masked arrays are not accepted, got {value!r}")

@@ -17,7 +17,9 @@ observation size.)
 ### Actions
 
 ``Box(-1, 1, (2 n_r,), float32)``: robot ``i``'s velocity command (fraction of ``max_speed``)
-is ``action[2 i : 2 i + 2]``; commands to failed robots are ignored.
+is ``action[2 i : 2 i + 2]``; commands to failed robots are ignored, values outside [-1, 1]
+clipped. Wrong shapes, NaN or infinite values, strings, booleans, complex numbers and masked
+arrays raise ``ValueError`` before any state changes.
 
 ### Observations
 
@@ -57,7 +59,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .env import InfoGatherEnv, check_seed
+from .env import InfoGatherEnv, as_real_array, check_seed
 from .scenarios import Scenario
 
 __all__ = ["CentralizedGymEnv", "GYM_IDS", "register_envs"]
@@ -148,9 +150,11 @@ class CentralizedGymEnv(gymnasium.Env):
 
     def step(self, action):
         """Split ``action`` into per-robot commands and step every live robot at once."""
-        a = np.asarray(action, dtype=np.float64)
+        a = as_real_array(action, "action")  # no text, bool, complex or masked arrays
         if a.shape != self.action_space.shape:
             raise ValueError(f"action: must have shape {self.action_space.shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action: must be finite, got {a}")
         a = a.reshape(len(self.agents), 2)
         actions = {ag: a[self._index[ag]] for ag in self.par_env.agents}
         observations, rewards, terms, truncs, infos = self.par_env.step(actions)

@@ -142,3 +142,26 @@ def test_bounds_are_finite():
     env = make()
     assert np.all(np.isfinite(env.observation_space.low))
     assert np.all(np.isfinite(env.observation_space.high))
+
+
+@pytest.mark.parametrize(
+    "bad,words",
+    [
+        (np.array(["0.1"] * 10), "strings"),
+        (np.ones(10, dtype=bool), "booleans"),
+        (np.ones(10, dtype=complex), "complex"),
+        (np.ma.masked_array(np.zeros(10)), "masked"),
+        (np.full(10, np.nan), "finite"),
+        (np.zeros(4), "shape"),
+    ],
+    ids=["strings", "bool", "complex", "masked", "nan", "shape"],
+)
+def test_bad_actions_raise_value_error_before_any_change(bad, words):
+    env = make()
+    env.reset(seed=0)
+    before = env.par_env.state().copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning on the way
+        with pytest.raises(ValueError, match=words):
+            env.step(bad)
+    np.testing.assert_array_equal(env.par_env.state(), before)
