@@ -56,9 +56,9 @@ For the gradient, eq. (12) reads ``dU/dc = sum_m dq_m/dc / (q_m (1 - q_m)) sum_{
 [x[j,m] = y[l,m]]`` with ``F = B - p̌ sum_l B`` at ``c_k``; ``sum |B| <= U + 2/e`` nats (each
 negative term ``w p̌ log(p̌/m)`` is at least ``-w m / e``), so ``sum |F| <= 2 (U + 2/e)``,
 while ``|dq/dc| <= 2 (p_max - q_min) / r`` for both profiles (``|g'| <= 2``) and
-``q (1 - q)`` is smallest at an end of ``[q_min, p_max]``. Hence ``G_max = n_w * max_i 2 (p_max[i]
+``q (1 - q)`` is smallest at an end of ``[q_min, p_max]``, ``q_min = min(p_min, 1/V)``. Hence ``G_max = n_w * max_i 2 (p_max[i]
 - q_min) / r[i] / min q(1 - q) * 2 (U_max + 2/e)`` (in bits): guaranteed, but loose by orders
-of magnitude (indoor: about 1900 bits/m, typical values are a few bits/m), so do not
+of magnitude (indoor: about 1900 bits/m, while random motion sees at most 0.3), so do not
 normalize by it: use running statistics (Stable-Baselines3's ``VecNormalize``) instead.
 :func:`observation_bounds` gives the arrays.
 
@@ -82,7 +82,8 @@ state changes; a live agent missing from the action dict stands still. The AEC f
 where the observation was taken, evaluated with the previous step's samples and ``B``. There the
 ratio ``P̌(c_{k+1}) / P̌(c_k)`` of eq. (11) is not 1, so the reward is an importance-weighted
 *estimator* of the mutual information, not a mutual information itself: it can be slightly
-negative (about -0.02 bits under random motion on the indoor preset), unlike the observation's
+negative (a few thousandths to hundredths of a bit under random motion on the indoor
+preset), unlike the observation's
 ``utility`` at ``c_k``, which is >= 0. ``reward="entropy_drop"``: bits by which the robot's
 belief entropy (sum of cell-marginal entropies) fell this step. ``team_reward=True`` gives every
 robot the mean.
