@@ -111,7 +111,8 @@ class FactoredFilter:
 
     def update(self, observations: np.ndarray, q: np.ndarray) -> None:
         """Bayes correction with every robot's observation (eq. 7, cell by cell)."""
-        lp = np.log(self.p) + _cell_log_likelihood(observations, q, self.n_values)
+        with np.errstate(divide="ignore"):  # a value whose probability underflowed to 0: -inf
+            lp = np.log(self.p) + _cell_log_likelihood(observations, q, self.n_values)
         self.p = np.exp(lp - logsumexp(lp, axis=1, keepdims=True))
 
     def predict(self) -> None:

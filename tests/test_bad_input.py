@@ -194,6 +194,24 @@ def test_degenerate_beliefs_warn_once_and_run_quietly(field, value):
             env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
 
 
+def test_static_model_reference_survives_underflow():
+    # stay_probability=1 and robots hovering over their cells: the exact reference's odds of
+    # the wrong value shrink by up to q / (1 - q) = 19 per observation (p_max = 0.95), so its
+    # probability underflows to 0 (about 745 nats) within about 200 steps (seen: step 202):
+    # no log(0) warning, and the marginals stay valid
+    with pytest.warns(UserWarning, match="stay_probability"):
+        env = make(stay_probability=1.0, centralized_reference=True, start="center",
+                   max_cycles=240, n_state_samples=8, n_obs_samples=8)
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        while env.agents:
+            env.step({a: np.zeros(2) for a in env.agents})
+    p = env.reference.marginals()
+    assert np.any(p == 0.0)  # the underflow did happen
+    assert np.all(np.isfinite(p)) and np.allclose(p.sum(axis=1), 1.0)
+
+
 def test_regular_settings_do_not_warn():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
