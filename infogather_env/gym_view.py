@@ -2,11 +2,14 @@
 
 Importing ``infogather_env`` registers (once) the ids
 
-| id                         | scenario   | robots | action shape | observation shape |
-|----------------------------|------------|--------|--------------|-------------------|
-| ``infogather/Indoor-v0``   | indoor     | 5      | ``(10,)``    | ``(5 * 40,)``     |
-| ``infogather/Outdoor-v0``  | outdoor    | 5      | ``(10,)``    | ``(5 * 125,)``    |
-| ``infogather/Swarm100-v0`` | swarm100   | 100    | ``(200,)``   | ``(100 * 40,)``   |
+| id                         | scenario   | robots | cells | action shape | observation shape |
+|----------------------------|------------|--------|-------|--------------|-------------------|
+| ``infogather/Indoor-v0``   | indoor     | 5      | 10    | ``(10,)``    | ``(200,)``        |
+| ``infogather/Outdoor-v0``  | outdoor    | 5      | 58    | ``(10,)``    | ``(920,)``        |
+| ``infogather/Swarm100-v0`` | swarm100   | 100    | 10    | ``(200,)``   | ``(4000,)``       |
+
+(``n_r * (10 + 3 n_w)`` with the presets' binary cells: ``n_r`` times the parallel env's
+observation size.)
 
 >>> import gymnasium, infogather_env
 >>> env = gymnasium.make("infogather/Indoor-v0", max_cycles=100, n_consensus_rounds=10)
@@ -14,7 +17,9 @@ Importing ``infogather_env`` registers (once) the ids
 ### Actions
 
 ``Box(-1, 1, (2 n_r,), float32)``: robot ``i``'s velocity command (fraction of ``max_speed``)
-is ``action[2 i : 2 i + 2]``; commands to failed robots are ignored.
+is ``action[2 i : 2 i + 2]``; commands to failed robots are ignored, values outside [-1, 1]
+clipped. Wrong shapes, NaN or infinite values, strings, booleans, complex numbers and masked
+arrays raise ``ValueError`` before any state changes.
 
 ### Observations
 
@@ -22,8 +27,8 @@ is ``action[2 i : 2 i + 2]``; commands to failed robots are ignored.
 env's layout, ``observation_layout``) in ``obs[i * obs_size : (i + 1) * obs_size]``. The
 robots' observations are used rather than ``state()``, which holds the ground truth that no
 robot can see. A failed robot keeps its slot, filled with zeros, so the shape never changes
-(its zero ``sensor_radius`` marks it: a live robot's radius is positive); the bounds are
-widened to contain 0.
+(its zero ``sensor_radius`` marks it: a live robot's radius is positive); the bounds are the
+parallel env's finite per-slice bounds (see ``infogather_env.env``), widened to contain 0.
 
 ### Rewards
 
@@ -54,7 +59,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .env import InfoGatherEnv
+from .env import InfoGatherEnv, as_real_array, check_seed
 from .scenarios import Scenario
 
 __all__ = ["CentralizedGymEnv", "GYM_IDS", "register_envs"]
@@ -138,15 +143,18 @@ class CentralizedGymEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Reset the parallel env (seeded like it) and return the joint observation."""
+        seed = check_seed(seed)  # numpy integers too; negative or non-integer: ValueError
         super().reset(seed=seed)
         observations, infos = self.par_env.reset(seed=seed, options=options)
         return self._flat_obs(observations), self._info(infos)
 
     def step(self, action):
         """Split ``action`` into per-robot commands and step every live robot at once."""
-        a = np.asarray(action, dtype=np.float64)
+        a = as_real_array(action, "action")  # no text, bool, complex or masked arrays
         if a.shape != self.action_space.shape:
             raise ValueError(f"action: must have shape {self.action_space.shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action: must be finite, got {a}")
         a = a.reshape(len(self.agents), 2)
         actions = {ag: a[self._index[ag]] for ag in self.par_env.agents}
         observations, rewards, terms, truncs, infos = self.par_env.step(actions)

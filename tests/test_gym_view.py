@@ -126,3 +126,42 @@ def test_a_single_agent_algorithm_trains_on_the_view():
     action, _ = model.predict(obs, deterministic=True)
     assert env.action_space.contains(action)
     env.close()
+
+
+def test_numpy_integer_seeds_and_bad_seeds():
+    env = make()
+    obs_np, _ = env.reset(seed=np.int64(3))
+    obs_int, _ = make().reset(seed=3)
+    np.testing.assert_array_equal(obs_np, obs_int)
+    for bad in (-1, 1.5, "3"):
+        with pytest.raises(ValueError, match="seed"):
+            env.reset(seed=bad)
+
+
+def test_bounds_are_finite():
+    env = make()
+    assert np.all(np.isfinite(env.observation_space.low))
+    assert np.all(np.isfinite(env.observation_space.high))
+
+
+@pytest.mark.parametrize(
+    "bad,words",
+    [
+        (np.array(["0.1"] * 10), "strings"),
+        (np.ones(10, dtype=bool), "booleans"),
+        (np.ones(10, dtype=complex), "complex"),
+        (np.ma.masked_array(np.zeros(10)), "masked"),
+        (np.full(10, np.nan), "finite"),
+        (np.zeros(4), "shape"),
+    ],
+    ids=["strings", "bool", "complex", "masked", "nan", "shape"],
+)
+def test_bad_actions_raise_value_error_before_any_change(bad, words):
+    env = make()
+    env.reset(seed=0)
+    before = env.par_env.state().copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning on the way
+        with pytest.raises(ValueError, match=words):
+            env.step(bad)
+    np.testing.assert_array_equal(env.par_env.state(), before)
