@@ -78,6 +78,18 @@ team_reward=False, centralized_reference=False, failures=None, **scenario_overri
 ``failures={"robot_2": 5}`` makes robot_2 fail at step 5: it is terminated, leaves the network,
 and the others carry on. No other termination; truncation at ``max_cycles``.
 
+### Release schedule
+
+With the Scenario field ``release_interval = k > 0`` robot ``i`` is released at step ``i k``
+(``swarm100_staggered``: one robot per step). Every robot is in ``agents`` from the reset on
+(SuperSuit needs a fixed agent list). Until its release a robot is alive but out of the system:
+its actions are ignored and it stays at its start (out of the pymunk space, so it blocks
+nobody); it neither senses nor communicates (no links, ``n_neighbors = 0``, ``beta = 0``,
+utility and gradient 0) and its belief stays at the prior; its reward is 0. ``beta = 0`` in
+the observation flags it (a released robot has ``beta >= 1``), and its info has
+``released = False``. ``EpisodeLog`` records its prior entropy, start position and ``beta = 0``
+like any robot's; ``log.beta > 0`` selects the released robots.
+
 ### Version History
 
 * v0: initial release.
@@ -92,7 +104,7 @@ import numpy as np
 from gymnasium.utils import EzPickle, seeding
 from pettingzoo import ParallelEnv
 
-from . import belief, consensus, information, sensors
+from . import belief, consensus, estimators, information, sensors
 from ._blas import single_threaded
 from .exact import FactoredFilter
 from .physics import RobotPhysics
@@ -263,6 +275,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.agents = list(self.possible_agents)
         self.num_steps = 0
         self.active = np.ones(sc.n_robots, dtype=bool)
+        self._update_released()
         self.truth = sample_truth(sc.n_cells, sc.n_values, rng)
         self.states, self.log_weights = belief.init_samples(
             sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values, rng
@@ -282,6 +295,16 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self._sampled_consensus()
         self.utility_bits = self.utility_k.copy()  # before any move, U at c_0
         return self._observations(), self._infos()
+
+    def _update_released(self) -> None:
+        """Robot ``i`` is released at step ``i * release_interval`` (module docstring)."""
+        release_step = np.arange(self.scenario.n_robots) * self.scenario.release_interval
+        self.released = release_step <= self.num_steps
+
+    @property
+    def _participating(self) -> np.ndarray:
+        """``(n_robots,) bool``: alive and released, i.e. moving, sensing and communicating."""
+        return self.active & self.released
 
     def _validate_actions(self, actions: dict) -> np.ndarray:
         if not isinstance(actions, dict):
@@ -312,7 +335,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     def _step(self, u: np.ndarray):
         sc = self.scenario
         rng = self.np_random
-        act = self.active
+        act = self._participating
         u[~act] = 0.0
         # eq. (8): integrator dynamics for T_s, velocities in U = [-max_speed, max_speed]^2
         self.positions = self.physics.step(u * sc.max_speed, sc.sample_period, active=act)
@@ -329,6 +352,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
         self.entropy = belief.entropy_bits(self.marginals)
         self.num_steps += 1
+        self._update_released()
 
         # rewards for the robots alive during this step
         live = list(self.agents)
@@ -337,7 +361,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         else:
             r = old_entropy - self.entropy
         if self.team_reward:
-            r = np.full_like(r, r[idx].mean())
+            r = np.where(act, r[idx].mean(), 0.0)  # robots not yet released earn nothing
         rewards = {a: float(r[self._index[a]]) for a in live}
 
         # failures: the robot is terminated and leaves the network
@@ -361,7 +385,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         """Observe the ground truth, belief consensus (observed), SIR, centralized reference."""
         sc = self.scenario
         rng = self.np_random
-        idx = np.flatnonzero(self.active)
+        idx = np.flatnonzero(self._participating)
         q = self.sensors.accuracy(self.positions[idx], idx)
         truth = np.broadcast_to(self.truth, (len(idx), sc.n_cells))
         y = sensors.sample_observations(truth, q, sc.n_values, rng)
@@ -384,7 +408,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     def _sampled_consensus(self) -> None:
         """Observation samples + belief consensus (sampled) + utility field for the live robots."""
         sc = self.scenario
-        idx = np.flatnonzero(self.active)
+        idx = np.flatnonzero(self._participating)
         if len(idx) == 0:  # every robot has failed: nothing left to compute
             self.adjacency = np.zeros((sc.n_robots, sc.n_robots), dtype=np.int8)
             self.beta = np.zeros(sc.n_robots)
@@ -392,17 +416,24 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             self.gradient_k = np.zeros((sc.n_robots, 2))
             return
         q = self.sensors.accuracy(self.positions[idx], idx)
-        y = belief.draw_observation_samples(
-            self.states[idx], self.log_weights[idx], q, sc.n_obs_samples, sc.n_values,
-            self.np_random, sc.common_random_numbers,
-        )
-        self.adjacency = np.zeros((sc.n_robots, sc.n_robots), dtype=np.int8)
         adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
+        if sc.sampled_estimator == "shared_draws":
+            drawn = estimators.shared_state_draws(
+                self.states[idx], self.log_weights[idx], adj, sc.n_obs_samples, self.np_random
+            )
+            y = sensors.sample_observations(drawn, q, sc.n_values, self.np_random)
+        else:
+            y = belief.draw_observation_samples(
+                self.states[idx], self.log_weights[idx], q, sc.n_obs_samples, sc.n_values,
+                self.np_random, sc.common_random_numbers,
+            )
+        self.adjacency = np.zeros((sc.n_robots, sc.n_robots), dtype=np.int8)
         self.adjacency[np.ix_(idx, idx)] = adj
         l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
         lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
         field, utility, grad = information.prepare(
-            self.states[idx], self.log_weights[idx], y, lpi, beta, self.positions[idx],
+            self.states[idx], self.log_weights[idx], y, lpi,
+            estimators.sampled_beta(beta, sc.sampled_estimator), self.positions[idx],
             self.sensors.subset(idx),
             sc.n_values, out=self._b_buffer,
         )
@@ -449,6 +480,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
                 "n_neighbors": int(deg[i]),
                 "beta": float(self.beta[i]),
                 "position": self.positions[i].copy(),
+                "released": bool(self.released[i]),
             }
             if central is not None:
                 info["centralized_entropy_bits"] = central
@@ -485,6 +517,8 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             raise RuntimeError("call reset() first")
         if not self.active[i]:
             raise ValueError(f"agent: {agent!r} has failed")
+        if not self.released[i]:
+            raise ValueError(f"agent: {agent!r} has not been released yet")
         return i
 
     def _position(self, i: int, position) -> np.ndarray:

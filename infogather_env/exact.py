@@ -17,7 +17,13 @@ from scipy.special import logsumexp
 
 from .sensors import observation_log_likelihood
 
-__all__ = ["ExactFilter", "FactoredFilter", "MAX_EXACT_CELLS"]
+__all__ = [
+    "ExactFilter",
+    "FactoredFilter",
+    "MAX_EXACT_CELLS",
+    "joint_mutual_information",
+    "binary_cell_mutual_information",
+]
 
 MAX_EXACT_CELLS = 16
 
@@ -127,3 +133,73 @@ class FactoredFilter:
         return float(_entropy_bits(self.p))
 
     marginal_entropy_bits = joint_entropy_bits
+
+
+# --------------------------------------------------------------------- mutual information
+def joint_mutual_information(q: np.ndarray, n_values: int = 2) -> float:
+    """Exact ``I(X; Y[1], ..., Y[n_r])`` in nats by enumeration (eq. 2-3 with eq. 22).
+
+    The cells are independent and uniform (the prior at ``k = 0``), every robot observes every
+    cell through its cell measurement probability (eq. 22: observation elements conditionally
+    independent given the cells), and all ``V**n_w`` states and ``V**(n_r n_w)`` joint
+    observations are enumerated: ``I = sum_{x, y} P(x) P(y | x) log(P(y | x) / P(y))``.
+
+    Parameters
+    ----------
+    q : (n_robots, n_cells) float64
+        ``P(Y[i, m] = X[m] | X[m])``; each wrong value has ``(1 - q) / (V - 1)``.
+        ``V**(n_cells (n_robots + 1))`` must stay below ``2**22``.
+    n_values : int
+
+    Returns
+    -------
+    float
+        Nats.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    nr, nw = q.shape
+    size = n_values ** (nw * (nr + 1))
+    if size > 2**22:
+        raise ValueError(f"q: {nr} robots x {nw} cells need {size} terms, more than 2**22")
+    xs = np.indices((n_values,) * nw).reshape(nw, -1).T  # (V**n_w, n_w)
+    ys = np.indices((n_values,) * (nr * nw)).reshape(nr * nw, -1).T.reshape(-1, nr, nw)
+    hit = ys[None] == xs[:, None, None, :]  # (n_x, n_y, n_r, n_w)
+    log_lik = np.where(hit, np.log(q), np.log1p(-q) - np.log(n_values - 1)).sum(axis=(2, 3))
+    log_prior = -nw * np.log(n_values)
+    log_py = logsumexp(log_lik + log_prior, axis=0)  # (n_y,)
+    p_joint = np.exp(log_lik + log_prior)
+    return float((p_joint * (log_lik - log_py[None])).sum())
+
+
+def binary_cell_mutual_information(q: np.ndarray) -> float:
+    """Exact ``I(X[m]; Y[1, m], ..., Y[n_r, m])`` in nats for one uniform binary cell.
+
+    Robots with equal measurement probabilities are exchangeable: the joint observation enters
+    only through how many robots of each distinct ``q`` saw a 1, so the sum runs over
+    ``prod_g (n_g + 1)`` count vectors (binomial weights) instead of ``2**n_r`` observations.
+    With independent uniform cells and eq. (22) the joint mutual information of several cells
+    is the sum of these per-cell terms (tests check this against ``joint_mutual_information``).
+
+    Parameters
+    ----------
+    q : (n_robots,) float64
+        Each robot's cell measurement probability, in (0, 1).
+
+    Returns
+    -------
+    float
+        Nats.
+    """
+    from scipy.special import gammaln
+
+    vals, counts = np.unique(np.asarray(q, dtype=np.float64), return_counts=True)
+    grids = np.meshgrid(*[np.arange(c + 1) for c in counts], indexing="ij")
+    k = np.stack([g.ravel() for g in grids], axis=1).astype(np.float64)  # (n_terms, n_groups)
+    n = counts.astype(np.float64)
+    log_comb = (gammaln(n + 1) - gammaln(k + 1) - gammaln(n - k + 1)).sum(axis=1)
+    # log P(counts | X = 1) and | X = 0 (k robots of a group saw 1), without the binomials
+    l1 = k @ np.log(vals) + (n - k) @ np.log1p(-vals)
+    l0 = k @ np.log1p(-vals) + (n - k) @ np.log(vals)
+    log_py = np.logaddexp(l1, l0) - np.log(2.0)
+    terms = 0.5 * np.exp(log_comb + l1) * (l1 - log_py) + 0.5 * np.exp(log_comb + l0) * (l0 - log_py)
+    return float(terms.sum())

@@ -6,17 +6,28 @@ Presets:
 ``"indoor"``
     Tables I-II: 10 hexagons 2 m wide in a strip about 10 m long, 5 robots with sensor radii
     2.0-2.4 m and ``p_max`` 0.95 ... 0.75, ``n_x = n_y = 500``, ``n_pi = 3``, disk 3 m, safety
-    1 m, gain 10, ``U = [-0.1, 0.1]^2`` m/s, ``T_s = 2`` s, stay 0.99; deployed along the
-    bottom edge (one robot on the boundary, others just outside, Sec. V-B).
+    1 m, gain 10, ``U = [-0.1, 0.1]^2`` m/s, ``T_s = 2`` s, stay 0.99; deployed "from the bottom
+    of the environment, including one robot that started on the environment boundary and
+    another outside" (Sec. V-B): start ``"bottom_boundary"``, robot 0 outside, robot 1 on the
+    boundary, robots 2-4 just inside the bottom row of cells.
 ``"outdoor"``
     Table III: 58 Voronoi cells over a 150 m square, radii 30-40 m, disk 50 m, safety 10 m,
     gain 5, ``U = [-3, 3]^2`` m/s, ``T_s = 1`` s, stay 0.95; deployed from outside the bottom edge.
 ``"swarm100"``
     Sec. V-D: 100 robots with sensors drawn from the indoor set, disk 1.5 m, no safety radius,
     deployed from a single point outside the environment that sees one cell; the rest as indoor.
+``"swarm100_staggered"``
+    As ``swarm100`` with ``release_interval=1``: one robot leaves the release point per step
+    (robot i at step i). Not stated in the paper; see docs/REPRODUCTION.md, "Fig. 13 and the
+    fused start: the mechanism".
 ``"swarm100_spread"``
-    As ``swarm100`` but started spread along the environment's bottom edge (see README: the
-    single-point release stalls once consensus makes the one visible cell known).
+    As ``swarm100`` but started spread along the environment's bottom edge.
+
+Release schedule: with ``release_interval = k > 0`` robot ``i`` is released at step ``i k``.
+Until then it waits at its start, alive but out of the system: it neither moves (its actions
+are ignored, it is out of the pymunk space) nor senses nor communicates (no links, ``beta = 0``,
+utility and gradient 0, reward 0) and its belief stays at the prior. Its first sampled
+consensus is the one at step ``i k``; its first move is the step from ``i k`` to ``i k + 1``.
 """
 
 from __future__ import annotations
@@ -29,12 +40,13 @@ from typing import Any
 import numpy as np
 
 from .consensus import RULES
+from .estimators import ESTIMATORS
 from .sensors import PROFILES
 from .world import Partition
 
 __all__ = ["Scenario", "get", "names", "NAMED_STARTS", "start_positions"]
 
-NAMED_STARTS = ("bottom_edge", "point", "spread", "center")
+NAMED_STARTS = ("bottom_edge", "bottom_boundary", "point", "spread", "center")
 _PER_ROBOT = ("sensor_radii", "max_accuracy")
 
 
@@ -82,7 +94,15 @@ class Scenario:
     sensor_profile : str
         Quadratic fall-off ``g`` (see ``sensors``).
     common_random_numbers : bool
-        Draw observation-sample indices with one shared uniform per ``l`` (DESIGN.md).
+        Draw observation-sample indices with one shared uniform per ``l``
+        (docs/ARCHITECTURE.md).
+    release_interval : int
+        Steps between successive robots leaving their start (robot ``i`` at step
+        ``i * release_interval``); 0 releases all at once (module docstring).
+    sampled_estimator : str
+        How the joint observation samples and ``p̌`` of eq. (11) are formed, one of
+        ``estimators.ESTIMATORS``: ``"paper"`` (Sec. III-B, IV-D) or the alternatives
+        ``"shared_draws"`` and ``"tempered"`` (see ``estimators``).
     resample_threshold : float
         Systematic resampling when ESS < threshold * ``n_x``.
     consensus_rule : str
@@ -114,6 +134,8 @@ class Scenario:
     resample_threshold: float = 0.5
     consensus_rule: str = "floodmax"
     physics_substeps: int = 10
+    release_interval: int = 0
+    sampled_estimator: str = "paper"
 
     def __post_init__(self):
         _set = object.__setattr__
@@ -127,6 +149,11 @@ class Scenario:
         _check_int(self, "n_obs_samples", 1)
         _check_int(self, "n_consensus_rounds", 0)
         _check_int(self, "physics_substeps", 1)
+        _check_int(self, "release_interval", 0)
+        if self.sampled_estimator not in ESTIMATORS:
+            raise ValueError(
+                f"sampled_estimator: must be one of {ESTIMATORS}, got {self.sampled_estimator!r}"
+            )
         for name in _PER_ROBOT:
             val = getattr(self, name)
             try:
@@ -279,7 +306,11 @@ def start_positions(sc: Scenario) -> np.ndarray:
 
     ``"bottom_edge"``: spread evenly along the partition's bottom edge, a quarter of the mean
     sensor radius below it (rows further down if the safety radius needs them).
-    ``"spread"``: the same, on the bottom edge itself.
+    ``"bottom_boundary"``: the paper's indoor deployment (Sec. V-B): the same x positions, robot 0
+    a quarter of the mean sensor radius below the environment's boundary (outside), robot 1 on
+    the boundary, the others a quarter of the mean radius above it (inside the bottom cells);
+    robots that do not fit in one row (safety radius) go in rows below, as for ``"bottom_edge"``.
+    ``"spread"``: the same x positions on the partition's bottom edge (its lowest ``y``).
     ``"point"``: a single location outside the environment, below the middle of the bottom edge,
     that sees exactly the nearest cell (robots packed around it when the safety radius is > 0).
     ``"center"``: packed around the centre of the environment.
@@ -289,8 +320,8 @@ def start_positions(sc: Scenario) -> np.ndarray:
     n = sc.n_robots
     (x0, y0), (x1, y1) = sc.partition.bounds
     radii = np.asarray(sc.sensor_radii)
-    if sc.start in ("bottom_edge", "spread"):
-        below = 0.25 * radii.mean() if sc.start == "bottom_edge" else 0.0
+    if sc.start in ("bottom_edge", "spread", "bottom_boundary"):
+        below = 0.25 * radii.mean() if sc.start != "spread" else 0.0
         width = x1 - x0
         per_row = n
         if sc.safety_radius > 0:
@@ -302,7 +333,15 @@ def start_positions(sc: Scenario) -> np.ndarray:
             xs = x0 + (np.arange(k) + 0.5) * width / k
             y = y0 - below - r * sc.safety_radius
             pts.extend((x, y) for x in xs)
-        return np.array(pts[:n], dtype=np.float64)
+        pts = np.array(pts[:n], dtype=np.float64)
+        if sc.start == "bottom_boundary":
+            first = pts[: min(n, per_row)]  # row 0; other rows stay below the lowest boundary
+            edge = _lower_boundary(sc.partition, first[:, 0])
+            first[:, 1] = edge + below
+            first[0, 1] = edge[0] - below  # outside
+            if len(first) > 1:
+                first[1, 1] = edge[1]  # on the boundary
+        return pts
     centers = sc.partition.centers
     if sc.start == "point":
         # nearest cell to the middle of the bottom edge; stand below it at 0.8 of the
@@ -313,6 +352,21 @@ def start_positions(sc: Scenario) -> np.ndarray:
     else:
         anchor = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)])
     return anchor + _packing(n, sc.safety_radius)
+
+
+def _lower_boundary(partition: Partition, xs: np.ndarray) -> np.ndarray:
+    """Lowest ``y`` of the environment on each vertical line ``x = xs``: ``(len(xs),)``."""
+    out = np.full(len(xs), np.inf)
+    for poly in partition.polygons:
+        a, b = poly, np.roll(poly, -1, axis=0)  # edges a -> b
+        lo, hi = np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 0], b[:, 0])
+        for k, x in enumerate(xs):
+            hit = (lo <= x) & (x <= hi) & (hi > lo)
+            if hit.any():
+                t = (x - a[hit, 0]) / (b[hit, 0] - a[hit, 0])
+                out[k] = min(out[k], (a[hit, 1] + t * (b[hit, 1] - a[hit, 1])).min())
+    y0 = partition.bounds[0][1]
+    return np.where(np.isfinite(out), out, y0)
 
 
 def _packing(n: int, spacing: float) -> np.ndarray:
@@ -340,6 +394,7 @@ def _indoor() -> Scenario:
         n_robots=5,
         sensor_radii=_INDOOR_RADII,
         max_accuracy=_INDOOR_PMAX,
+        start="bottom_boundary",
     )
 
 
@@ -358,7 +413,7 @@ def _outdoor() -> Scenario:
     )
 
 
-def _swarm(start: str) -> Scenario:
+def _swarm(start: str, release_interval: int = 0) -> Scenario:
     rng = np.random.default_rng(100)
     pick = rng.integers(0, len(_INDOOR_RADII), size=100)
     return Scenario(
@@ -369,6 +424,7 @@ def _swarm(start: str) -> Scenario:
         comm_radius=1.5,
         safety_radius=0.0,
         start=start,
+        release_interval=release_interval,
     )
 
 
@@ -376,6 +432,7 @@ _PRESETS = {
     "indoor": _indoor,
     "outdoor": _outdoor,
     "swarm100": lambda: _swarm("point"),
+    "swarm100_staggered": lambda: _swarm("point", release_interval=1),
     "swarm100_spread": lambda: _swarm("spread"),
 }
 

@@ -99,6 +99,10 @@ BAD_VALUES = [
     ("consensus_rule", "gossip"),
     ("physics_substeps", 0),
     ("physics_substeps", 2.5),
+    ("release_interval", -1),
+    ("release_interval", 1.5),
+    ("release_interval", True),
+    ("sampled_estimator", "exact"),
 ]
 
 
@@ -155,7 +159,9 @@ def test_scenario_is_frozen():
 
 # ------------------------------------------------------------------ presets
 def test_preset_names():
-    assert scenarios.names() == ["indoor", "outdoor", "swarm100", "swarm100_spread"]
+    assert scenarios.names() == [
+        "indoor", "outdoor", "swarm100", "swarm100_staggered", "swarm100_spread"
+    ]
     with pytest.raises(ValueError, match="scenario"):
         scenarios.get("nope")
 
