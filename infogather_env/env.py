@@ -276,6 +276,13 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.num_steps = 0
         self.active = np.ones(sc.n_robots, dtype=bool)
         self._update_released()
+        if sc.resample_sensors:  # Sec. V-D: sensors drawn anew from the set for every run
+            pairs = np.unique(np.stack([sc.sensor_radii, sc.max_accuracy], axis=1), axis=0)
+            pick = rng.integers(0, len(pairs), size=sc.n_robots)
+            self.sensors = sensors.SensorArray(
+                sc.partition.centers, pairs[pick, 0], pairs[pick, 1], sc.min_accuracy,
+                sc.sensor_profile,
+            )
         self.truth = sample_truth(sc.n_cells, sc.n_values, rng)
         self.states, self.log_weights = belief.init_samples(
             sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values, rng

@@ -99,6 +99,10 @@ class Scenario:
     release_interval : int
         Steps between successive robots leaving their start (robot ``i`` at step
         ``i * release_interval``); 0 releases all at once (module docstring).
+    resample_sensors : bool
+        Draw every robot's ``(sensor_radius, max_accuracy)`` pair anew at each reset, uniformly
+        from the distinct pairs of ``sensor_radii``/``max_accuracy`` ("for each run, the
+        heterogeneous sensors were randomly selected from the sensor set", Sec. V-D).
     sampled_estimator : str
         How the joint observation samples and ``p̌`` of eq. (11) are formed, one of
         ``estimators.ESTIMATORS``: ``"paper"`` (Sec. III-B, IV-D) or the alternatives
@@ -135,6 +139,7 @@ class Scenario:
     consensus_rule: str = "floodmax"
     physics_substeps: int = 10
     release_interval: int = 0
+    resample_sensors: bool = False
     sampled_estimator: str = "paper"
 
     def __post_init__(self):
@@ -190,6 +195,9 @@ class Scenario:
                 f"common_random_numbers: must be True or False, got {self.common_random_numbers!r}"
             )
         _set(self, "common_random_numbers", bool(self.common_random_numbers))
+        if not isinstance(self.resample_sensors, (bool, np.bool_)):
+            raise ValueError(f"resample_sensors: must be True or False, got {self.resample_sensors!r}")
+        _set(self, "resample_sensors", bool(self.resample_sensors))
         # start
         if isinstance(self.start, str):
             if self.start not in NAMED_STARTS:

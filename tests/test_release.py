@@ -134,3 +134,19 @@ def test_staggered_preset():
     assert "swarm100_staggered" in scenarios.names()
     with pytest.raises(ValueError, match="release_interval"):
         scenarios.get("swarm100", release_interval=-2)
+
+
+def test_resample_sensors_draws_pairs_from_the_set_at_every_reset():
+    env = InfoGatherEnv("swarm100", resample_sensors=True, n_state_samples=20, n_obs_samples=20)
+    sc = env.scenario
+    pairs = set(zip(sc.sensor_radii, sc.max_accuracy))
+    drawn = []
+    for seed in (0, 1, 0):
+        env.reset(seed=seed)
+        got = list(zip(env.sensors.radii, env.sensors.max_accuracy))
+        assert set(got) <= pairs  # radius and accuracy stay paired as in the set
+        drawn.append(got)
+    assert drawn[0] != drawn[1] and drawn[0] == drawn[2]  # anew per run, seeded
+    fixed = InfoGatherEnv("swarm100", n_state_samples=20, n_obs_samples=20)
+    fixed.reset(seed=1)
+    assert list(fixed.sensors.radii) == list(sc.sensor_radii)  # default: the preset's sensors

@@ -103,6 +103,7 @@ BAD_VALUES = [
     ("release_interval", 1.5),
     ("release_interval", True),
     ("sampled_estimator", "exact"),
+    ("resample_sensors", "yes"),
 ]
 
 
