@@ -14,6 +14,11 @@ __all__ = ["EpisodeLog", "run_episode"]
 class EpisodeLog:
     """What one episode did; robots that failed hold NaN afterwards.
 
+    Robots not yet released (``Scenario.release_interval``) are recorded like any robot: their
+    prior entropy, their start position, reward, utility and ``n_neighbors`` 0 and ``beta = 0``,
+    which only they have (a released robot's ``beta`` is at least 1), so ``beta > 0`` selects
+    the released robots (e.g. ``np.where(log.beta > 0, log.entropy_bits, np.nan)``).
+
     Attributes
     ----------
     entropy_bits : (T + 1, n_robots) float64
