@@ -25,6 +25,7 @@ SNAPSHOTS = (100, 150, 200)
 
 
 def main(argv=None) -> None:
+    """Run the three sweeps and print the snapshot table (see the module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--steps", type=int, default=200)
@@ -49,7 +50,8 @@ def main(argv=None) -> None:
             for k in SNAPSHOTS:
                 row = next((r for r in rows if r["n_consensus_rounds"] == nr and r["step"] == k), None)
                 if row is not None:
-                    cells.append(f"{row['mean_entropy_bits']:5.2f} [{row['ci_low']:.2f}, {row['ci_high']:.2f}]")
+                    lo, hi = row["ci_low"], row["ci_high"]
+                    cells.append(f"{row['mean_entropy_bits']:5.2f} [{lo:.2f}, {hi:.2f}]")
             print(f"{nr:<5} " + "  ".join(f"{c:<20}" for c in cells))
 
 
