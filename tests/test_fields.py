@@ -30,6 +30,9 @@ WIRING: dict[str, list] = {}
 #: fields guarded by a test in another module: field -> "test_module.py::test_name"
 WIRED_ELSEWHERE: dict[str, str] = {
     "dtype": "test_information.py::test_float32_env_over_100_indoor_steps",
+    "release_interval": "test_release.py::test_unreleased_robots_neither_move_sense_nor_communicate",
+    "resample_sensors": "test_release.py::test_resample_sensors_draws_pairs_from_the_set_at_every_reset",
+    "sampled_estimator": "test_fusion.py::test_shared_draws_and_tempering_restore_the_sign_in_part",
 }
 
 

@@ -104,6 +104,11 @@ BAD_VALUES = [
     ("dtype", "float16"),
     ("dtype", None),
     ("physics_substeps", 2.5),
+    ("release_interval", -1),
+    ("release_interval", 1.5),
+    ("release_interval", True),
+    ("sampled_estimator", "exact"),
+    ("resample_sensors", "yes"),
 ]
 
 
@@ -160,7 +165,9 @@ def test_scenario_is_frozen():
 
 # ------------------------------------------------------------------ presets
 def test_preset_names():
-    assert scenarios.names() == ["indoor", "outdoor", "swarm100", "swarm100_spread"]
+    assert scenarios.names() == [
+        "indoor", "outdoor", "swarm100", "swarm100_staggered", "swarm100_spread"
+    ]
     with pytest.raises(ValueError, match="scenario"):
         scenarios.get("nope")
 
