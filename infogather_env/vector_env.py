@@ -57,6 +57,10 @@ from .scenarios import Scenario
 __all__ = ["InfoGatherVectorEnv"]
 
 
+#: Scenario fields the engine does not batch yet, with the only value it accepts
+_NOT_YET_BATCHED = {"release_interval": 0, "resample_sensors": False, "sampled_estimator": "paper"}
+
+
 class InfoGatherVectorEnv:
     """``num_envs`` worlds of one scenario, stepped together (see the module docstring).
 
@@ -100,6 +104,12 @@ class InfoGatherVectorEnv:
             failures=failures, **scenario_overrides,
         )
         sc = single.scenario
+        for name, default in _NOT_YET_BATCHED.items():
+            if getattr(sc, name) != default:
+                raise ValueError(
+                    f"{name}: the vector engine supports only {default!r} so far, got "
+                    f"{getattr(sc, name)!r}; use parallel_env for this setting"
+                )
         self.num_envs = int(num_envs)
         self.scenario = sc
         self.max_cycles = single.max_cycles
@@ -118,6 +128,7 @@ class InfoGatherVectorEnv:
             fail_step=fail_step,
         )
         self.layout = self.config.layout
+        self._utility_max = single.observation_space(single.possible_agents[0]).high[self.layout["utility"]][0]
         agent = self.possible_agents[0]
         self.single_observation_space = single.observation_space(agent)
         self.single_action_space = single.action_space(agent)
@@ -223,6 +234,9 @@ class InfoGatherVectorEnv:
     # ------------------------------------------------------------------ outputs
     def _observations(self, mask: np.ndarray) -> np.ndarray:
         obs = engine.observations(self.config, self._state)
+        # U(c_k) is a mutual information: clip the rounding outside [0, U_max], as the single env
+        u = obs[..., self.layout["utility"]]
+        np.clip(u, 0.0, self._utility_max, out=u)
         obs[~mask] = 0.0
         return obs
 
@@ -235,6 +249,7 @@ class InfoGatherVectorEnv:
             "beta": np.where(mask, st.beta, 0.0),
             "position": np.where(mask[..., None], st.positions, 0.0),
             "active": st.active.copy(),
+            "released": mask.copy(),  # no release schedule in the engine yet: every live slot
         }
         if self.config.centralized_reference:
             central = engine.centralized_entropy_bits(st)

@@ -205,3 +205,13 @@ def test_bench_vector_measures_and_restores_the_kernels():
     assert len(parts) == 4 and all(np.isfinite(v) for v in parts.values())
     assert parts["utility (information.prepare, evaluate)"] > 0  # the timers saw the kernels
     assert kernels() == originals
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [("release_interval", 1), ("resample_sensors", True), ("sampled_estimator", "shared_draws")],
+)
+def test_settings_the_engine_does_not_batch_yet_are_refused(field, value):
+    """The engine has no release schedule, sensor redraw or alternative estimator yet: say so."""
+    with pytest.raises(ValueError, match=field):
+        infogather_v0.vector_env(2, **{field: value}, **SMALL)
