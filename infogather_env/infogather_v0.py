@@ -14,7 +14,8 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from .env import InfoGatherEnv, check_action, observation_layout
 
 __all__ = [
-    "env", "parallel_env", "raw_env", "vector_env", "observation_layout", "InfoGatherEnv", "ActionCheckWrapper",
+    "env", "parallel_env", "raw_env", "vector_env", "observation_layout", "InfoGatherEnv",
+    "ActionCheckWrapper",
 ]
 
 

@@ -128,7 +128,7 @@ class InfoGatherVectorEnv:
             fail_step=fail_step,
         )
         self.layout = self.config.layout
-        self._utility_max = single.observation_space(single.possible_agents[0]).high[self.layout["utility"]][0]
+        self._utility_max = single.observation_space(self.possible_agents[0]).high[self.layout["utility"]][0]
         agent = self.possible_agents[0]
         self.single_observation_space = single.observation_space(agent)
         self.single_action_space = single.action_space(agent)

@@ -114,7 +114,8 @@ def test_nan_start_names_the_bad_values():
     assert "got (5, 2)" not in msg
 
 
-FLOAT_FIELDS = [f.name for f in dataclasses.fields(scenarios.Scenario) if f.type in ("float", float, "float | None")]
+FLOAT_TYPES = ("float", float, "float | None")
+FLOAT_FIELDS = [f.name for f in dataclasses.fields(scenarios.Scenario) if f.type in FLOAT_TYPES]
 INT_FIELDS = [f.name for f in dataclasses.fields(scenarios.Scenario) if f.type in ("int", int)]
 
 
