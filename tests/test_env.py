@@ -118,19 +118,19 @@ def test_pickle_round_trip_fresh_env(make_env):
         assert_same_step(env.step(random_actions(env, rng1)), clone.step(random_actions(clone, rng2)))
 
 
-@pytest.mark.parametrize("how", ["pickle", "deepcopy"])
-def test_copy_after_reset(make_env, how):
-    """Copies go through EzPickle: the constructor arguments are kept, the episode is not.
+def test_pickle_after_reset_is_a_fresh_env(make_env):
+    """Pickling goes through EzPickle: the constructor arguments are kept, the episode is not.
 
-    A copy made mid-episode is therefore a fresh environment; a later reset(seed) on it
-    reproduces the original's reset(seed) exactly.
+    A pickled copy made mid-episode is therefore a fresh environment; a later reset(seed) on it
+    reproduces the original's reset(seed) exactly. (``copy.deepcopy`` copies the episode itself:
+    tests/test_bad_input.py checks that both copies then continue identically.)
     """
     env = make_env(max_cycles=20)
     env.reset(seed=2)
     rng = np.random.default_rng(0)
     for _ in range(3):
         env.step(random_actions(env, rng))
-    clone = pickle.loads(pickle.dumps(env)) if how == "pickle" else copy.deepcopy(env)
+    clone = pickle.loads(pickle.dumps(env))
     assert clone.agents == []
     with pytest.raises(RuntimeError):
         clone.state()
