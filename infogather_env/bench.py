@@ -55,11 +55,18 @@ def floor_time(n_robots: int, nx: int, ny: int, n_cells: int, n_values: int, rep
 
 
 def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_steps: bool = True,
-                   overrides: dict | None = None, warmup: int = 3, seed: int = 0) -> dict:
-    """Time one scenario; returns a dict of seconds and ratios to the floor."""
-    from baselines import GradientPolicy
+                   overrides: dict | None = None, warmup: int = 3, seed: int = 0,
+                   policy_factory=None) -> dict:
+    """Time one scenario; returns a dict of seconds and ratios to the floor.
 
+    ``policy_factory`` ``(env, seed=None) -> policy`` drives the warm-up and the timed env steps
+    (the command line passes the paper's gradient controller).
+    """
     from .env import InfoGatherEnv
+
+    if policy_factory is None:
+        raise ValueError("policy_factory: needed to warm up and step the env, e.g. "
+                         "baselines.POLICIES['gradient']")
 
     kw = dict(overrides or {})
     if samples is not None:
@@ -67,7 +74,7 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
         kw.setdefault("n_obs_samples", samples)
     env = InfoGatherEnv(scenario=name, max_cycles=10_000, **kw)
     sc = env.scenario
-    policy = GradientPolicy(env)
+    policy = policy_factory(env, seed=seed)
     obs, _ = env.reset(seed=seed)
     for _ in range(warmup):
         obs, *_ = env.step(policy.actions(obs))
@@ -107,8 +114,11 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
     }
 
 
-def bench_command(args) -> int:
-    """CLI entry: ``infogather bench [--scenarios a,b] [--repeats R] [--samples N] [--set F=V]``."""
+def bench_command(args, policy_factory) -> int:
+    """CLI entry: ``infogather bench [--scenarios a,b] [--repeats R] [--samples N] [--set F=V]``.
+
+    ``policy_factory`` as in :func:`bench_scenario`.
+    """
     from tqdm import tqdm
 
     from .scenarios import parse_overrides
@@ -117,7 +127,8 @@ def bench_command(args) -> int:
     names = [s for s in args.scenarios.split(",") if s]
     rows = []
     for name in tqdm(names, desc="bench", unit="scenario"):
-        rows.append(bench_scenario(name, args.repeats, args.samples, args.env_steps, overrides))
+        rows.append(bench_scenario(name, args.repeats, args.samples, args.env_steps, overrides,
+                                   policy_factory=policy_factory))
     header = (
         f"{'scenario':<16}{'n_r':>5}{'n_w':>5}{'n_x=n_y':>9}{'floor ms':>10}"
         f"{'infer ms':>10}{'x floor':>9}{'env ms':>10}{'x floor':>9}"

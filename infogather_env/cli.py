@@ -1,14 +1,81 @@
 """Command line: ``infogather run | sweep | train | eval | bench``.
 
-Every subcommand takes ``--set FIELD=VALUE`` (repeatable) to override Scenario fields.
+Every subcommand takes ``--set FIELD=VALUE`` (repeatable) to override Scenario fields. Bad input
+ends with a one-line message naming what was wrong and exit code 2, before anything long starts.
+The command line is the one place that turns a policy's name (``baselines.POLICIES``) or a saved
+model's path into the policy factory the runner, the sweep and the benchmark take.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import signal
 import sys
+from pathlib import Path
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "policy_factory", "CheckpointPolicy"]
+
+
+class CheckpointPolicy:
+    """A policy factory ``(env, seed=None) -> policy`` for a trained model saved on disk.
+
+    Identified in a sweep's run keys by the SHA-256 of the files it is loaded from: a
+    directory's regular files, or a model file and the ``vecnormalize.pkl`` beside it.
+
+    Parameters
+    ----------
+    path : str or Path
+        A training run's directory or its ``model.zip``.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise ValueError(f"policy: no saved model at {str(self.path)!r}")
+        self._key = None
+
+    def _files(self) -> list[Path]:
+        if self.path.is_dir():
+            return sorted(p for p in self.path.iterdir() if p.is_file())
+        stats = self.path.parent / "vecnormalize.pkl"
+        return [self.path] + ([stats] if stats.exists() else [])
+
+    @property
+    def policy_key(self) -> dict:
+        """``{"checkpoint_sha256": ...}`` over the names and contents of the model's files."""
+        if self._key is None:
+            h = hashlib.sha256()
+            for f in self._files():
+                h.update(f.name.encode() + b"\0")
+                with open(f, "rb") as fh:
+                    for block in iter(lambda: fh.read(1 << 20), b""):
+                        h.update(block)
+            self._key = {"checkpoint_sha256": h.hexdigest()}
+        return self._key
+
+    def __call__(self, env, seed: int | None = None):
+        """Load the model (deterministic: ``seed`` is unused)."""
+        from baselines.ppo import load_policy
+
+        return load_policy(self.path)
+
+    def __repr__(self) -> str:
+        return f"CheckpointPolicy({str(self.path)!r})"
+
+
+def policy_factory(spec: str):
+    """The policy factory for ``--policy NAME|PATH``: a baseline's name, else a saved model."""
+    from baselines import POLICIES
+
+    from .paper import BaselinePolicy
+
+    if spec in POLICIES:
+        return BaselinePolicy(spec)
+    if not Path(spec).exists():
+        raise ValueError(f"--policy: {spec!r} is neither a baseline ({', '.join(sorted(POLICIES))}) "
+                         "nor a saved model's path")
+    return CheckpointPolicy(spec)
 
 
 def _add_common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
@@ -29,7 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="run one episode: entropy plot, GIF, CSV")
     _add_common(run)
-    run.add_argument("--policy", default="gradient", help="gradient, random, static, lawnmower")
+    run.add_argument("--policy", default="gradient",
+                     help="gradient, random, static, lawnmower, or a saved model's path")
     run.add_argument("--steps", type=int, default=100)
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--out", default="runs/run")
@@ -37,15 +105,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--centralized", action=argparse.BooleanOptionalAction, default=True,
                      help="track the exact centralized reference (default on)")
 
-    sweep = sub.add_parser("sweep", help="Monte Carlo runs over consensus round sizes")
+    sweep = sub.add_parser("sweep", help="Monte Carlo runs over a grid of Scenario fields")
     _add_common(sweep)
-    sweep.add_argument("--rounds", default="0,3,10", help="comma-separated n_consensus_rounds")
+    sweep.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2,...",
+                       help="a Scenario field and its values (repeatable: the grid is the product)")
+    sweep.add_argument("--rounds", default=None,
+                       help="shorthand for --grid n_consensus_rounds=...; default 0,3,10 without --grid")
     sweep.add_argument("--runs", type=int, default=10)
     sweep.add_argument("--steps", type=int, default=100)
     sweep.add_argument("--jobs", type=int, default=1)
     sweep.add_argument("--backend", choices=("local", "ray"), default="local")
     sweep.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
-    sweep.add_argument("--policy", default="gradient")
+    sweep.add_argument("--policy", default="gradient", help="a baseline's name or a saved model's path")
     sweep.add_argument("--seed", type=int, default=0, help="first seed; run r uses seed + r")
     sweep.add_argument("--centralized", action=argparse.BooleanOptionalAction, default=False,
                        help="also track and store the exact centralized reference")
@@ -84,6 +155,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_bench(args) -> None:
+    from .scenarios import get, parse_overrides
+
+    if isinstance(args.repeats, bool) or args.repeats < 1:
+        raise ValueError(f"--repeats: must be an integer >= 1, got {args.repeats}")
+    if args.samples is not None and args.samples < 1:
+        raise ValueError(f"--samples: must be an integer >= 1, got {args.samples}")
+    names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    if not names:
+        raise ValueError(f"--scenarios: give at least one scenario name, got {args.scenarios!r}")
+    overrides = parse_overrides(args.overrides)
+    for name in names:
+        get(name, **overrides)  # names an unknown preset or a bad field
+    args.scenarios = ",".join(names)
+
+
+def _interrupt_on_sigterm() -> None:
+    """Turn SIGTERM into KeyboardInterrupt, so that workers and claims are cleaned up."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``infogather`` console script."""
     args = build_parser().parse_args(argv)
@@ -91,21 +186,29 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             from .runner import run_command
 
-            return run_command(args)
+            return run_command(args, policy_factory(args.policy))
         if args.command == "sweep":
             from .sweep import sweep_command
 
-            return sweep_command(args)
+            factory = policy_factory(args.policy)
+            if argv is None:  # the console script owns the process
+                _interrupt_on_sigterm()
+            return sweep_command(args, factory)
         if args.command == "bench":
             from .bench import bench_command
 
-            return bench_command(args)
+            _check_bench(args)
+            return bench_command(args, policy_factory("gradient"))
         from baselines.ppo_cli import eval_command, train_command
 
         return train_command(args) if args.command == "train" else eval_command(args)
     except ValueError as err:
         print(f"infogather {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"infogather {args.command}: interrupted; finished runs are kept (rerun to resume)",
+              file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

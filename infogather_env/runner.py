@@ -22,15 +22,79 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import time
+import uuid
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["run_command", "write_csv", "write_gif", "MAX_GIF_FRAMES"]
+__all__ = ["run_command", "write_csv", "write_gif", "prepare_out", "MAX_GIF_FRAMES"]
 
 MAX_GIF_FRAMES = 100
 _GIF_FRAME_MS = 100
+
+
+def _probe(d: Path) -> str:
+    """Empty if a file can be created in ``d``, else why not.
+
+    Creating a file is the only check that holds for every user: ``os.access`` says yes to root
+    in a directory without write permission on a read-only file system.
+    """
+    probe = d / f".probe.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    try:
+        fd = os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    except OSError as err:
+        return err.strerror or type(err).__name__
+    os.close(fd)
+    os.unlink(probe)
+    return ""
+
+
+def prepare_out(path, subdirs: Sequence[str] = (), missing_ok_readonly: bool = False) -> bool:
+    """Create an output directory (and ``subdirs``) and check that files can be written there.
+
+    Parameters
+    ----------
+    path : str or Path
+    subdirs : sequence of str
+        Subdirectories to create (and check) inside ``path``.
+    missing_ok_readonly : bool
+        Return False for an existing read-only directory instead of raising.
+
+    Returns
+    -------
+    bool
+        True when writable; False only with ``missing_ok_readonly``.
+
+    Raises
+    ------
+    ValueError
+        ``path`` is a file, cannot be created, or (without ``missing_ok_readonly``) is read-only.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"out: {path} is a file, not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"out: cannot create the directory {path}: "
+                         f"{err.strerror or type(err).__name__}") from None
+    for d in [path] + [path / s for s in subdirs]:
+        if d.exists() and not d.is_dir():
+            raise ValueError(f"out: {d} is a file, not a directory")
+        why = _probe(d) if d.exists() else ""
+        if not why and not d.exists():
+            try:
+                d.mkdir()
+            except OSError as err:
+                why = err.strerror or type(err).__name__
+        if why:
+            if missing_ok_readonly:
+                return False
+            raise ValueError(f"out: cannot write in {d}: {why}")
+    return True
 
 
 def write_csv(log, path) -> Path:
@@ -122,41 +186,49 @@ def _summary_table(log, wall: float) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def run_command(args) -> int:
+def run_command(args, policy_factory: Callable) -> int:
     """``infogather run SCENARIO --policy P --steps N --seed S --out DIR [--set F=V ...]``.
 
     Parameters
     ----------
     args : argparse.Namespace
-        ``scenario``, ``overrides`` (``FIELD=VALUE`` strings), ``policy``, ``steps``, ``seed``,
-        ``out``, ``no_gif``, ``centralized``.
+        ``scenario``, ``overrides`` (``FIELD=VALUE`` strings), ``policy`` (its name, for the
+        progress bar), ``steps``, ``seed``, ``out``, ``no_gif``, ``centralized``.
+    policy_factory : callable
+        ``(env, seed=None) -> policy``; called with ``seed=args.seed``.
 
     Returns
     -------
     int
         0 on success.
+
+    Raises
+    ------
+    ValueError
+        Bad arguments or an ``--out`` that cannot be written, before the episode starts.
     """
     from tqdm import tqdm
 
-    from baselines import make_policy  # the CLI may import the baselines
-
     from .env import InfoGatherEnv
-    from .figures import plot_entropy
+    from .plots import plot_entropy
     from .rollout import run_episode
-    from .scenarios import parse_overrides
+    from .scenarios import get, parse_overrides
 
     overrides = parse_overrides(args.overrides)
-    if args.steps < 1:
-        raise ValueError(f"--steps: must be >= 1, got {args.steps}")
+    for name, low in (("steps", 1), ("seed", 0)):
+        val = getattr(args, name)
+        if isinstance(val, bool) or not isinstance(val, int) or val < low:
+            raise ValueError(f"--{name}: must be an integer >= {low}, got {val!r}")
+    get(args.scenario, **overrides)  # names a bad field before anything is written
+    out = Path(args.out)
+    prepare_out(out)
     gif = not args.no_gif
     env = InfoGatherEnv(
         scenario=args.scenario, max_cycles=args.steps,
         render_mode="rgb_array" if gif else None,
         centralized_reference=bool(args.centralized), **overrides,
     )
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    policy = make_policy(args.policy, env, seed=args.seed)
+    policy = policy_factory(env, seed=args.seed)
     sc = env.scenario
     desc = f"{args.scenario} {args.policy} n_pi={sc.n_consensus_rounds}"
     try:

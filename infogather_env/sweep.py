@@ -1,88 +1,299 @@
-"""Monte Carlo sweeps over the consensus round size: ``infogather sweep`` and :func:`run_sweep`.
+"""Monte Carlo sweeps over any grid of Scenario fields: ``infogather sweep`` and :func:`run_sweep`.
 
-The grid is ``rounds`` (values of ``n_consensus_rounds``, ``n_pi``) times ``runs`` seeded runs of
-``steps`` steps; run ``r`` resets the env with ``seed + r`` (and seeds the random policy with it).
-Every run is a pure function of ``(scenario, overrides, n_pi, seed, steps, policy,
-centralized)``, computed with BLAS on one thread, so the numbers are the same on every backend
-and with any number of workers.
+A sweep is a grid -- the product of ``grid = {field: values}`` over any Scenario fields (for
+instance ``{"comm_radius": [1.5, 4.0], "n_robots": [3, 5]}``; ``rounds`` is shorthand for
+``{"n_consensus_rounds": rounds}``) -- times ``runs`` seeded runs of ``steps`` steps; run ``r`` of
+every cell resets the env with ``seed + r`` and builds its policy with
+``policy(env, seed=seed + r)``. A run is a pure function of what it is given (BLAS on one
+thread), so the numbers are the same on every backend and with any number of workers.
+
+**Content-addressed runs.** Each run is identified by :func:`run_key`: the SHA-256 of a
+canonical JSON record of everything that determines it -- every field of the Scenario after
+overrides (the partition's vertices included), the env options, the policy's identity
+(:func:`policy_identity`: a baseline's name and parameters, a checkpoint's content hash), the
+seed, the number of steps, the package version and the run-file format. A stored run is reused
+only when its file carries that key and its contents validate (shapes, finite values, the seed
+in its metadata, the mean entropy consistent with the per-robot entropies); anything else is
+run again. ``config.json`` is a record of the last sweep that finished in the directory, not a
+guard: sweeps with other parameters may share a directory and reuse each other's runs where
+they coincide (more runs, another grid value).
 
 Layout of the output directory ``DIR``::
 
-    DIR/config.json                     the sweep's parameters (checked on a rerun)
-    DIR/runs/nr{n_pi}_seed{seed}.npz    one finished run, written atomically
-    DIR/summary.csv                     n_consensus_rounds,step,mean_entropy_bits,ci_low,ci_high
-    DIR/sweep.png                       plot_sweep of the summary (Fig. 13 style)
+    DIR/runs/seed{seed}_{key[:16]}.npz   one finished run (EpisodeLog arrays + metadata)
+    DIR/runs/seed{seed}_{key[:16]}.claim a run in progress: the pid and host working on it
+    DIR/config.json                      record of the sweep that wrote the summary
+    DIR/summary.csv                      one column per grid field, then SUMMARY_COLUMNS, then
+                                         METRIC_COLUMNS (+ centralized_gap_bits)
+    DIR/sweep.png                        plots.plot_sweep of the summary, faceted by grid field
+    DIR/.lock                            the lock around claims and writes
 
-A run file is written as soon as its run finishes (to a temporary file in ``DIR/runs``, then
-``os.replace``), so an interrupted sweep loses at most the runs in flight, and a rerun with the
-same ``DIR`` does only what is missing. Run files hold the :class:`~infogather_env.rollout.
-EpisodeLog` arrays (readable with ``EpisodeLog.load``; see :func:`load_runs`) plus
-``mean_entropy_bits`` ``(steps + 1,)`` and the run's ``wall_time_s``.
+**Concurrency.** Claims and writes happen under a file lock (``filelock``), so sweeps started
+together into one directory share the work: each run is done by whoever claims it first, the
+others wait for its file. A claim whose process has died (same host) is taken over. Files are
+written to a temporary file beside their target and moved into place (``os.replace``);
+temporary files of dead processes are removed at the start. A read-only ``DIR`` whose runs are
+all present still gives its summary (printed, not rewritten).
 
-Backends: ``"local"`` runs serially in this process (``jobs == 1``) or in a pool of ``jobs``
-spawned processes; ``"ray"`` sends one Ray task per run to a local Ray instance with
-``num_cpus=jobs`` (or to the cluster at ``address``). The driver writes every file, so a remote
-cluster needs no shared file system.
+**Backends.** ``"local"`` runs serially in this process (``jobs == 1``) or in a pool of
+``jobs`` spawned processes that exit when their parent dies (each polls its parent's pid), and
+that are terminated on an interrupt; ``"ray"`` sends one Ray task per run to a local Ray
+instance with ``num_cpus=jobs`` or to the cluster at ``address``; on an interrupt the tasks are
+cancelled. The driver writes every file, so a remote cluster needs no shared file system.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
+import hashlib
+import itertools
 import json
 import math
 import os
+import pickle
+import signal
+import socket
+import threading
 import time
 import uuid
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from .runner import prepare_out
+
 __all__ = [
     "SUMMARY_COLUMNS",
+    "METRIC_COLUMNS",
+    "RunSpec",
     "run_sweep",
     "sweep_command",
     "simulate_run",
     "summarize",
     "load_runs",
     "run_path",
+    "run_key",
+    "policy_identity",
+    "scenario_record",
+    "parse_grid",
 ]
 
-SUMMARY_COLUMNS = ("n_consensus_rounds", "step", "mean_entropy_bits", "ci_low", "ci_high")
+SUMMARY_COLUMNS = ("step", "mean_entropy_bits", "ci_low", "ci_high")
+METRIC_COLUMNS = ("mean_utility_bits", "distance_m", "mean_degree", "never_moved")
+CENTRAL_COLUMN = "centralized_gap_bits"
 BACKENDS = ("local", "ray")
-_EXECUTION_KEYS = ("jobs", "backend", "address")  # may change between a sweep and its rerun
+ENV_OPTIONS = ("reward", "team_reward", "failures")
+RUN_FORMAT = 2  # bump when the run file's layout or the meaning of its arrays changes
+NEVER_MOVED_FRACTION = 0.01  # a robot "moved" once it travelled 1 % of one step's max distance
 _Z95 = 1.96
+_POLL_S = 0.25
+_HOST = socket.gethostname()
 
 
-# --------------------------------------------------------------------- one run
-def simulate_run(
-    scenario: str,
-    overrides: dict,
-    rounds: int,
-    seed: int,
-    steps: int,
-    policy: str = "gradient",
-    centralized: bool = False,
-) -> dict[str, np.ndarray]:
-    """One episode of the sweep's grid, as arrays; a pure function of its arguments.
+# --------------------------------------------------------------------- identities
+def _canonical(value):
+    """A JSON-able, order-stable form of ``value`` (floats kept exactly by ``repr``)."""
+    from .world import Partition
+
+    if isinstance(value, Partition):
+        return {"polygons": [_canonical(p) for p in value.polygons]}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, np.ndarray):
+        return [_canonical(v) for v in value.tolist()]
+    if isinstance(value, (np.generic,)):
+        return _canonical(value.item())
+    if isinstance(value, (bool, int, str)) or value is None:
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else repr(value)
+    if isinstance(value, (list, tuple)):
+        return [_canonical(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _canonical(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    raise ValueError(f"cannot serialise {type(value).__name__} {value!r} canonically")
+
+
+def _digest(record) -> str:
+    text = json.dumps(_canonical(record), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def scenario_record(scenario) -> dict:
+    """Every field of a Scenario as canonical JSON (the partition as its cells' vertices)."""
+    return _canonical(scenario)
+
+
+def policy_identity(factory) -> dict:
+    """What identifies a policy factory ``(env, seed=None) -> policy`` in a run's key.
 
     Parameters
     ----------
-    scenario : str
-        Preset name.
-    overrides : dict
-        Scenario fields applied on top of the preset (not ``n_consensus_rounds``).
-    rounds : int
-        ``n_consensus_rounds``.
-    seed : int
-        ``env.reset(seed)``, and the random policy's seed.
-    steps : int
-        Episode length (``max_cycles``).
-    policy : str
-        A baseline's name (``baselines.make_policy``).
+    factory : callable
+        One of: an object with a ``policy_key`` attribute (a JSON-able value, or a method
+        returning one: a baseline's name and parameters, a checkpoint's content hash); a
+        ``functools.partial`` (its function's identity, arguments and keywords); a class or a
+        module-level function (its import path).
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    ValueError
+        For a factory that cannot be identified (a lambda or a local function without
+        ``policy_key``): a stored run could not be told from another policy's.
+    """
+    key = getattr(factory, "policy_key", None)
+    if key is not None:
+        return {"key": _canonical(key() if callable(key) else key)}
+    if isinstance(factory, functools.partial):
+        return {"partial": policy_identity(factory.func), "args": _canonical(list(factory.args)),
+                "kwargs": _canonical(dict(factory.keywords))}
+    qual, mod = getattr(factory, "__qualname__", None), getattr(factory, "__module__", None)
+    if not callable(factory) or not qual or not mod or "<" in qual:
+        raise ValueError(
+            f"policy: must be a factory (env, seed=None) -> policy that can be identified (a class, "
+            f"a module-level function, a functools.partial of one, or an object with a "
+            f"policy_key attribute), got {factory!r}"
+        )
+    return {"callable": f"{mod}.{qual}"}
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep: everything that determines it, and its key.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        After overrides and the grid point.
+    seed, steps : int
     centralized : bool
         Track the exact centralized reference.
+    env_options : tuple of (str, value)
+        Further ``InfoGatherEnv`` options (``reward``, ``team_reward``, ``failures``).
+    policy : callable
+        ``(env, seed=None) -> policy``.
+    point : tuple of (str, value)
+        The grid point (for records and the summary).
+    name : str
+        The preset's name, or ``"custom"``.
+    key : str
+        :func:`run_key` of the above.
+    """
+
+    scenario: object
+    seed: int
+    steps: int
+    centralized: bool
+    env_options: tuple
+    policy: Callable
+    point: tuple
+    name: str
+    key: str = ""
+
+    @property
+    def stem(self) -> str:
+        """File name without suffix: ``seed{seed}_{key[:16]}``."""
+        return f"seed{self.seed}_{self.key[:16]}"
+
+
+def run_key(scenario, seed: int, steps: int, centralized: bool, env_options, policy) -> str:
+    """SHA-256 of the canonical record of one run (see the module docstring)."""
+    from . import __version__
+
+    record = {
+        "scenario": scenario_record(scenario),
+        "env": {"max_cycles": int(steps), "centralized_reference": bool(centralized),
+                **dict(env_options)},
+        "policy": policy_identity(policy),
+        "seed": int(seed),
+        "steps": int(steps),
+        "version": __version__,
+        "format": RUN_FORMAT,
+    }
+    return _digest(record)
+
+
+def _spec(scenario, name, seed, steps, centralized, env_options, policy, point) -> RunSpec:
+    env_options = tuple(sorted(dict(env_options).items()))
+    key = run_key(scenario, seed, steps, centralized, env_options, policy)
+    return RunSpec(scenario, int(seed), int(steps), bool(centralized), env_options, policy,
+                   tuple(point), name, key)
+
+
+def run_path(out, spec: RunSpec) -> Path:
+    """``out/runs/seed{seed}_{key[:16]}.npz``."""
+    return Path(out) / "runs" / f"{spec.stem}.npz"
+
+
+# --------------------------------------------------------------------- one run
+def _simulate(spec: RunSpec) -> dict[str, np.ndarray]:
+    from threadpoolctl import threadpool_limits
+
+    from .env import InfoGatherEnv
+    from .rollout import run_episode
+
+    t0 = time.perf_counter()
+    with threadpool_limits(limits=1):
+        env = InfoGatherEnv(scenario=spec.scenario, max_cycles=spec.steps,
+                            centralized_reference=spec.centralized, **dict(spec.env_options))
+        try:
+            log = run_episode(env, spec.policy(env, seed=spec.seed), seed=spec.seed)
+        finally:
+            env.close()
+    arrays = log.arrays()
+    arrays["mean_entropy_bits"] = log.mean_entropy_bits
+    meta = dict(log.meta, scenario=spec.name, steps=spec.steps, seed=spec.seed, run_key=spec.key,
+                point=json.dumps(_canonical(dict(spec.point))),
+                policy_identity=json.dumps(policy_identity(spec.policy)),
+                host=_HOST, pid=os.getpid())
+    arrays["meta"] = np.array([f"{k}={v}" for k, v in meta.items()])
+    arrays["wall_time_s"] = np.float64(time.perf_counter() - t0)
+    return arrays
+
+
+def _run_spec(spec: RunSpec) -> tuple[RunSpec, dict]:
+    """Worker entry point."""
+    return spec, _simulate(spec)
+
+
+def simulate_run(
+    scenario,
+    overrides: dict | None = None,
+    rounds: int | None = None,
+    seed: int = 0,
+    steps: int = 100,
+    policy: Callable | None = None,
+    centralized: bool = False,
+    env_options: dict | None = None,
+) -> dict[str, np.ndarray]:
+    """One run of a sweep, as arrays; a pure function of its arguments.
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        Preset name or Scenario.
+    overrides : dict, optional
+        Scenario fields applied on top of it.
+    rounds : int, optional
+        ``n_consensus_rounds`` (shorthand for an override).
+    seed : int
+        ``env.reset(seed)``, and ``policy(env, seed=seed)``.
+    steps : int
+        Episode length (``max_cycles``).
+    policy : callable
+        A policy factory ``(env, seed=None) -> policy`` (e.g. ``baselines.POLICIES[name]``).
+    centralized : bool
+        Track the exact centralized reference.
+    env_options : dict, optional
+        ``reward``, ``team_reward``, ``failures``.
 
     Returns
     -------
@@ -91,43 +302,30 @@ def simulate_run(
         ``positions`` (steps + 1, n_robots, 2), ``rewards`` (steps, n_robots), ``utilities``,
         ``n_neighbors``, ``beta`` (steps + 1, n_robots), ``truth`` (steps + 1, n_cells) int8,
         ``centralized_entropy_bits`` (steps + 1,) when asked, ``meta`` (str array of
-        ``key=value``), ``wall_time_s`` () float64.
+        ``key=value``, with ``run_key`` and ``seed``), ``wall_time_s`` () float64.
     """
-    from threadpoolctl import threadpool_limits
+    from .scenarios import get
 
-    from baselines import make_policy  # the sweep is a command-line backend
-
-    from .env import InfoGatherEnv
-    from .rollout import run_episode
-
-    t0 = time.perf_counter()
-    with threadpool_limits(limits=1):
-        env = InfoGatherEnv(
-            scenario=scenario, max_cycles=steps, centralized_reference=centralized,
-            n_consensus_rounds=rounds, **overrides,
-        )
-        try:
-            log = run_episode(env, make_policy(policy, env, seed=seed), seed=seed)
-        finally:
-            env.close()
-    arrays = log.arrays()
-    arrays["mean_entropy_bits"] = log.mean_entropy_bits
-    meta = dict(log.meta, scenario=scenario, policy=policy, steps=steps)
-    arrays["meta"] = np.array([f"{k}={v}" for k, v in meta.items()])
-    arrays["wall_time_s"] = np.float64(time.perf_counter() - t0)
-    return arrays
+    if policy is None or isinstance(policy, str):
+        raise ValueError(f"policy: must be a policy factory (env, seed=None) -> policy, got {policy!r}")
+    overrides = dict(overrides or {})
+    if rounds is not None:
+        overrides["n_consensus_rounds"] = int(rounds)
+    sc = get(scenario, **overrides)
+    name = scenario if isinstance(scenario, str) else "custom"
+    return _simulate(_spec(sc, name, seed, steps, centralized, env_options or {}, policy,
+                           sorted(overrides.items())))
 
 
-def _run_task(task: tuple) -> tuple[int, int, dict]:
-    """Worker entry point: ``task = (scenario, overrides, rounds, seed, steps, policy, central)``."""
-    scenario, overrides, rounds, seed, steps, policy, centralized = task
-    return rounds, seed, simulate_run(scenario, overrides, rounds, seed, steps, policy, centralized)
-
-
-# --------------------------------------------------------------------- files
-def run_path(out, rounds: int, seed: int) -> Path:
-    """``out/runs/nr{rounds}_seed{seed}.npz``."""
-    return Path(out) / "runs" / f"nr{int(rounds)}_seed{int(seed)}.npz"
+# --------------------------------------------------------------------- run files
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _write_atomic(path: Path, write: Callable) -> None:
@@ -145,132 +343,239 @@ def _write_atomic(path: Path, write: Callable) -> None:
         raise
 
 
-def _save_run(path: Path, arrays: dict) -> None:
-    _write_atomic(path, lambda fh: np.savez_compressed(fh, **arrays))
+def _clean_temporaries(*dirs: Path) -> None:
+    """Remove temporary files left by dead processes of this host (``.NAME.PID.HEX.tmp``)."""
+    for d in dirs:
+        for tmp in d.glob(".*.tmp"):
+            parts = tmp.name[: -len(".tmp")].rsplit(".", 2)
+            try:
+                pid = int(parts[1])
+            except (IndexError, ValueError):
+                pid = -1
+            if pid == os.getpid() or pid <= 0 or not _pid_alive(pid):
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
 
 
-def _load_mean_entropy(path: Path, steps: int) -> np.ndarray | None:
-    """The run's ``mean_entropy_bits`` (steps + 1,), or None if the file is unusable."""
+def _run_metrics(arrays: Mapping, move_tol: float, centralized: bool) -> dict[str, np.ndarray]:
+    """Per-step curves of one run, each (steps + 1,): the summary's metrics before averaging."""
+    pos = np.asarray(arrays["positions"], dtype=np.float64)
+    step_len = np.nan_to_num(np.linalg.norm(np.diff(pos, axis=0), axis=-1))  # dead robots: 0
+    travelled = np.concatenate([np.zeros((1, pos.shape[1])), np.cumsum(step_len, axis=0)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a step where every robot failed
+        out = {
+            "mean_entropy_bits": np.asarray(arrays["mean_entropy_bits"], dtype=np.float64),
+            "mean_utility_bits": np.nanmean(np.asarray(arrays["utilities"], dtype=np.float64), axis=1),
+            "distance_m": travelled.mean(axis=1),
+            "mean_degree": np.nanmean(np.asarray(arrays["n_neighbors"], dtype=np.float64), axis=1),
+            "never_moved": (travelled <= move_tol).sum(axis=1).astype(np.float64),
+        }
+    if centralized:
+        out[CENTRAL_COLUMN] = out["mean_entropy_bits"] - np.asarray(
+            arrays["centralized_entropy_bits"], dtype=np.float64)
+    return out
+
+
+def _validate(path: Path, spec: RunSpec) -> tuple[dict | None, str]:
+    """The run's metric curves if ``path`` is a valid run of ``spec``, else (None, why)."""
+    steps, n = spec.steps, spec.scenario.n_robots
     try:
         with np.load(path, allow_pickle=False) as data:
-            m = np.array(data["mean_entropy_bits"], dtype=np.float64)
-    except Exception:  # noqa: BLE001 - any unreadable file is redone
+            arrays = {k: data[k] for k in data.files}
+    except Exception as err:  # noqa: BLE001 - any unreadable file is redone
+        return None, f"unreadable ({type(err).__name__})"
+    try:
+        meta = dict(s.split("=", 1) for s in arrays["meta"].tolist())
+    except (KeyError, ValueError):
+        return None, "no metadata"
+    if meta.get("run_key") != spec.key:
+        return None, "it belongs to another run (its key differs)"
+    if meta.get("seed") != str(spec.seed):
+        return None, f"its seed is {meta.get('seed')}, not {spec.seed}"
+    shapes = {"entropy_bits": (steps + 1, n), "mean_entropy_bits": (steps + 1,),
+              "positions": (steps + 1, n, 2), "utilities": (steps + 1, n),
+              "n_neighbors": (steps + 1, n)}
+    if spec.centralized:
+        shapes["centralized_entropy_bits"] = (steps + 1,)
+    for k, shape in shapes.items():
+        if k not in arrays or arrays[k].shape != shape:
+            return None, f"{k} has shape {arrays[k].shape if k in arrays else None}, not {shape}"
+    alive = np.isfinite(arrays["positions"]).all(axis=-1)
+    ent, mean = arrays["entropy_bits"], arrays["mean_entropy_bits"]
+    if not np.isfinite(mean).all() or not np.isfinite(ent[alive]).all() or not alive[0].all():
+        return None, "its entropies are not finite"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if not np.allclose(np.nanmean(ent, axis=1), mean, rtol=1e-12, atol=1e-9):
+            return None, "its mean entropy does not match its robots' entropies"
+    if spec.centralized and not np.isfinite(arrays["centralized_entropy_bits"]).all():
+        return None, "its centralized entropies are not finite"
+    tol = NEVER_MOVED_FRACTION * spec.scenario.max_step
+    return _run_metrics(arrays, tol, spec.centralized), ""
+
+
+# --------------------------------------------------------------------- claims
+def _claim_path(out: Path, spec: RunSpec) -> Path:
+    return out / "runs" / f"{spec.stem}.claim"
+
+
+def _claim_owner(path: Path) -> dict | None:
+    """The live owner of a claim, or None when there is no claim or its process is gone."""
+    try:
+        owner = json.loads(path.read_text())
+        pid, host = int(owner["pid"]), str(owner["host"])
+    except (OSError, ValueError, KeyError, TypeError):
         return None
-    return m if m.shape == (steps + 1,) else None
-
-
-def _normalize(value):
-    """JSON round trip: tuples become lists, so stored and new configs compare equal."""
-    return json.loads(json.dumps(value))
-
-
-def _check_config(out: Path, config: dict) -> None:
-    """Store ``config`` in ``out/config.json``, or check it against the stored one."""
-    path = out / "config.json"
-    if path.exists():
-        stored = json.loads(path.read_text())
-        keys = (set(stored) | set(config)) - set(_EXECUTION_KEYS)
-        diff = sorted(k for k in keys if stored.get(k) != config.get(k))
-        if diff:
-            detail = ", ".join(f"{k}: stored {stored.get(k)!r}, now {config.get(k)!r}" for k in diff)
-            raise ValueError(
-                f"out: {out} holds a sweep with other parameters ({detail}); "
-                "use another directory or the stored parameters"
-            )
-    text = json.dumps(config, indent=2, sort_keys=True) + "\n"
-    _write_atomic(path, lambda fh: fh.write(text.encode()))
+    if host == _HOST and (pid == os.getpid() or not _pid_alive(pid)):
+        return None
+    return owner
 
 
 # --------------------------------------------------------------------- summary
-def summarize(curves: dict[int, np.ndarray]) -> list[dict]:
-    """Mean entropy and its 95 % confidence interval per ``n_pi`` and step.
+def summarize(curves: Mapping[tuple, Sequence[Mapping[str, np.ndarray]]],
+              fields: Sequence[str] = ()) -> list[dict]:
+    """Means over runs per grid cell and step, with the entropy's 95 % confidence interval.
 
     Parameters
     ----------
-    curves : dict of int -> (runs, steps + 1) float
-        Per ``n_pi``, every run's robot-mean entropy at each step.
+    curves : dict of tuple -> list of dict of str -> (steps + 1,) float
+        Per grid cell (its values of ``fields``, in order), every run's metric curves: at
+        least ``mean_entropy_bits``; the others of ``METRIC_COLUMNS`` (and
+        ``centralized_gap_bits``) when present. For backward compatibility a cell may also map
+        to a ``(runs, steps + 1)`` array of mean entropies, and a key may be a bare value when
+        ``fields`` has one name.
+    fields : sequence of str
+        The grid fields (default: ``("n_consensus_rounds",)`` for bare integer keys, else none).
 
     Returns
     -------
     list of dict
-        One row per ``(n_pi, step)``, sorted, with the keys of ``SUMMARY_COLUMNS``: the mean
-        over runs and ``mean -/+ 1.96 std / sqrt(runs)`` (``ddof=1``; the mean when runs == 1).
+        One row per ``(cell, step)``, cells in the given order: the grid values, ``step``,
+        ``mean_entropy_bits`` with ``ci_low/ci_high = mean -/+ 1.96 std / sqrt(runs)``
+        (``ddof=1``; the mean when runs == 1), then the other metrics' means over runs.
     """
+    fields = list(fields)
     rows = []
-    for nr in sorted(curves):
-        m = np.asarray(curves[nr], dtype=np.float64)
-        runs = m.shape[0]
+    for cell, runs in curves.items():
+        if not isinstance(cell, tuple):
+            cell = (cell,)
+            if not fields:
+                fields = ["n_consensus_rounds"]
+        if isinstance(runs, np.ndarray) or (runs and not isinstance(runs[0], Mapping)):
+            runs = [{"mean_entropy_bits": np.asarray(c)} for c in np.atleast_2d(runs)]
+        m = np.stack([np.asarray(r["mean_entropy_bits"], dtype=np.float64) for r in runs])
         mean = m.mean(axis=0)
-        half = _Z95 * m.std(axis=0, ddof=1) / math.sqrt(runs) if runs > 1 else np.zeros_like(mean)
+        half = (_Z95 * m.std(axis=0, ddof=1) / math.sqrt(len(runs)) if len(runs) > 1
+                else np.zeros_like(mean))
+        extra = {c: np.mean([r[c] for r in runs], axis=0) for c in (*METRIC_COLUMNS, CENTRAL_COLUMN)
+                 if c in runs[0]}
         for k in range(m.shape[1]):
-            rows.append({
-                "n_consensus_rounds": int(nr),
-                "step": k,
-                "mean_entropy_bits": float(mean[k]),
-                "ci_low": float(mean[k] - half[k]),
-                "ci_high": float(mean[k] + half[k]),
-            })
+            row = {f: _plain(v) for f, v in zip(fields, cell)}
+            row.update(step=k, mean_entropy_bits=float(mean[k]), ci_low=float(mean[k] - half[k]),
+                       ci_high=float(mean[k] + half[k]))
+            row.update({c: float(v[k]) for c, v in extra.items()})
+            rows.append(row)
     return rows
 
 
-def _write_summary(path: Path, rows: list[dict]) -> None:
-    lines = [",".join(SUMMARY_COLUMNS)]
+def _plain(v):
+    """Grid values as plain Python (tuples for sequences)."""
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, list):
+        return tuple(_plain(x) for x in v)
+    return v
+
+
+def _cell_text(v) -> str:
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def _summary_csv(rows: list[dict]) -> str:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    cols = list(rows[0])
+    w.writerow(cols)
     for r in rows:
-        lines.append(",".join(
-            str(r[c]) if isinstance(r[c], int) else repr(float(r[c])) for c in SUMMARY_COLUMNS
-        ))
-    text = "\n".join(lines) + "\n"
-    _write_atomic(path, lambda fh: fh.write(text.encode()))
+        w.writerow([_cell_text(r[c]) for c in cols])
+    return buf.getvalue()
 
 
-def load_runs(out, rounds: Sequence[int] | None = None, seeds: Sequence[int] | None = None):
-    """The finished runs of a sweep directory as EpisodeLogs.
+def load_runs(out, rounds: Sequence | None = None, seeds: Sequence[int] | None = None):
+    """The runs of the sweep recorded in ``out/config.json``, as EpisodeLogs.
 
     Parameters
     ----------
     out : str or Path
-        The sweep's directory (with ``config.json``).
-    rounds, seeds : sequence of int, optional
-        Subsets of the grid (default: all of it).
+        The sweep's directory.
+    rounds : sequence, optional
+        A subset of the cells by their grid value (for a one-field grid) or value tuple.
+    seeds : sequence of int, optional
+        A subset of the seeds.
 
     Returns
     -------
-    dict of int -> list of EpisodeLog
-        Per ``n_pi``, the runs in seed order.
+    dict
+        Per cell, the runs in seed order. A cell's key is its value for a one-field grid (e.g.
+        ``n_pi``), the tuple of its values otherwise (``()`` for no grid).
     """
     from .rollout import EpisodeLog
 
     out = Path(out)
     config = json.loads((out / "config.json").read_text())
-    rounds = config["rounds"] if rounds is None else list(rounds)
-    if seeds is None:
-        seeds = range(config["seed"], config["seed"] + config["runs"])
-    return {int(nr): [EpisodeLog.load(run_path(out, nr, s)) for s in seeds] for nr in rounds}
+    logs = {}
+    for cell in config["cells"]:
+        values = tuple(_plain(v) for v in cell["point"].values())
+        key = values[0] if len(values) == 1 else values
+        if rounds is not None and key not in list(rounds):
+            continue
+        logs[key] = [EpisodeLog.load(out / f) for s, f in zip(cell["seeds"], cell["files"])
+                     if seeds is None or s in list(seeds)]
+    return logs
 
 
 # --------------------------------------------------------------------- backends
-def _execute_serial(tasks, on_done) -> None:
-    for task in tasks:
-        on_done(*_run_task(task))
+def _watch_parent(parent: int) -> None:
+    """In a worker: ignore SIGINT (the driver decides) and exit as soon as the driver is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch():
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(_POLL_S)
+
+    threading.Thread(target=watch, daemon=True, name="watch-parent").start()
 
 
-def _execute_pool(tasks, jobs: int, on_done) -> None:
+def _execute_serial(specs, on_done) -> None:
+    for spec in specs:
+        on_done(*_run_spec(spec))
+
+
+def _execute_pool(specs, jobs: int, on_done) -> None:
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx)
+    pool = ctx.Pool(min(jobs, len(specs)), initializer=_watch_parent, initargs=(os.getpid(),))
     try:
-        futures = [pool.submit(_run_task, t) for t in tasks]
-        for fut in as_completed(futures):
-            on_done(*fut.result())
+        for spec, arrays in pool.imap_unordered(_run_spec, specs):
+            on_done(spec, arrays)
+        pool.close()
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool.terminate()
         raise
-    pool.shutdown(wait=True)
+    finally:
+        pool.join()
 
 
-def _execute_ray(tasks, jobs: int, address: str | None, on_done) -> None:
+def _execute_ray(specs, jobs: int, address: str | None, on_done) -> None:
     import logging
 
     import ray
@@ -287,8 +592,8 @@ def _execute_ray(tasks, jobs: int, address: str | None, on_done) -> None:
         started = True
     pending = []
     try:
-        remote = ray.remote(num_cpus=1)(_run_task)
-        pending = [remote.remote(t) for t in tasks]
+        remote = ray.remote(num_cpus=1, max_retries=0)(_run_spec)
+        pending = [remote.remote(s) for s in specs]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
@@ -301,190 +606,383 @@ def _execute_ray(tasks, jobs: int, address: str | None, on_done) -> None:
             ray.shutdown()
 
 
-# --------------------------------------------------------------------- the sweep
-def _check_args(scenario, rounds, runs, steps, jobs, backend, address, policy, seed, overrides):
-    from baselines import POLICIES
+# --------------------------------------------------------------------- arguments
+def _split_top_level(text: str) -> list[str]:
+    """Split on commas outside brackets and quotes: ``"(0, 1),(2, 3)"`` -> two items."""
+    items, depth, quote, cur = [], 0, None, []
+    for ch in text:
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "([{":
+            depth += 1
+        elif ch in ")]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            items.append("".join(cur))
+            cur = []
+            continue
+        cur.append(ch)
+    items.append("".join(cur))
+    return items
 
-    from .scenarios import get, names
 
-    if not isinstance(scenario, str) or scenario not in names():
-        raise ValueError(f"scenario: must be one of {names()}, got {scenario!r}")
-    try:
-        rounds = sorted({int(r) for r in rounds})
-    except (TypeError, ValueError):
-        raise ValueError(f"rounds: must be integers >= 0, got {rounds!r}") from None
-    if not rounds or rounds[0] < 0:
-        raise ValueError(f"rounds: need at least one value, each >= 0, got {rounds!r}")
-    for name, val, low in (("runs", runs, 1), ("steps", steps, 1), ("jobs", jobs, 1)):
-        if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < low:
-            raise ValueError(f"{name}: must be an integer >= {low}, got {val!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: must be an integer >= 0, got {seed!r}")
+def parse_grid(items: Sequence[str]) -> dict[str, list]:
+    """Parse ``FIELD=v1,v2,...`` strings (the CLI's ``--grid``) into ``{field: values}``.
+
+    Each value is parsed as ``--set FIELD=VALUE`` is (``scenarios.parse_overrides``); commas
+    inside brackets or quotes do not split (``start=((0,0),(1,1)),point``).
+    """
+    from .scenarios import parse_overrides
+
+    grid: dict[str, list] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--grid: expected FIELD=v1,v2,..., got {item!r}")
+        field, raw = (s.strip() for s in item.split("=", 1))
+        if field in grid:
+            raise ValueError(f"--grid: {field} given twice")
+        values = _split_top_level(raw)
+        if any(not v.strip() for v in values):
+            raise ValueError(f"--grid: {field} has an empty value in {raw!r}")
+        grid[field] = [parse_overrides([f"{field}={v.strip()}"])[field] for v in values]
+    return grid
+
+
+def _grid_values(field: str, values) -> list:
+    if isinstance(values, (str, bytes)) or not isinstance(values, Sequence | np.ndarray):
+        raise ValueError(f"grid: {field} needs a sequence of values, got {values!r}")
+    vals, seen = [], set()
+    for v in values:
+        c = json.dumps(_canonical(v), sort_keys=True)
+        if c not in seen:
+            seen.add(c)
+            vals.append(_plain(v))
+    if not vals:
+        raise ValueError(f"grid: {field} needs at least one value")
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        vals.sort()
+    return vals
+
+
+def _check_int(name: str, val, low: int) -> int:
+    if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < low:
+        raise ValueError(f"{name}: must be an integer >= {low}, got {val!r}")
+    return int(val)
+
+
+def _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed, overrides,
+          centralized, env_options) -> tuple[list[str], list[tuple], list[list[RunSpec]]]:
+    """Check every argument and build every run's spec; nothing is written or run."""
+    from .scenarios import Scenario, get, names
+
+    if not (isinstance(scenario, Scenario) or (isinstance(scenario, str) and scenario in names())):
+        raise ValueError(f"scenario: must be a Scenario or one of {names()}, got {scenario!r}")
+    runs, steps = _check_int("runs", runs, 1), _check_int("steps", steps, 1)
+    jobs, seed = _check_int("jobs", jobs, 1), _check_int("seed", seed, 0)
     if backend not in BACKENDS:
         raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
     if address is not None and backend != "ray":
         raise ValueError("address: only with backend='ray'")
-    if policy not in POLICIES:
-        raise ValueError(f"policy: must be one of {sorted(POLICIES)}, got {policy!r}")
-    if "n_consensus_rounds" in overrides:
-        raise ValueError("overrides: n_consensus_rounds is the swept variable; use rounds")
-    for nr in (rounds[0], rounds[-1]):
-        get(scenario, n_consensus_rounds=nr, **overrides)  # raises ValueError naming the field
-    return rounds
+    if policy is None or isinstance(policy, str):
+        raise ValueError(
+            f"policy: must be a policy factory (env, seed=None) -> policy (e.g. "
+            f"baselines.POLICIES['gradient']; the command line takes names), got {policy!r}"
+        )
+    policy_identity(policy)  # raises for a factory that cannot be identified
+    if jobs > 1 or backend == "ray":
+        try:
+            pickle.dumps(policy)
+        except Exception as err:  # noqa: BLE001 - any pickling failure
+            raise ValueError(f"policy: must be picklable to run in workers ({err})") from None
+    fields = {f.name for f in dataclasses.fields(Scenario)}
+    unknown = sorted(set(grid) - fields)
+    if unknown:
+        raise ValueError(f"grid: unknown Scenario field(s) {unknown}")
+    both = sorted(set(grid) & set(overrides))
+    if both:
+        raise ValueError(f"overrides: {both} are swept (in the grid); remove them from overrides")
+    env_options = dict(env_options or {})
+    bad = sorted(set(env_options) - set(ENV_OPTIONS))
+    if bad:
+        raise ValueError(f"env_options: unknown option(s) {bad}; choose from {list(ENV_OPTIONS)}")
+    axes = list(grid)
+    values = [_grid_values(f, grid[f]) for f in axes]
+    name = scenario if isinstance(scenario, str) else "custom"
+    points, specs = [], []
+    for combo in itertools.product(*values):
+        point = tuple(zip(axes, combo))
+        sc = get(scenario, **overrides, **dict(point))  # raises ValueError naming the field
+        points.append(combo)
+        specs.append([_spec(sc, name, seed + r, steps, centralized, env_options, policy, point)
+                      for r in range(runs)])
+    if env_options:
+        from .env import InfoGatherEnv
+
+        InfoGatherEnv(scenario=specs[0][0].scenario, max_cycles=steps, **env_options).close()
+    return axes, points, specs
 
 
+# --------------------------------------------------------------------- the sweep
 def run_sweep(
-    scenario: str,
-    rounds: Sequence[int],
-    runs: int,
-    steps: int,
-    out,
+    scenario,
+    rounds: Sequence[int] | None = None,
+    runs: int = 10,
+    steps: int = 100,
+    out="runs/sweep",
     jobs: int = 1,
     backend: str = "local",
     address: str | None = None,
-    policy: str = "gradient",
+    policy: Callable | None = None,
     seed: int = 0,
     overrides: dict | None = None,
     progress: bool = True,
     centralized: bool = False,
+    *,
+    grid: Mapping[str, Sequence] | None = None,
+    env_options: dict | None = None,
 ) -> list[dict]:
-    """Run (or finish) a Monte Carlo sweep over ``n_consensus_rounds`` and summarize it.
+    """Run (or finish) a Monte Carlo sweep over a grid of Scenario fields and summarize it.
 
     Parameters
     ----------
-    scenario : str
-        Preset name (``"indoor"``, ``"outdoor"``, ``"swarm100"``, ``"swarm100_spread"``).
-    rounds : sequence of int
-        Values of ``n_consensus_rounds``.
+    scenario : str or Scenario
+        Preset name (``"indoor"``, ``"outdoor"``, ``"swarm100"``, ...) or a Scenario.
+    rounds : sequence of int, optional
+        Shorthand for ``grid={"n_consensus_rounds": rounds}``.
     runs : int
-        Seeded runs per value; run ``r`` uses ``seed + r``.
+        Seeded runs per grid cell; run ``r`` uses ``seed + r``.
     steps : int
         Steps per run.
     out : str or Path
-        The sweep's directory (see the module docstring); reused on a rerun.
+        The sweep's directory (see the module docstring); shared and reused across sweeps.
     jobs : int
         Parallel workers.
     backend : {"local", "ray"}
     address : str, optional
         A Ray cluster's address (``backend="ray"``); default: start a local instance.
-    policy : str
-        A baseline's name.
+    policy : callable
+        A policy factory ``(env, seed=None) -> policy`` that :func:`policy_identity` can
+        identify (e.g. ``baselines.POLICIES["random"]``); picklable when ``jobs > 1`` or on Ray.
     seed : int
         First seed.
     overrides : dict, optional
-        Scenario fields applied to every run (not ``n_consensus_rounds``).
+        Scenario fields applied to every run (not the grid's fields).
     progress : bool
-        Show a progress bar over runs and print what is done.
+        Show a progress bar over the whole sweep and print what is done.
     centralized : bool
-        Track and store the exact centralized reference (``centralized_entropy_bits``).
+        Track the exact centralized reference; the summary gains ``centralized_gap_bits``.
+    grid : dict of str -> sequence, optional
+        Scenario fields and their values; the sweep runs their product. Numeric values are
+        sorted, duplicates dropped.
+    env_options : dict, optional
+        ``InfoGatherEnv`` options for every run: ``reward``, ``team_reward``, ``failures``.
 
     Returns
     -------
     list of dict
-        The summary rows, also written to ``out/summary.csv``: keys ``SUMMARY_COLUMNS``, one row
-        per ``(n_pi, step)`` with ``step = 0 .. steps``.
+        The summary rows, also written to ``out/summary.csv``: one per ``(cell, step)``, keys
+        the grid fields, then ``SUMMARY_COLUMNS``, then ``METRIC_COLUMNS`` (the means over runs
+        of: the robots' mean utility ``U`` in bits, the mean distance travelled by a robot
+        since the start in metres, the mean number of network neighbours, the number of
+        robots that have not moved yet -- travelled at most 1 % of ``max_step``), then
+        ``centralized_gap_bits`` (robots' mean entropy minus the centralized one) with
+        ``centralized``.
 
     Raises
     ------
     ValueError
-        Invalid arguments, or ``out`` holding a sweep with other parameters (``jobs``,
-        ``backend`` and ``address`` may change).
+        Invalid arguments (before anything runs), an ``out`` that is a file or cannot be
+        created, or a read-only ``out`` in which runs are missing.
     """
-    from tqdm import tqdm
-
-    from .figures import plot_sweep
-
-    overrides = _normalize(dict(overrides or {}))
-    rounds = _check_args(scenario, rounds, runs, steps, jobs, backend, address, policy, seed,
-                         overrides)
-    runs, steps, jobs, seed = int(runs), int(steps), int(jobs), int(seed)
+    grid = dict(grid or {})
+    if rounds is not None:
+        if "n_consensus_rounds" in grid:
+            raise ValueError("rounds: give n_consensus_rounds either as rounds or in grid, not both")
+        if isinstance(rounds, (str, bytes)) or not isinstance(rounds, Sequence | np.ndarray):
+            raise ValueError(f"rounds: must be a sequence of integers, got {rounds!r}")
+        grid = {"n_consensus_rounds": list(rounds), **grid}
+    overrides = dict(overrides or {})
+    if "n_consensus_rounds" in overrides and "n_consensus_rounds" in grid:
+        raise ValueError("overrides: n_consensus_rounds is the swept variable; use rounds")
+    axes, points, cells = _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed,
+                                overrides, centralized, env_options)
     out = Path(out)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
-    config = {
-        "scenario": scenario, "rounds": rounds, "runs": runs, "steps": steps, "policy": policy,
-        "seed": seed, "overrides": overrides, "centralized": bool(centralized),
-        "jobs": jobs, "backend": backend, "address": address,
-    }
-    _check_config(out, config)
-    for stray in (out / "runs").glob(".*.tmp"):  # left by a run killed while writing
-        with contextlib.suppress(OSError):
-            stray.unlink()
+    writable = prepare_out(out, subdirs=("runs",), missing_ok_readonly=True)
+    specs = [s for cell in cells for s in cell]
+    curves: dict[str, dict] = {}
 
-    grid = [(nr, seed + r) for r in range(runs) for nr in rounds]
-    curves: dict[int, dict[int, np.ndarray]] = {nr: {} for nr in rounds}
-    todo = []
-    for nr, s in grid:
-        path = run_path(out, nr, s)
-        m = _load_mean_entropy(path, steps) if path.exists() else None
-        if m is None:
+    def scan(lock_held: bool) -> list[RunSpec]:
+        todo = []
+        for spec in specs:
+            if spec.key in curves:
+                continue
+            path = run_path(out, spec)
             if path.exists():
-                warnings.warn(f"{path} is unreadable or incomplete; running it again", stacklevel=2)
-            todo.append((scenario, overrides, nr, s, steps, policy, bool(centralized)))
-        else:
-            curves[nr][s] = m
-    if not todo:
-        if progress:
-            print(f"all {len(grid)} runs already done in {out}")
+                m, why = _validate(path, spec)
+                if m is not None:
+                    curves[spec.key] = m
+                    continue
+                if lock_held:
+                    warnings.warn(f"{path.name} is not a valid run of this sweep ({why}); "
+                                  "running it again", stacklevel=3)
+            todo.append(spec)
+        return todo
+
+    if not writable:
+        todo = scan(lock_held=False)
+        if todo:
+            raise ValueError(f"out: {out} is read-only and {len(todo)} of {len(specs)} runs are "
+                             "missing; use a writable directory")
+        warnings.warn(f"out: {out} is read-only; the summary is not rewritten", stacklevel=2)
     else:
-        if progress and len(todo) < len(grid):
-            print(f"{len(grid) - len(todo)} of {len(grid)} runs already done in {out}; "
-                  f"running {len(todo)}")
-        bar = tqdm(total=len(todo), desc=f"sweep {scenario}", unit="run", disable=not progress)
+        from filelock import FileLock
 
-        def on_done(nr: int, s: int, arrays: dict) -> None:
-            _save_run(run_path(out, nr, s), arrays)
-            curves[nr][s] = np.asarray(arrays["mean_entropy_bits"], dtype=np.float64)
-            bar.set_postfix_str(f"n_pi={nr} seed={s} {float(arrays['wall_time_s']):.1f}s")
-            bar.update()
+        lock = FileLock(str(out / ".lock"))
+        with lock:
+            _clean_temporaries(out, out / "runs")
+            todo = scan(lock_held=True)
+        if progress:
+            done = len(specs) - len(todo)
+            if not todo:
+                print(f"all {len(specs)} runs already done in {out}")
+            elif done:
+                print(f"{done} of {len(specs)} runs already done in {out}; running {len(todo)}")
+        if todo:
+            _drive(out, lock, todo, curves, jobs, backend, address, progress,
+                   total=len(specs), desc=f"sweep {scenario if isinstance(scenario, str) else 'custom'}")
 
-        try:
-            if backend == "ray":
-                _execute_ray(todo, jobs, address, on_done)
-            elif jobs == 1 or len(todo) == 1:
-                _execute_serial(todo, on_done)
-            else:
-                _execute_pool(todo, jobs, on_done)
-        finally:
-            bar.close()
-
-    rows = summarize({nr: np.stack([c[s] for s in sorted(c)]) for nr, c in curves.items()})
-    _write_summary(out / "summary.csv", rows)
-    fig = plot_sweep(rows, title=f"{scenario}: {runs} run(s) per $n_\\pi$")
-    _write_atomic(out / "sweep.png", lambda fh: fig.savefig(fh, format="png", dpi=120))
+    groups = {point: [curves[s.key] for s in cell] for point, cell in zip(points, cells)}
+    rows = summarize(groups, axes)
+    if writable:
+        _write_results(out, lock, rows, axes, points, cells, scenario, runs, steps, seed, overrides,
+                       centralized, env_options, policy)
     return rows
 
 
-# --------------------------------------------------------------------- command line
-def _parse_rounds(text: str) -> list[int]:
+def _drive(out: Path, lock, todo: list[RunSpec], curves: dict, jobs: int, backend: str,
+           address: str | None, progress: bool, total: int, desc: str) -> None:
+    """Claim, run and store ``todo``; wait for runs other live processes have claimed."""
+    from tqdm import tqdm
+
+    remaining = {s.key: s for s in todo}
+    mine: set[str] = set()
+    bar = tqdm(total=total, initial=total - len(todo), desc=desc, unit="run", disable=not progress)
+
+    def on_done(spec: RunSpec, arrays: dict) -> None:
+        with lock:
+            _write_atomic(run_path(out, spec), lambda fh: np.savez_compressed(fh, **arrays))
+            with contextlib.suppress(OSError):
+                _claim_path(out, spec).unlink()
+        mine.discard(spec.key)
+        remaining.pop(spec.key, None)
+        tol = NEVER_MOVED_FRACTION * spec.scenario.max_step
+        curves[spec.key] = _run_metrics(arrays, tol, spec.centralized)
+        bar.set_postfix_str(f"seed={spec.seed} {float(arrays['wall_time_s']):.1f}s")
+        bar.update()
+
     try:
-        return [int(v) for v in str(text).split(",") if v.strip()]
-    except ValueError:
-        raise ValueError(f"--rounds: expected comma-separated integers, got {text!r}") from None
+        while remaining:
+            claimed, others = [], set()
+            with lock:
+                for key, spec in list(remaining.items()):
+                    owner = _claim_owner(_claim_path(out, spec))
+                    if owner is not None:
+                        others.add(owner.get("pid"))
+                        continue
+                    path = run_path(out, spec)
+                    if key not in mine and path.exists():
+                        m, _ = _validate(path, spec)
+                        if m is not None:  # finished by another sweep meanwhile
+                            curves[key] = m
+                            del remaining[key]
+                            bar.update()
+                            continue
+                    text = json.dumps({"pid": os.getpid(), "host": _HOST, "time": time.time()})
+                    _write_atomic(_claim_path(out, spec), lambda fh, t=text: fh.write(t.encode()))
+                    mine.add(key)
+                    claimed.append(spec)
+            if claimed:
+                if backend == "ray":
+                    _execute_ray(claimed, jobs, address, on_done)
+                elif jobs == 1 or len(claimed) == 1:
+                    _execute_serial(claimed, on_done)
+                else:
+                    _execute_pool(claimed, jobs, on_done)
+            elif remaining:
+                bar.set_postfix_str(f"waiting for {len(remaining)} run(s) claimed by pid "
+                                    f"{', '.join(map(str, sorted(others, key=str)))}")
+                time.sleep(_POLL_S)
+    finally:
+        bar.close()
+        if mine:
+            with lock:
+                for spec in todo:
+                    if spec.key in mine:
+                        with contextlib.suppress(OSError):
+                            _claim_path(out, spec).unlink()
 
 
+def _write_results(out, lock, rows, axes, points, cells, scenario, runs, steps, seed, overrides,
+                   centralized, env_options, policy) -> None:
+    """config.json (the record), summary.csv and sweep.png, together under the lock."""
+    import io
+
+    from . import __version__
+    from .plots import plot_sweep
+
+    name = scenario if isinstance(scenario, str) else "custom"
+    config = {
+        "scenario": name, "grid": {f: [_canonical(p[i]) for p in points] for i, f in enumerate(axes)},
+        "runs": runs, "steps": steps, "seed": seed, "overrides": _canonical(overrides),
+        "centralized": bool(centralized), "env_options": _canonical(dict(env_options or {})),
+        "policy": policy_identity(policy), "version": __version__,
+        "cells": [{"point": {f: _canonical(v) for f, v in zip(axes, p)},
+                   "seeds": [s.seed for s in cell],
+                   "files": [f"runs/{s.stem}.npz" for s in cell],
+                   "keys": [s.key for s in cell]} for p, cell in zip(points, cells)],
+    }
+    fig = plot_sweep(rows, title=f"{name}: {runs} run(s) per cell")
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=120)
+    text = json.dumps(config, indent=2, sort_keys=True) + "\n"
+    with lock:
+        _write_atomic(out / "config.json", lambda fh: fh.write(text.encode()))
+        _write_atomic(out / "summary.csv", lambda fh: fh.write(_summary_csv(rows).encode()))
+        _write_atomic(out / "sweep.png", lambda fh: fh.write(png.getvalue()))
+
+
+# --------------------------------------------------------------------- command line
 def _format_table(rows: list[dict], steps: int) -> str:
+    fields = list(rows[0])[: list(rows[0]).index("step")]
     ks = [k for k in (0, 50, 100, 200) if k < steps] + [steps]
-    head = "n_pi | " + " | ".join(f"H(k={k}) [bit] (95% CI)" for k in ks)
+    label = ", ".join("n_pi" if f == "n_consensus_rounds" else f for f in fields) or "cell"
+    cells: dict[tuple, dict] = {}
+    for r in rows:
+        cells.setdefault(tuple(r[f] for f in fields), {})[r["step"]] = r
+    keys = [", ".join(map(str, c)) or "-" for c in cells]
+    width = max(len(label), *map(len, keys))
+    head = f"{label:<{width}} | " + " | ".join(f"H(k={k}) [bit] (95% CI)" for k in ks)
     lines = [head, "-" * len(head)]
-    by = {(r["n_consensus_rounds"], r["step"]): r for r in rows}
-    for nr in sorted({r["n_consensus_rounds"] for r in rows}):
-        cells = []
-        for k in ks:
-            r = by[(nr, k)]
-            cells.append(f"{r['mean_entropy_bits']:6.3f} [{r['ci_low']:6.3f}, {r['ci_high']:6.3f}]")
-        lines.append(f"{nr:4d} | " + " | ".join(cells))
+    for key, by in zip(keys, cells.values()):
+        parts = [f"{by[k]['mean_entropy_bits']:6.3f} [{by[k]['ci_low']:6.3f}, {by[k]['ci_high']:6.3f}]"
+                 for k in ks]
+        lines.append(f"{key:<{width}} | " + " | ".join(parts))
     return "\n".join(lines)
 
 
-def sweep_command(args) -> int:
-    """``infogather sweep SCENARIO --rounds 0,3,10 --runs R --steps N --jobs J --out DIR``.
+def sweep_command(args, policy: Callable) -> int:
+    """``infogather sweep SCENARIO --grid F=v1,v2 [--grid ...] --runs R --steps N --out DIR``.
 
     Parameters
     ----------
     args : argparse.Namespace
-        ``scenario``, ``overrides`` (``FIELD=VALUE`` strings), ``rounds`` (comma-separated),
-        ``runs``, ``steps``, ``jobs``, ``backend``, ``address``, ``policy``, ``seed``, ``out``
-        and, optionally, ``centralized``.
+        ``scenario``, ``overrides`` (``FIELD=VALUE`` strings), ``grid`` (``FIELD=v1,v2``
+        strings), ``rounds`` (comma-separated, or None), ``runs``, ``steps``, ``jobs``,
+        ``backend``, ``address``, ``seed``, ``out``, ``centralized``.
+    policy : callable
+        The policy factory (the command line builds it from ``--policy``).
 
     Returns
     -------
@@ -493,12 +991,19 @@ def sweep_command(args) -> int:
     """
     from .scenarios import parse_overrides
 
+    grid = parse_grid(args.grid or [])
+    if args.rounds is not None:
+        if "n_consensus_rounds" in grid:
+            raise ValueError("--rounds: is shorthand for --grid n_consensus_rounds=...; give one")
+        grid = {**parse_grid([f"n_consensus_rounds={args.rounds}"]), **grid}
+    elif not grid:
+        grid = {"n_consensus_rounds": [0, 3, 10]}
     t0 = time.perf_counter()
     rows = run_sweep(
-        args.scenario, _parse_rounds(args.rounds), args.runs, args.steps, args.out,
-        jobs=args.jobs, backend=args.backend, address=args.address, policy=args.policy,
-        seed=args.seed, overrides=parse_overrides(args.overrides), progress=True,
-        centralized=bool(getattr(args, "centralized", False)),
+        args.scenario, runs=args.runs, steps=args.steps, out=args.out, jobs=args.jobs,
+        backend=args.backend, address=args.address, policy=policy, seed=args.seed,
+        overrides=parse_overrides(args.overrides), progress=True,
+        centralized=bool(args.centralized), grid=grid,
     )
     print(_format_table(rows, args.steps))
     print(f"wall time {time.perf_counter() - t0:.1f} s; summary in {Path(args.out) / 'summary.csv'}")

@@ -8,6 +8,7 @@
 import numpy as np
 import pytest
 
+from infogather_env.paper import BaselinePolicy
 from infogather_env.sweep import simulate_run
 
 SMALL = {"n_state_samples": 200, "n_obs_samples": 200}
@@ -18,7 +19,7 @@ SEEDS = (0, 1, 2)
 def _final_mean_entropy(rounds, policy="gradient", centralized=False):
     out = []
     for s in SEEDS:
-        run = simulate_run("indoor", SMALL, rounds, s, STEPS, policy, centralized)
+        run = simulate_run("indoor", SMALL, rounds, s, STEPS, BaselinePolicy(policy), centralized)
         out.append(run)
     return out
 

@@ -1,22 +1,30 @@
-"""``infogather sweep``: backends agree, interrupted sweeps resume, reruns do no work."""
+"""``infogather sweep``: grids over any field, content-addressed runs, races, kills and resumes."""
 
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from infogather_env import scenarios, sweep
 from infogather_env.cli import main
-from infogather_env.rollout import EpisodeLog
-from infogather_env.sweep import SUMMARY_COLUMNS, run_path, run_sweep, summarize
+from infogather_env.paper import BaselinePolicy
+from infogather_env.sweep import METRIC_COLUMNS, SUMMARY_COLUMNS, run_sweep, summarize
 
 TINY = {"n_state_samples": 60, "n_obs_samples": 60}
 TINY_ARGS = ["--set", "n_state_samples=60", "--set", "n_obs_samples=60"]
+GRADIENT = BaselinePolicy("gradient")
+RANDOM = BaselinePolicy("random")
+ENV = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg",
+           PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+CLI = [sys.executable, "-m", "infogather_env.cli"]
 
 
 def _csv_rows(path):
@@ -28,6 +36,17 @@ def _mtimes(out):
     return {p.name: p.stat().st_mtime_ns for p in (out / "runs").glob("*.npz")}
 
 
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _dead_pid():
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    return proc.pid
+
+
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("local")
@@ -37,9 +56,10 @@ def local_sweep(tmp_path_factory):
     return out
 
 
+# --------------------------------------------------------------------- the summary
 def test_summary_columns_and_rows(local_sweep):
     rows = _csv_rows(local_sweep / "summary.csv")
-    assert tuple(rows[0]) == SUMMARY_COLUMNS
+    assert tuple(rows[0]) == ("n_consensus_rounds", *SUMMARY_COLUMNS, *METRIC_COLUMNS)
     body = rows[1:]
     assert len(body) == 2 * (6 + 1)
     assert sorted({int(r[0]) for r in body}) == [0, 3]
@@ -48,110 +68,377 @@ def test_summary_columns_and_rows(local_sweep):
         assert lo <= m <= hi
     assert (local_sweep / "sweep.png").stat().st_size > 0
     config = json.loads((local_sweep / "config.json").read_text())
-    assert config["rounds"] == [0, 3] and config["runs"] == 2 and config["steps"] == 6
-    log = EpisodeLog.load(run_path(local_sweep, 3, 1))
-    assert log.entropy_bits.shape == (7, 5)
+    assert config["grid"] == {"n_consensus_rounds": [0, 3]} and config["runs"] == 2
+    assert config["policy"] == {"key": {"baseline": "gradient", "params": {}}}
+    logs = sweep.load_runs(local_sweep)
+    assert sorted(logs) == [0, 3] and [lg.meta["seed"] for lg in logs[3]] == ["0", "1"]
+    assert logs[3][1].entropy_bits.shape == (7, 5)
 
 
-def test_summary_is_the_mean_and_normal_ci_over_runs(local_sweep):
-    curves = {}
+def test_summary_is_the_mean_and_ci_over_runs_and_metrics_match_the_logs(local_sweep):
+    from infogather_env.plots import load_summary
+
+    logs = sweep.load_runs(local_sweep)
+    rows = load_summary(local_sweep / "summary.csv")
     for nr in (0, 3):
-        curves[nr] = np.stack([
-            np.load(run_path(local_sweep, nr, s))["mean_entropy_bits"] for s in (0, 1)
-        ])
-    rows = summarize(curves)
-    m = curves[3].mean(axis=0)
-    half = 1.96 * curves[3].std(axis=0, ddof=1) / np.sqrt(2)
-    r3 = [r for r in rows if r["n_consensus_rounds"] == 3]
-    assert np.allclose([r["mean_entropy_bits"] for r in r3], m)
-    assert np.allclose([r["ci_high"] for r in r3], m + half)
-    single = summarize({0: curves[0][:1]})
+        runs = logs[nr]
+        r_nr = [r for r in rows if r["n_consensus_rounds"] == nr]
+        m = np.stack([lg.mean_entropy_bits for lg in runs])
+        half = 1.96 * m.std(axis=0, ddof=1) / np.sqrt(2)
+        assert np.allclose([r["mean_entropy_bits"] for r in r_nr], m.mean(axis=0))
+        assert np.allclose([r["ci_high"] for r in r_nr], m.mean(axis=0) + half)
+        # the further metrics, recomputed step by step with plain loops
+        for k in (0, 3, 6):
+            dist, moved, util, deg = [], [], [], []
+            for lg in runs:
+                d = [sum(np.linalg.norm(lg.positions[j + 1, i] - lg.positions[j, i]) for j in range(k))
+                     for i in range(5)]
+                dist.append(np.mean(d))
+                moved.append(sum(x <= 0.01 * 0.2 for x in d))  # 1 % of max_step = 0.1 m/s * 2 s
+                util.append(np.mean(lg.utilities[k]))
+                deg.append(np.mean(lg.n_neighbors[k]))
+            row = r_nr[k]
+            assert row["distance_m"] == pytest.approx(np.mean(dist))
+            assert row["never_moved"] == pytest.approx(np.mean(moved))
+            assert row["mean_utility_bits"] == pytest.approx(np.mean(util))
+            assert row["mean_degree"] == pytest.approx(np.mean(deg))
+        assert r_nr[0]["never_moved"] == 5 and r_nr[0]["distance_m"] == 0
+    single = summarize({0: m[:1]})
     assert all(r["ci_low"] == r["mean_entropy_bits"] == r["ci_high"] for r in single)
-    # the file holds the same numbers as the function returns
-    body = _csv_rows(local_sweep / "summary.csv")[1:]
-    assert np.allclose([float(r[2]) for r in body], [r["mean_entropy_bits"] for r in rows])
 
 
-def test_ray_backend_gives_identical_summary(local_sweep, tmp_path):
+def test_two_field_grid_gives_every_combination(tmp_path, capsys):
+    rc = main(["sweep", "indoor", "--grid", "comm_radius=1.5,4", "--grid", "n_robots=3,5",
+               "--runs", "1", "--steps", "3", "--centralized", "--out", str(tmp_path), *TINY_ARGS])
+    assert rc == 0
+    rows = _csv_rows(tmp_path / "summary.csv")
+    assert tuple(rows[0]) == ("comm_radius", "n_robots", *SUMMARY_COLUMNS, *METRIC_COLUMNS,
+                              "centralized_gap_bits")
+    cells = {(float(r[0]), int(r[1])) for r in rows[1:]}
+    assert cells == {(1.5, 3), (1.5, 5), (4.0, 3), (4.0, 5)}
+    assert len(rows) - 1 == 4 * 4
+    logs = sweep.load_runs(tmp_path)
+    assert logs[(1.5, 3)][0].entropy_bits.shape == (4, 3)
+    assert logs[(4, 5)][0].entropy_bits.shape == (4, 5)
+    for r in rows[1:]:  # the gap is the robots' mean minus the centralized reference
+        lg = logs[(float(r[0]), int(r[1]))][0]
+        k = int(r[2])
+        assert float(r[-1]) == pytest.approx(lg.mean_entropy_bits[k] - lg.centralized_entropy_bits[k])
+    assert "comm_radius, n_robots" in capsys.readouterr().out
+
+
+def test_any_field_can_be_swept_from_python(tmp_path):
+    rows = run_sweep("indoor", grid={"consensus_rule": ["floodmax", "metropolis"]}, runs=1, steps=2,
+                     out=tmp_path, policy=RANDOM, overrides=TINY, progress=False)
+    assert [r["consensus_rule"] for r in rows if r["step"] == 0] == ["floodmax", "metropolis"]
+    assert list(rows[0])[:2] == ["consensus_rule", "step"]
+
+
+# --------------------------------------------------------------------- backends agree
+def test_ray_backend_gives_identical_summary_on_two_workers(local_sweep, tmp_path):
     pytest.importorskip("ray")
     rc = main(["sweep", "indoor", "--rounds", "0,3", "--runs", "2", "--steps", "6", "--jobs", "2",
                "--backend", "ray", "--out", str(tmp_path), *TINY_ARGS])
     assert rc == 0
     assert (tmp_path / "summary.csv").read_bytes() == (local_sweep / "summary.csv").read_bytes()
+    pids = {lg.meta["pid"] for logs in sweep.load_runs(tmp_path).values() for lg in logs}
+    assert len(pids) >= 2, "the runs should have been spread over two Ray workers"
 
 
 def test_serial_gives_identical_summary(local_sweep, tmp_path):
-    run_sweep("indoor", [3, 0], 2, 6, tmp_path, jobs=1, overrides=TINY, progress=False)
+    run_sweep("indoor", [3, 0], 2, 6, tmp_path, jobs=1, overrides=TINY, progress=False,
+              policy=GRADIENT)
     assert (tmp_path / "summary.csv").read_bytes() == (local_sweep / "summary.csv").read_bytes()
 
 
+# --------------------------------------------------------------------- reuse and its guards
 def test_second_identical_command_does_no_work(local_sweep, capsys):
     before = _mtimes(local_sweep)
-    t0 = time.perf_counter()
     rc = main(["sweep", "indoor", "--rounds", "0,3", "--runs", "2", "--steps", "6", "--jobs", "1",
                "--out", str(local_sweep), *TINY_ARGS])
     assert rc == 0
     assert "all 4 runs already done" in capsys.readouterr().out
     assert _mtimes(local_sweep) == before
-    assert time.perf_counter() - t0 < 10
 
 
-def test_other_parameters_are_refused(local_sweep, capsys):
-    with pytest.raises(ValueError, match="steps"):
-        run_sweep("indoor", [0, 3], 2, 7, local_sweep, overrides=TINY, progress=False)
-    rc = main(["sweep", "indoor", "--rounds", "0,3", "--runs", "2", "--steps", "6",
-               "--out", str(local_sweep), "--set", "n_state_samples=61",
-               "--set", "n_obs_samples=60"])
-    assert rc == 2
-    assert "overrides" in capsys.readouterr().err
+def test_a_sweep_with_more_runs_reuses_the_shared_ones(local_sweep, tmp_path, capsys):
+    out = _copy(local_sweep, tmp_path / "more")
+    before = _mtimes(out)
+    run_sweep("indoor", [0, 3], 3, 6, out, overrides=TINY, policy=GRADIENT)
+    assert "4 of 6 runs already done" in capsys.readouterr().out
+    after = _mtimes(out)
+    assert len(after) == 6 and all(after[n] == t for n, t in before.items())
 
 
+def test_deleted_config_never_reuses_another_sweeps_runs(local_sweep, tmp_path):
+    out = _copy(local_sweep, tmp_path / "deleted")
+    (out / "config.json").unlink()
+    before = _mtimes(out)
+    other = {"n_state_samples": 61, "n_obs_samples": 60}
+    rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=other, policy=GRADIENT, progress=False)
+    fresh = run_sweep("indoor", [0, 3], 2, 6, tmp_path / "fresh", overrides=other, policy=GRADIENT,
+                      progress=False)
+    assert rows == fresh
+    after = _mtimes(out)
+    assert len(after) == 8 and all(after[n] == t for n, t in before.items())
+    # and the original sweep, its config gone, still finds its own runs
+    again = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert again == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
+                              progress=False)
+    assert _mtimes(out) == after
+
+
+def _spec_path(out, rounds, seed):
+    config = json.loads((out / "config.json").read_text())
+    for cell in config["cells"]:
+        if cell["point"] == {"n_consensus_rounds": rounds}:
+            return out / cell["files"][cell["seeds"].index(seed)]
+    raise KeyError((rounds, seed))
+
+
+def test_foreign_and_corrupt_run_files_are_redone(local_sweep, tmp_path):
+    out = _copy(local_sweep, tmp_path / "foreign")
+    expected = (local_sweep / "summary.csv").read_bytes()
+    seed0, seed1 = _spec_path(out, 3, 0), _spec_path(out, 3, 1)
+    shutil.copyfile(seed0, seed1)  # another seed's run under this seed's name
+    with pytest.warns(UserWarning, match="another run"):
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert (out / "summary.csv").read_bytes() == expected
+    # all-NaN entropies behind a valid key and seed
+    with np.load(seed1) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["entropy_bits"] = np.full_like(arrays["entropy_bits"], np.nan)
+    arrays["mean_entropy_bits"] = np.full_like(arrays["mean_entropy_bits"], np.nan)
+    np.savez_compressed(seed1, **arrays)
+    with pytest.warns(UserWarning, match="not finite"):
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert (out / "summary.csv").read_bytes() == expected
+    # entropies edited so that they no longer match their mean, and a file that is not a zip
+    with np.load(seed1) as data:
+        arrays = {k: data[k] for k in data.files}
+    arrays["entropy_bits"] = arrays["entropy_bits"] - 1.0
+    np.savez_compressed(seed1, **arrays)
+    seed0.write_bytes(b"not a zip")
+    with pytest.warns(UserWarning) as record:
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    messages = " ".join(str(w.message) for w in record)
+    assert "does not match" in messages and "unreadable" in messages
+    assert (out / "summary.csv").read_bytes() == expected
+
+
+def test_run_keys_cover_what_determines_a_run():
+    sc = scenarios.get("indoor", **TINY)
+    base = sweep.run_key(sc, 0, 6, False, (), GRADIENT)
+    assert base == sweep.run_key(scenarios.get("indoor", **TINY), 0, 6, False, (), GRADIENT)
+    moved = [p.copy() for p in sc.partition.polygons]
+    moved[3][0] += 1e-9  # the geometry, not only the field values
+    variants = [
+        sweep.run_key(sc.replace(partition=type(sc.partition)(moved)), 0, 6, False, (), GRADIENT),
+        sweep.run_key(sc.replace(stay_probability=0.98), 0, 6, False, (), GRADIENT),
+        sweep.run_key(sc, 1, 6, False, (), GRADIENT),
+        sweep.run_key(sc, 0, 7, False, (), GRADIENT),
+        sweep.run_key(sc, 0, 6, True, (), GRADIENT),
+        sweep.run_key(sc, 0, 6, False, (("reward", "entropy_drop"),), GRADIENT),
+        sweep.run_key(sc, 0, 6, False, (), RANDOM),
+        sweep.run_key(sc, 0, 6, False, (), BaselinePolicy("gradient", gain=5.0)),
+    ]
+    assert len({base, *variants}) == len(variants) + 1
+
+
+def test_run_keys_include_the_package_version(monkeypatch):
+    import infogather_env
+
+    sc = scenarios.get("indoor")
+    before = sweep.run_key(sc, 0, 6, False, (), GRADIENT)
+    monkeypatch.setattr(infogather_env, "__version__", "9.9.9")
+    assert sweep.run_key(sc, 0, 6, False, (), GRADIENT) != before
+
+
+def test_policy_identity_refuses_what_it_cannot_name():
+    with pytest.raises(ValueError, match="policy"):
+        sweep.policy_identity(lambda env, seed=None: None)
+    import functools
+
+    from baselines import make_policy
+
+    ident = sweep.policy_identity(functools.partial(make_policy, "random"))
+    assert ident == {"partial": {"callable": "baselines.make_policy"}, "args": ["random"], "kwargs": {}}
+
+
+# --------------------------------------------------------------------- arguments
 def test_bad_arguments(tmp_path):
-    with pytest.raises(ValueError, match="rounds"):
-        run_sweep("indoor", [], 1, 2, tmp_path, progress=False)
-    with pytest.raises(ValueError, match="n_consensus_rounds"):
-        run_sweep("indoor", [0], 1, 2, tmp_path, overrides={"n_consensus_rounds": 2},
-                  progress=False)
-    with pytest.raises(ValueError, match="backend"):
-        run_sweep("indoor", [0], 1, 2, tmp_path, backend="dask", progress=False)
-    with pytest.raises(ValueError, match="n_robots"):
-        run_sweep("indoor", [0], 1, 2, tmp_path, overrides={"n_robots": 0}, progress=False)
+    def sweep_(**kw):
+        args = dict(scenario="indoor", rounds=[0], runs=1, steps=2, out=tmp_path / "x",
+                    policy=GRADIENT, progress=False)
+        args.update(kw)
+        return run_sweep(**args)
+
+    for kw, match in [
+        (dict(rounds=[]), "n_consensus_rounds needs at least one value"),
+        (dict(overrides={"n_consensus_rounds": 2}), "n_consensus_rounds"),
+        (dict(backend="dask"), "backend"),
+        (dict(overrides={"n_robots": 0}), "n_robots"),
+        (dict(runs=0), "runs"),
+        (dict(rounds=None, grid={"radius": [1]}), "unknown Scenario field"),
+        (dict(rounds=None, grid={"comm_radius": []}), "comm_radius needs at least one value"),
+        (dict(rounds=None, grid={"comm_radius": [1.0, -2.0]}), "comm_radius"),
+        (dict(policy="gradient"), "policy factory"),
+        (dict(policy=None), "policy"),
+        (dict(env_options={"rewards": "utility"}), "env_options"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            sweep_(**kw)
+    assert not (tmp_path / "x").exists(), "a refused sweep must not create its directory"
 
 
-def test_interrupted_sweep_resumes_without_redoing_runs(tmp_path):
+def test_parse_grid():
+    grid = sweep.parse_grid(["comm_radius=1.5,4", "consensus_rule=floodmax,metropolis",
+                             "start=((0, 0), (1, 1)),point", "common_random_numbers=True,false"])
+    assert grid == {"comm_radius": [1.5, 4], "consensus_rule": ["floodmax", "metropolis"],
+                    "start": [((0, 0), (1, 1)), "point"], "common_random_numbers": [True, False]}
+    for bad, match in [(["n_robots=3,,5"], "empty"), (["n_robots="], "empty"),
+                       (["radius=1"], "unknown"), (["n_robots"], "FIELD="),
+                       (["n_robots=3", "n_robots=5"], "twice")]:
+        with pytest.raises(ValueError, match=match):
+            sweep.parse_grid(bad)
+
+
+# --------------------------------------------------------------------- concurrency
+def test_two_sweeps_differing_only_in_policy_never_mix(tmp_path):
+    out = tmp_path / "shared"
+    args = ["sweep", "indoor", "--rounds", "0", "--runs", "2", "--steps", "6", "--out", str(out),
+            *TINY_ARGS]
+    procs = [subprocess.Popen([*CLI, *args, "--policy", p], env=ENV, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE) for p in ("random", "gradient")]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err.decode()[-2000:]
+    assert len(_mtimes(out)) == 4  # each policy's own two runs
+    assert not list((out / "runs").glob("*.claim"))
+    for name, policy in (("random", RANDOM), ("gradient", GRADIENT)):
+        fresh = run_sweep("indoor", [0], 2, 6, tmp_path / f"fresh_{name}", overrides=TINY,
+                          policy=policy, progress=False)
+        before = _mtimes(out)
+        again = run_sweep("indoor", [0], 2, 6, out, overrides=TINY, policy=policy, progress=False)
+        assert again == fresh, name
+        assert _mtimes(out) == before  # found, not redone
+        assert json.loads((out / "config.json").read_text())["policy"]["key"]["baseline"] == name
+    assert fresh[-1]["mean_entropy_bits"] != run_sweep(
+        "indoor", [0], 2, 6, out, overrides=TINY, policy=RANDOM, progress=False)[-1]["mean_entropy_bits"]
+
+
+def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_path):
+    out = _copy(local_sweep, tmp_path / "claims")
+    path = _spec_path(out, 3, 1)
+    data = path.read_bytes()
+    path.unlink()
+    claim = path.with_suffix(".claim")
+    claim.write_text(json.dumps({"pid": _dead_pid(), "host": sweep._HOST, "time": 0}))
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert path.exists() and not claim.exists()
+    # a claim held by a live process: the sweep waits until that process writes the file
+    path.unlink()
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        claim.write_text(json.dumps({"pid": holder.pid, "host": sweep._HOST, "time": 0}))
+        import threading
+
+        def finish():
+            time.sleep(1.0)
+            path.write_bytes(data)
+            claim.unlink()
+
+        t = threading.Thread(target=finish)
+        t.start()
+        before = path.stat().st_mtime_ns if path.exists() else None
+        rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT,
+                         progress=False)
+        t.join()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert before is None and path.read_bytes() == data  # taken from the holder, not redone
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
+                             progress=False)
+
+
+# --------------------------------------------------------------------- shutdown and resume
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT],
+                         ids=["SIGKILL", "SIGTERM", "SIGINT"])
+def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig):
+    psutil = pytest.importorskip("psutil")
     out = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "infogather_env.cli", "sweep", "indoor", "--rounds", "0,2",
-           "--runs", "6", "--steps", "25", "--jobs", "1", "--out", str(out), *TINY_ARGS]
-    env = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg")
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "4", "--steps", "25", "--jobs", "2",
+           "--out", str(out), *TINY_ARGS]
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parent = psutil.Process(proc.pid)
+    children = []
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None:
-            if list((out / "runs").glob("*.npz")) if (out / "runs").exists() else []:
+            children = parent.children(recursive=True) or children
+            if (out / "runs").exists() and list((out / "runs").glob("*.npz")):
                 break
-            time.sleep(0.02)
-        proc.send_signal(signal.SIGKILL)
+            time.sleep(0.05)
+        children = parent.children(recursive=True) or children
+        proc.send_signal(sig)
     finally:
-        proc.wait()
+        proc.wait(timeout=60)
+    assert len(children) >= 2, "the sweep should have been running its two workers"
+    _, alive = psutil.wait_procs(children, timeout=15)  # workers poll their parent every 0.25 s
+    assert not alive, f"left behind: {[p.pid for p in alive]}"
     done = _mtimes(out)
-    assert 1 <= len(done) < 12, "the sweep should have been killed midway"
-    # a run killed while writing leaves a temporary file, never a corrupt run file
-    stray = out / "runs" / ".nr2_seed5.npz.123.abcd.tmp"
+    assert 1 <= len(done) < 8, "the sweep should have been killed midway"
+    if sig != signal.SIGKILL:
+        assert proc.returncode == 130
+        assert not list((out / "runs").glob("*.claim")), "an interrupted sweep releases its claims"
+    # a run killed while writing leaves a temporary file of a dead process: removed at start
+    stray = out / "runs" / f".seed3_0123456789abcdef.npz.{_dead_pid()}.abcd1234.tmp"
     stray.write_bytes(b"half a zip")
-    time.sleep(0.01)
-    rows = run_sweep("indoor", [0, 2], 6, 25, out, jobs=1, overrides=TINY, progress=False)
+    rows = run_sweep("indoor", [0, 2], 4, 25, out, jobs=1, overrides=TINY, policy=GRADIENT,
+                     progress=False)
     after = _mtimes(out)
-    assert len(after) == 12
+    assert len(after) == 8
     assert all(after[name] == t for name, t in done.items())  # finished runs were not redone
     assert not stray.exists()
-    for nr in (0, 2):
-        for s in range(6):
-            with np.load(run_path(out, nr, s)) as data:
-                assert data["mean_entropy_bits"].shape == (26,)
     assert len(rows) == 2 * 26
-    # a corrupt run file (written by something else) is detected and redone
-    bad = run_path(out, 0, 3)
-    bad.write_bytes(b"not a zip")
-    with pytest.warns(UserWarning, match="unreadable"):
-        run_sweep("indoor", [0, 2], 6, 25, out, jobs=1, overrides=TINY, progress=False)
-    assert np.load(bad)["mean_entropy_bits"].shape == (26,)
+
+
+# --------------------------------------------------------------------- read-only directories
+def _read_only_cmd(directory, argv):
+    """``argv`` run with ``directory`` read-only: a private read-only bind mount as root."""
+    if os.geteuid() != 0:
+        return argv, lambda: os.chmod(directory, 0o555)
+    if shutil.which("unshare") is None or subprocess.run(
+            ["unshare", "-m", "true"], capture_output=True).returncode != 0:
+        pytest.skip("needs unshare -m to make a directory read-only for root")
+    d = str(directory)
+    script = (f"mount --bind {d} {d} && mount -o remount,ro,bind {d} && "
+              + " ".join(f"'{a}'" for a in argv))
+    return ["unshare", "-m", "sh", "-c", script], lambda: None
+
+
+def test_read_only_finished_sweep_still_prints_its_summary(local_sweep, tmp_path):
+    out = _copy(local_sweep, tmp_path / "ro")
+    (out / "summary.csv").unlink()
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in out.rglob("*"))
+    def argv(runs):
+        return [*CLI, "sweep", "indoor", "--rounds", "0,3", "--runs", str(runs), "--steps", "6",
+                "--out", str(out), *TINY_ARGS]
+
+    cmd, make_read_only = _read_only_cmd(out, argv(2))
+    make_read_only()
+    r = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "read-only" in r.stderr
+    assert "n_pi | H(k=0)" in r.stdout and "H(k=6)" in r.stdout
+    final = [ln for ln in r.stdout.splitlines() if ln.startswith("3 ")][0]
+    expected = np.mean([lg.mean_entropy_bits[-1] for lg in sweep.load_runs(local_sweep)[3]])
+    assert f"{expected:6.3f}" in final
+    assert sorted((p.name, p.stat().st_mtime_ns) for p in out.rglob("*")) == before
+    # with a run missing it refuses, naming the directory, before running anything
+    cmd, _ = _read_only_cmd(out, argv(3))
+    r = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "read-only" in r.stderr and "missing" in r.stderr
+    assert "Traceback" not in r.stderr
+    os.chmod(out, 0o755)
