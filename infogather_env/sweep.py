@@ -634,13 +634,16 @@ def parse_grid(items: Sequence[str]) -> dict[str, list]:
     Each value is parsed as ``--set FIELD=VALUE`` is (``scenarios.parse_overrides``); commas
     inside brackets or quotes do not split (``start=((0,0),(1,1)),point``).
     """
-    from .scenarios import parse_overrides
+    from .scenarios import Scenario, parse_overrides
 
+    fields = {f.name for f in dataclasses.fields(Scenario)}
     grid: dict[str, list] = {}
     for item in items:
         if "=" not in item:
             raise ValueError(f"--grid: expected FIELD=v1,v2,..., got {item!r}")
         field, raw = (s.strip() for s in item.split("=", 1))
+        if field not in fields:
+            raise ValueError(f"--grid: unknown Scenario field {field!r}")
         if field in grid:
             raise ValueError(f"--grid: {field} given twice")
         values = _split_top_level(raw)
