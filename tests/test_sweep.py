@@ -41,6 +41,24 @@ def _copy(src, dst):
     return dst
 
 
+def _survivors(procs, timeout):
+    """The processes still running (not gone, not zombies) after waiting up to ``timeout`` s."""
+    import psutil
+
+    def running(p):
+        try:
+            return p.status() != psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return False
+
+    deadline = time.monotonic() + timeout
+    alive = [p for p in procs if running(p)]
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [p for p in alive if running(p)]
+    return alive
+
+
 def _dead_pid():
     proc = subprocess.Popen(["true"])
     proc.wait()
@@ -201,6 +219,10 @@ def test_foreign_and_corrupt_run_files_are_redone(local_sweep, tmp_path):
     expected = (local_sweep / "summary.csv").read_bytes()
     seed0, seed1 = _spec_path(out, 3, 0), _spec_path(out, 3, 1)
     shutil.copyfile(seed0, seed1)  # another seed's run under this seed's name
+    with pytest.warns(UserWarning, match="another run"):
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert (out / "summary.csv").read_bytes() == expected
+    shutil.copyfile(_spec_path(out, 0, 1), seed1)  # same seed and shapes, another cell's run
     with pytest.warns(UserWarning, match="another run"):
         run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
     assert (out / "summary.csv").read_bytes() == expected
@@ -385,7 +407,7 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig):
     finally:
         proc.wait(timeout=60)
     assert len(children) >= 2, "the sweep should have been running its two workers"
-    _, alive = psutil.wait_procs(children, timeout=15)  # workers poll their parent every 0.25 s
+    alive = _survivors(children, timeout=15)  # workers poll their parent every 0.25 s
     assert not alive, f"left behind: {[p.pid for p in alive]}"
     done = _mtimes(out)
     assert 1 <= len(done) < 8, "the sweep should have been killed midway"
@@ -402,6 +424,34 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig):
     assert all(after[name] == t for name, t in done.items())  # finished runs were not redone
     assert not stray.exists()
     assert len(rows) == 2 * 26
+
+
+def test_workers_exit_when_their_parent_is_killed_mid_task():
+    psutil = pytest.importorskip("psutil")
+    script = (
+        "import multiprocessing as mp, os, sys, time\n"
+        "from infogather_env.sweep import _watch_parent\n"
+        "pool = mp.get_context('spawn').Pool(2, initializer=_watch_parent, initargs=(os.getpid(),))\n"
+        "tasks = [pool.apply_async(time.sleep, (120,)) for _ in range(2)]\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(120)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], env=ENV, stdout=subprocess.PIPE)
+    try:
+        assert proc.stdout.readline().strip() == b"ready"
+        parent = psutil.Process(proc.pid)
+        deadline = time.monotonic() + 60
+        while len(parent.children()) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        workers = parent.children()
+        assert len(workers) >= 2
+        proc.kill()  # SIGKILL: no handler, no cleanup in the parent
+    finally:
+        proc.wait()
+    alive = _survivors(workers, timeout=10)  # each polls its parent every 0.25 s
+    for p in alive:
+        p.kill()
+    assert not alive, f"outlived their killed parent: {[p.cmdline()[-3:] for p in alive]}"
 
 
 # --------------------------------------------------------------------- read-only directories
