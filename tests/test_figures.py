@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from infogather_env import figures, scenarios
+from infogather_env import figures, plots, scenarios
 from infogather_env.rollout import EpisodeLog
 
 
@@ -71,3 +71,111 @@ def test_plot_snapshots(tmp_path):
     assert len(fig.axes) == 1
     with pytest.raises(ValueError, match="steps"):
         figures.plot_snapshots(log, sc.partition, [99])
+
+
+def _grid_rows():
+    """A two-field summary: entropy = 10 - k * radius / robots, CI +/- 0.5."""
+    rows = []
+    for radius in (1.5, 4.0):
+        for robots in (3, 5):
+            for k in range(4):
+                m = 10.0 - k * radius / robots
+                rows.append({"comm_radius": radius, "n_robots": robots, "step": k,
+                             "mean_entropy_bits": m, "ci_low": m - 0.5, "ci_high": m + 0.5,
+                             "mean_degree": robots * radius / 10})
+    return rows
+
+
+def test_plot_sweep_facets_by_the_other_grid_fields(tmp_path):
+    rows = _grid_rows()
+    fig = figures.plot_sweep(rows, tmp_path / "grid.png")
+    panels = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_title() for ax in panels] == ["comm_radius = 1.5", "comm_radius = 4.0"]
+    for ax, radius in zip(panels, (1.5, 4.0)):
+        assert [ln.get_label() for ln in ax.lines] == ["n_robots = 3", "n_robots = 5"]
+        assert np.allclose(ax.lines[1].get_ydata(), [10.0 - k * radius / 5 for k in range(4)])
+    fig = figures.plot_sweep(rows, hue="comm_radius")
+    assert [ax.get_title() for ax in fig.axes if ax.get_visible()] == ["n_robots = 3", "n_robots = 5"]
+    with pytest.raises(ValueError, match="hue"):
+        figures.plot_sweep(rows, hue="n_values")
+
+
+def test_plot_final_draws_the_last_step_against_a_field(tmp_path):
+    rows = _grid_rows()
+    fig = plots.plot_final(rows, x="comm_radius", hue="n_robots", path=tmp_path / "final.png")
+    ax = fig.axes[0]
+    assert [c.get_label() for c in ax.containers] == ["n_robots = 3", "n_robots = 5"]
+    line = ax.containers[1].lines[0]
+    assert np.allclose(line.get_xdata(), [1.5, 4.0])
+    assert np.allclose(line.get_ydata(), [10.0 - 3 * 1.5 / 5, 10.0 - 3 * 4.0 / 5])
+    fig = plots.plot_final(rows, x="n_robots", metric="mean_degree", step=0)
+    assert np.allclose(fig.axes[0].lines[0].get_ydata(), [0.45, 0.75])
+    with pytest.raises(ValueError, match="x"):
+        plots.plot_final(rows, x="step")
+    with pytest.raises(ValueError, match="metric"):
+        plots.plot_final(rows, x="n_robots", metric="speed")
+
+
+def test_load_summary_reads_back_any_grid(tmp_path):
+    rows = _grid_rows() + [{"comm_radius": 1.5, "n_robots": 3, "step": 4, "mean_entropy_bits": 1.0,
+                            "ci_low": 0.5, "ci_high": 1.5, "mean_degree": float("nan")}]
+    path = tmp_path / "summary.csv"
+    cols = list(rows[0])
+    path.write_text(",".join(cols) + "\n" + "\n".join(
+        ",".join("" if isinstance(r[c], float) and np.isnan(r[c]) else str(r[c]) for c in cols)
+        for r in rows) + "\n")
+    back = plots.load_summary(path)
+    assert back[:-1] == rows[:-1] and np.isnan(back[-1]["mean_degree"])
+    assert plots.grid_fields(back) == ["comm_radius", "n_robots"]
+
+
+def test_old_figure_imports_still_work():
+    from infogather_env import paper
+    from infogather_env.figures import fig10, fig13, load_summary, plot_entropy
+
+    assert fig10 is paper.fig10 and fig13 is paper.fig13
+    assert plot_entropy is plots.plot_entropy and load_summary is plots.load_summary
+    with pytest.raises(AttributeError):
+        figures.fig12  # noqa: B018
+
+
+def _imports(path):
+    """Modules of the package and top-level packages a module imports (at any depth)."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                found.add(node.module.split(".")[0] if node.module else None)
+                found.update(a.name for a in node.names if not node.module)
+            else:
+                found.add(node.module.split(".")[0])
+        elif isinstance(node, ast.Import):
+            found.update(a.name.split(".")[0] for a in node.names)
+    return found - {None}
+
+
+def test_layers_no_cycles_and_only_the_top_imports_baselines():
+    from pathlib import Path
+
+    pkg = Path(plots.__file__).parent
+    modules = {p.stem: p for p in pkg.glob("*.py")}
+    graph = {m: sorted(i for i in _imports(p) if i in modules and i != m) for m, p in modules.items()}
+    importers = sorted(m for m, p in modules.items() if "baselines" in _imports(p))
+    assert importers == ["cli", "paper"], importers
+    for low in ("plots", "rollout", "env", "sweep", "runner", "bench"):  # below the paper drivers
+        assert "paper" not in graph[low] and "figures" not in graph[low] and "cli" not in graph[low]
+    state = {}
+
+    def visit(m, stack):
+        if state.get(m) == "done":
+            return
+        assert state.get(m) != "open", f"import cycle: {' -> '.join(stack + [m])}"
+        state[m] = "open"
+        for n in graph[m]:
+            visit(n, stack + [m])
+        state[m] = "done"
+
+    for m in graph:
+        visit(m, [])
