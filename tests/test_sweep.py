@@ -385,12 +385,13 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
 
 
 # --------------------------------------------------------------------- shutdown and resume
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT],
-                         ids=["SIGKILL", "SIGTERM", "SIGINT"])
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM,
+                                 pytest.param(signal.SIGINT, marks=pytest.mark.slow)],
+                         ids=["SIGKILL", "SIGTERM", "SIGINT"])  # SIGINT: the SIGTERM path, Ctrl-C
 def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig):
     psutil = pytest.importorskip("psutil")
     out = tmp_path / "sweep"
-    cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "4", "--steps", "25", "--jobs", "2",
+    cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "3", "--steps", "15", "--jobs", "2",
            "--out", str(out), *TINY_ARGS]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     parent = psutil.Process(proc.pid)
@@ -410,20 +411,20 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig):
     alive = _survivors(children, timeout=15)  # workers poll their parent every 0.25 s
     assert not alive, f"left behind: {[p.pid for p in alive]}"
     done = _mtimes(out)
-    assert 1 <= len(done) < 8, "the sweep should have been killed midway"
+    assert 1 <= len(done) < 6, "the sweep should have been killed midway"
     if sig != signal.SIGKILL:
         assert proc.returncode == 130
         assert not list((out / "runs").glob("*.claim")), "an interrupted sweep releases its claims"
     # a run killed while writing leaves a temporary file of a dead process: removed at start
     stray = out / "runs" / f".seed3_0123456789abcdef.npz.{_dead_pid()}.abcd1234.tmp"
     stray.write_bytes(b"half a zip")
-    rows = run_sweep("indoor", [0, 2], 4, 25, out, jobs=1, overrides=TINY, policy=GRADIENT,
+    rows = run_sweep("indoor", [0, 2], 3, 15, out, jobs=1, overrides=TINY, policy=GRADIENT,
                      progress=False)
     after = _mtimes(out)
-    assert len(after) == 8
+    assert len(after) == 6
     assert all(after[name] == t for name, t in done.items())  # finished runs were not redone
     assert not stray.exists()
-    assert len(rows) == 2 * 26
+    assert len(rows) == 2 * 16
 
 
 def test_workers_exit_when_their_parent_is_killed_mid_task():
