@@ -370,16 +370,24 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
             path.write_bytes(data)
             claim.unlink()
 
+        ran = []
+        simulate = sweep._simulate
+
+        def counting(spec):
+            ran.append(spec.stem)
+            return simulate(spec)
+
         t = threading.Thread(target=finish)
         t.start()
-        before = path.stat().st_mtime_ns if path.exists() else None
-        rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT,
-                         progress=False)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(sweep, "_simulate", counting)
+            rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT,
+                             progress=False)
         t.join()
     finally:
         holder.kill()
         holder.wait()
-    assert before is None and path.read_bytes() == data  # taken from the holder, not redone
+    assert ran == [] and path.read_bytes() == data  # taken from the holder, not redone
     assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
                              progress=False)
 
