@@ -585,11 +585,15 @@ def _execute_ray(specs, jobs: int, address: str | None, on_done) -> None:
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         kwargs = {"include_dashboard": False, "logging_level": logging.ERROR,
                   "log_to_driver": False}
+        main = threading.current_thread() is threading.main_thread()
+        on_term = signal.getsignal(signal.SIGTERM) if main else None
         if address is None:
             ray.init(num_cpus=jobs, **kwargs)
         else:
             ray.init(address=address, **kwargs)
         started = True
+        if callable(on_term):  # Ray's driver aborts on SIGTERM; keep the caller's clean shutdown
+            signal.signal(signal.SIGTERM, on_term)
     pending = []
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(_run_spec)

@@ -393,14 +393,19 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
 
 
 # --------------------------------------------------------------------- shutdown and resume
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM,
-                                 pytest.param(signal.SIGINT, marks=pytest.mark.slow)],
-                         ids=["SIGKILL", "SIGTERM", "SIGINT"])  # SIGINT: the SIGTERM path, Ctrl-C
-def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig):
+@pytest.mark.parametrize("sig, backend", [
+    (signal.SIGKILL, "local"),
+    (signal.SIGTERM, "local"),
+    pytest.param(signal.SIGINT, "local", marks=pytest.mark.slow),  # the SIGTERM path, as Ctrl-C
+    pytest.param(signal.SIGTERM, "ray", marks=pytest.mark.slow),  # tasks cancelled, Ray shut down
+], ids=["SIGKILL", "SIGTERM", "SIGINT", "ray-SIGTERM"])
+def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     psutil = pytest.importorskip("psutil")
+    if backend == "ray":
+        pytest.importorskip("ray")
     out = tmp_path / "sweep"
     cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "3", "--steps", "15", "--jobs", "2",
-           "--out", str(out), *TINY_ARGS]
+           "--backend", backend, "--out", str(out), *TINY_ARGS]
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     parent = psutil.Process(proc.pid)
     children = []
