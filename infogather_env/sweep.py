@@ -575,18 +575,98 @@ def _execute_pool(specs, jobs: int, on_done) -> None:
         pool.join()
 
 
+def _descendants(root: int) -> list[tuple[int, str]]:
+    """``(pid, start time)`` of every descendant of ``root`` (Linux ``/proc``; else empty)."""
+    parents: dict[int, list[tuple[int, str]]] = {}
+    for d in Path("/proc").glob("[0-9]*"):
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
+        parents.setdefault(int(fields[1]), []).append((int(d.name), fields[19]))
+    out, todo = [], [root]
+    while todo:
+        for pid, start in parents.get(todo.pop(), []):
+            out.append((pid, start))
+            todo.append(pid)
+    return out
+
+
+_REAPER = """
+import json, os, signal, sys
+known = set()
+for line in sys.stdin:
+    known.update(tuple(p) for p in json.loads(line))
+for pid, start in known:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            stat = fh.read()
+        if stat[stat.rindex(")") + 2:].split()[19] == start:
+            os.kill(pid, signal.SIGKILL)
+    except (OSError, ValueError):
+        pass
+"""
+
+
+class _Reaper:
+    """A process that kills a local Ray instance's processes once this process is gone.
+
+    Ray's own fate sharing stops its workers when the driver dies, but not all of its agents;
+    the reaper reads the instance's process ids on a pipe and, at end of file (this process
+    exited or was killed), kills those still running (checked by start time).
+    """
+
+    def __init__(self):
+        import subprocess
+        import sys
+
+        self.proc = None
+        if Path("/proc/self/stat").exists():
+            self.before = {pid for pid, _ in _descendants(os.getpid())}
+            self.proc = subprocess.Popen([sys.executable, "-c", _REAPER], stdin=subprocess.PIPE,
+                                         start_new_session=True, text=True)
+            self.before.add(self.proc.pid)
+
+    @staticmethod
+    def _is_ray(pid: int) -> bool:
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+        except OSError:
+            return False
+        return any(w in cmd for w in (b"ray::", b"raylet", b"gcs_server", b"/ray/"))
+
+    def watch(self) -> None:
+        """Send the Ray processes started under this process since the reaper was made."""
+        if self.proc is not None:
+            pids = [p for p in _descendants(os.getpid())
+                    if p[0] not in self.before and self._is_ray(p[0])]
+            with contextlib.suppress(OSError):
+                self.proc.stdin.write(json.dumps(pids) + "\n")
+                self.proc.stdin.flush()
+
+    def close(self) -> None:
+        """After ``ray.shutdown``: let the reaper kill any leftover, then reap it."""
+        if self.proc is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+            with contextlib.suppress(Exception):
+                self.proc.wait(timeout=30)
+
+
 def _execute_ray(specs, jobs: int, address: str | None, on_done) -> None:
     import logging
 
     import ray
 
-    started = False
+    started, reaper = False, None
     if not ray.is_initialized():
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         kwargs = {"include_dashboard": False, "logging_level": logging.ERROR,
                   "log_to_driver": False}
         main = threading.current_thread() is threading.main_thread()
         on_term = signal.getsignal(signal.SIGTERM) if main else None
+        reaper = _Reaper() if address is None else None
         if address is None:
             ray.init(num_cpus=jobs, **kwargs)
         else:
@@ -598,16 +678,25 @@ def _execute_ray(specs, jobs: int, address: str | None, on_done) -> None:
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(_run_spec)
         pending = [remote.remote(s) for s in specs]
+        first = True
         while pending:
+            if started and reaper is not None and first:
+                reaper.watch()  # the instance's processes, agents included, once it is up
             done, pending = ray.wait(pending, num_returns=1)
             for ref in done:
+                if started and reaper is not None and first:
+                    reaper.watch()
+                    first = False
                 on_done(*ray.get(ref))
     finally:
-        for ref in pending:
-            with contextlib.suppress(Exception):
-                ray.cancel(ref, force=True)
+        if not started:  # on a cluster: cancel this sweep's tasks (a local instance is shut down)
+            for ref in pending:  # not force=True: killing a task as it completes can crash Ray
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref)
         if started:
             ray.shutdown()
+            if reaper is not None:
+                reaper.close()
 
 
 # --------------------------------------------------------------------- arguments

@@ -398,7 +398,8 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
     (signal.SIGTERM, "local"),
     pytest.param(signal.SIGINT, "local", marks=pytest.mark.slow),  # the SIGTERM path, as Ctrl-C
     pytest.param(signal.SIGTERM, "ray", marks=pytest.mark.slow),  # tasks cancelled, Ray shut down
-], ids=["SIGKILL", "SIGTERM", "SIGINT", "ray-SIGTERM"])
+    pytest.param(signal.SIGKILL, "ray", marks=pytest.mark.slow),  # the reaper stops Ray's agents
+], ids=["SIGKILL", "SIGTERM", "SIGINT", "ray-SIGTERM", "ray-SIGKILL"])
 def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     psutil = pytest.importorskip("psutil")
     if backend == "ray":
@@ -406,7 +407,8 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     out = tmp_path / "sweep"
     cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "3", "--steps", "15", "--jobs", "2",
            "--backend", backend, "--out", str(out), *TINY_ARGS]
-    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = open(tmp_path / "stderr.txt", "wb")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=log)
     parent = psutil.Process(proc.pid)
     children = []
     try:
@@ -425,8 +427,9 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     assert not alive, f"left behind: {[p.pid for p in alive]}"
     done = _mtimes(out)
     assert 1 <= len(done) < 6, "the sweep should have been killed midway"
+    log.close()
     if sig != signal.SIGKILL:
-        assert proc.returncode == 130
+        assert proc.returncode == 130, (tmp_path / "stderr.txt").read_text()[-3000:]
         assert not list((out / "runs").glob("*.claim")), "an interrupted sweep releases its claims"
     # a run killed while writing leaves a temporary file of a dead process: removed at start
     stray = out / "runs" / f".seed3_0123456789abcdef.npz.{_dead_pid()}.abcd1234.tmp"
