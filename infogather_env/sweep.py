@@ -38,8 +38,10 @@ all present still gives its summary (printed, not rewritten).
 **Backends.** ``"local"`` runs serially in this process (``jobs == 1``) or in a pool of
 ``jobs`` spawned processes that exit when their parent dies (each polls its parent's pid), and
 that are terminated on an interrupt; ``"ray"`` sends one Ray task per run to a local Ray
-instance with ``num_cpus=jobs`` or to the cluster at ``address``; on an interrupt the tasks are
-cancelled. The driver writes every file, so a remote cluster needs no shared file system.
+instance with ``num_cpus=jobs`` (shut down on an interrupt; a small reaper process stops its
+agents if the driver is killed outright) or to the cluster at ``address`` (the sweep's tasks are
+cancelled on an interrupt). The driver writes every file, so a remote cluster needs no shared
+file system. The command line turns SIGTERM into the same clean interrupt as Ctrl-C.
 """
 
 from __future__ import annotations

@@ -102,3 +102,28 @@ def test_run_refuses_a_read_only_out(tmp_path):
         if os.geteuid() == 0 else f"infogather run: error: out: cannot write in {out}: Permission denied"
     ]
     assert list(out.iterdir()) == []
+
+
+def test_policy_names_and_checkpoints_become_identified_factories(tmp_path):
+    from infogather_env.cli import CheckpointPolicy, policy_factory
+    from infogather_env.paper import BaselinePolicy
+    from infogather_env.sweep import policy_identity
+
+    assert policy_identity(policy_factory("random")) == {
+        "key": {"baseline": "random", "params": {}}}
+    assert isinstance(policy_factory("gradient"), BaselinePolicy)
+    run = tmp_path / "train"
+    run.mkdir()
+    (run / "model.zip").write_bytes(b"weights v1")
+    (run / "vecnormalize.pkl").write_bytes(b"stats")
+    factory = policy_factory(str(run))
+    assert isinstance(factory, CheckpointPolicy)
+    key = policy_identity(factory)
+    assert key == policy_identity(CheckpointPolicy(run))  # the content, not the object
+    (run / "model.zip").write_bytes(b"weights v2")
+    assert policy_identity(CheckpointPolicy(run)) != key
+    by_file = policy_identity(CheckpointPolicy(run / "model.zip"))
+    (run / "vecnormalize.pkl").write_bytes(b"other stats")  # read with the model: part of it
+    assert policy_identity(CheckpointPolicy(run / "model.zip")) != by_file
+    with pytest.raises(ValueError, match="neither a baseline"):
+        policy_factory(str(tmp_path / "missing"))
