@@ -422,14 +422,28 @@ def _claim_path(out: Path, spec: RunSpec) -> Path:
     return out / "runs" / f"{spec.stem}.claim"
 
 
+def _start_time(pid: int) -> str | None:
+    """A process's start time in clock ticks since boot (Linux ``/proc``), or None."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return stat[stat.rindex(")") + 2:].split()[19]
+
+
 def _claim_owner(path: Path) -> dict | None:
-    """The live owner of a claim, or None when there is no claim or its process is gone."""
+    """The live owner of a claim, or None when there is no claim or its process is gone.
+
+    A claim of this host whose pid now belongs to a younger process (pid reuse) is stale too.
+    """
     try:
         owner = json.loads(path.read_text())
         pid, host = int(owner["pid"]), str(owner["host"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
     if host == _HOST and (pid == os.getpid() or not _pid_alive(pid)):
+        return None
+    if host == _HOST and owner.get("start") is not None and _start_time(pid) not in (None, owner["start"]):
         return None
     return owner
 
@@ -997,7 +1011,8 @@ def _drive(out: Path, lock, todo: list[RunSpec], curves: dict, jobs: int, backen
                             del remaining[key]
                             bar.update()
                             continue
-                    text = json.dumps({"pid": os.getpid(), "host": _HOST, "time": time.time()})
+                    text = json.dumps({"pid": os.getpid(), "host": _HOST, "time": time.time(),
+                                       "start": _start_time(os.getpid())})
                     _write_atomic(_claim_path(out, spec), lambda fh, t=text: fh.write(t.encode()))
                     mine.add(key)
                     claimed.append(spec)

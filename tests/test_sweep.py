@@ -358,6 +358,11 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
     claim.write_text(json.dumps({"pid": _dead_pid(), "host": sweep._HOST, "time": 0}))
     run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
     assert path.exists() and not claim.exists()
+    # a live pid that started after the claim was written: the claimant died, its pid was reused
+    path.unlink()
+    claim.write_text(json.dumps({"pid": os.getppid(), "host": sweep._HOST, "time": 0, "start": "1"}))
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert path.exists() and not claim.exists()
     # a claim held by a live process: the sweep waits until that process writes the file
     path.unlink()
     holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
