@@ -109,11 +109,18 @@ def _reduction_width(env) -> int:
 
 
 def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_steps: bool = True,
-                   overrides: dict | None = None, warmup: int = 3, seed: int = 0) -> dict:
-    """Time one scenario; returns a dict of seconds and ratios to the floor."""
-    from baselines import GradientPolicy
+                   overrides: dict | None = None, warmup: int = 3, seed: int = 0,
+                   policy_factory=None) -> dict:
+    """Time one scenario; returns a dict of seconds and ratios to the floor.
 
+    ``policy_factory`` ``(env, seed=None) -> policy`` drives the warm-up and the timed env steps
+    (the command line passes the paper's gradient controller).
+    """
     from .env import InfoGatherEnv
+
+    if policy_factory is None:
+        raise ValueError("policy_factory: needed to warm up and step the env, e.g. "
+                         "baselines.POLICIES['gradient']")
 
     kw = dict(overrides or {})
     if samples is not None:
@@ -121,7 +128,7 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
         kw.setdefault("n_obs_samples", samples)
     env = InfoGatherEnv(scenario=name, max_cycles=10_000, **kw)
     sc = env.scenario
-    policy = GradientPolicy(env)
+    policy = policy_factory(env, seed=seed)
     obs, _ = env.reset(seed=seed)
     for _ in range(warmup):
         obs, *_ = env.step(policy.actions(obs))
@@ -164,28 +171,42 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
     }
 
 
-def bench_command(args) -> int:
-    """CLI entry: ``infogather bench [--scenarios a,b] [--repeats R] [--samples N] [--set F=V]``."""
+def scenario_specs(text: str, samples: int | None = None) -> list[tuple[str, int | None]]:
+    """``"indoor,swarm100@200"`` -> ``[("indoor", samples), ("swarm100", 200)]`` (``NAME[@N]``)."""
+    out = []
+    for spec in (s.strip() for s in text.split(",")):
+        if not spec:
+            continue
+        name, _, n = spec.partition("@")
+        try:
+            size = int(n) if n else samples
+        except ValueError:
+            raise ValueError(f"--scenarios: {spec!r}: expected NAME or NAME@N_SAMPLES") from None
+        if size is not None and size < 1:
+            raise ValueError(f"--scenarios: {spec!r}: the sample count must be >= 1")
+        out.append((name, size))
+    if not out:
+        raise ValueError(f"--scenarios: give at least one scenario name, got {text!r}")
+    return out
+
+
+def bench_command(args, policy_factory) -> int:
+    """CLI entry: ``infogather bench [--scenarios a,b] [--repeats R] [--samples N] [--set F=V]``.
+
+    ``policy_factory`` as in :func:`bench_scenario`.
+    """
     from tqdm import tqdm
 
     from .scenarios import parse_overrides
 
     overrides = parse_overrides(args.overrides)
-    specs = [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    if not specs:
-        raise ValueError("--scenarios: give at least one scenario name")
+    specs = scenario_specs(args.scenarios, args.samples)
     if args.repeats < 1:
         raise ValueError(f"--repeats: must be >= 1, got {args.repeats}")
     rows = []
-    for spec in tqdm(specs, desc="bench", unit="scenario"):
-        name, _, n = spec.partition("@")
-        samples = args.samples
-        if n:
-            try:
-                samples = int(n)
-            except ValueError:
-                raise ValueError(f"--scenarios: {spec!r}: expected NAME or NAME@N_SAMPLES") from None
-        rows.append(bench_scenario(name, args.repeats, samples, args.env_steps, overrides))
+    for name, samples in tqdm(specs, desc="bench", unit="scenario"):
+        rows.append(bench_scenario(name, args.repeats, samples, args.env_steps, overrides,
+                                   policy_factory=policy_factory))
     header = (
         f"{'scenario':<16}{'dtype':>8}{'n_r':>5}{'n_w':>5}{'n_x=n_y':>9}{'floor ms':>10}"
         f"{'infer ms':>10}{'x floor':>9}{'us/robot':>10}{'floor us/r':>11}{'env ms':>10}{'x floor':>9}"

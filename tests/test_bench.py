@@ -3,6 +3,7 @@ import pytest
 
 from infogather_env import bench, cli, information
 from infogather_env.env import InfoGatherEnv
+from infogather_env.paper import BaselinePolicy
 
 
 def test_bench_command_runs_with_tiny_sizes(capsys):
@@ -23,7 +24,8 @@ def test_bench_command_refuses_bad_arguments(argv, capsys):
 
 
 def test_bench_scenario_reports_times_and_ratios():
-    r = bench.bench_scenario("outdoor", repeats=1, samples=16, env_steps=True, warmup=1)
+    r = bench.bench_scenario("outdoor", repeats=1, samples=16, env_steps=True, warmup=1,
+                             policy_factory=BaselinePolicy("gradient"))
     assert r["nx"] == r["ny"] == 16 and r["n_cells"] == 58
     for key in ("floor_s", "inference_s", "env_step_s", "inference_ratio", "env_step_ratio",
                 "inference_us_per_robot", "floor_us_per_robot"):
