@@ -144,6 +144,7 @@ from pettingzoo import ParallelEnv
 
 from . import belief, consensus, estimators, information, sensors
 from ._blas import single_threaded
+from .engine import REWARDS, observation_layout  # one layout for the single env and the engine
 from .exact import FactoredFilter
 from .physics import RobotPhysics
 from .scenarios import Scenario, get, start_positions
@@ -164,36 +165,8 @@ __all__ = [
     "REWARDS",
 ]
 
-REWARDS = ("utility", "entropy_drop")
 #: memory limit of an env where the machine's available memory cannot be read
 MEMORY_CAP_BYTES = 64 * 2**30
-
-
-def observation_layout(n_cells: int, n_values: int = 2) -> dict[str, slice]:
-    """Named slices of an agent's observation vector (see the module docstring's table).
-
-    Returns
-    -------
-    dict of str -> slice
-        In order; the last slice's stop is the observation size.
-    """
-    sizes = [
-        ("position", 2),
-        ("sensor_radius", 1),
-        ("max_accuracy", 1),
-        ("marginals", n_cells * (n_values - 1)),
-        ("cell_offsets", 2 * n_cells),
-        ("n_neighbors", 1),
-        ("beta", 1),
-        ("utility", 1),
-        ("utility_gradient", 2),
-        ("time", 1),
-    ]
-    out, start = {}, 0
-    for name, size in sizes:
-        out[name] = slice(start, start + size)
-        start += size
-    return out
 
 
 def utility_bound_bits(sc: Scenario) -> float:
