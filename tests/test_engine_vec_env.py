@@ -1,0 +1,136 @@
+"""baselines.engine_vec_env: the vector engine as an SB3 VecEnv, one slot per (world, robot)."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from baselines.engine_vec_env import engine_vec_env_class, make_engine_vec_env  # noqa: E402
+from infogather_env import infogather_v0  # noqa: E402
+
+TINY = dict(max_cycles=6, n_state_samples=30, n_obs_samples=30)
+
+
+def _actions(rng, n):
+    return rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+
+
+@pytest.mark.parametrize("failures", [None, {"robot_2": 3}, {f"robot_{i}": 4 for i in range(5)}])
+def test_slots_are_the_vector_envs_arrays_with_sb3s_episode_ends(failures):
+    """The vector env is the oracle: every slot, every step, across two episode boundaries."""
+    kw = dict(TINY, failures=failures)
+    vec = engine_vec_env_class()("indoor", num_envs=3, seed=11, **kw)
+    ref = infogather_v0.vector_env(3, **kw)
+    assert vec.num_envs == 15 and vec.observation_space == ref.single_observation_space
+    obs = vec.reset()
+    ref_obs, _ = ref.reset(seed=11)
+    np.testing.assert_array_equal(obs, ref_obs.reshape(15, -1))
+    rng = np.random.default_rng(0)
+    dead = np.zeros((3, 5), bool)
+    n_done = np.zeros(15, int)
+    for _ in range(14):
+        a = _actions(rng, 15)
+        obs, rew, done, infos = vec.step(a)
+        r_obs, r_rew, r_term, r_trunc, r_inf = ref.step(a.reshape(3, 5, 2))
+        ended = r_inf["_final"]
+        want_done = ((r_term | r_trunc) & ~dead).reshape(-1)
+        np.testing.assert_array_equal(done, want_done)
+        np.testing.assert_array_equal(rew, r_rew.reshape(-1).astype(np.float32))
+        failed_now = (want_done.reshape(3, 5) & ~ended[:, None]).reshape(-1)
+        np.testing.assert_array_equal(obs[~failed_now], r_obs.reshape(15, -1)[~failed_now])
+        assert not obs[failed_now].any()  # a failed slot holds zeros from the next observation
+        for j in range(15):
+            k, i = divmod(j, 5)
+            if not done[j]:
+                assert "terminal_observation" not in infos[j]
+                continue
+            src = r_inf["final_observation"] if ended[k] else r_obs
+            np.testing.assert_array_equal(infos[j]["terminal_observation"], src[k, i])
+            assert infos[j]["terminal_observation"].any()  # a real observation, never zeros
+            ent = (r_inf["final_info"] if ended[k] else r_inf)["entropy_bits"][k, i]
+            assert infos[j]["final_entropy_bits"] == ent
+            assert infos[j].get("TimeLimit.truncated", False) == bool(r_trunc[k, i] and not r_term[k, i])
+        dead = r_term & ~ended[:, None]
+        n_done += done
+    # every slot is done exactly once per episode (a failed robot on its failure, not again at
+    # its world's end): 14 steps hold episodes ending at 6 and 12, or at 4, 8, 12 when every
+    # robot fails at step 4
+    np.testing.assert_array_equal(n_done, 3 if failures and len(failures) == 5 else 2)
+
+
+def test_seed_reaches_the_worlds_and_truncation_bootstrap_can_be_off():
+    vec = engine_vec_env_class()("indoor", num_envs=2, bootstrap_truncation=False, **TINY)
+    assert vec.seed(7) == [7] * 5 + [8] * 5
+    obs = vec.reset()
+    for k in range(2):
+        single, _ = infogather_v0.parallel_env(scenario="indoor", **TINY).reset(seed=7 + k)
+        np.testing.assert_array_equal(obs[5 * k:5 * (k + 1)], np.stack(list(single.values())))
+    for _ in range(TINY["max_cycles"]):
+        _, _, done, infos = vec.step(np.zeros((10, 2), np.float32))
+    assert done.all() and not any("TimeLimit.truncated" in info for info in infos)
+    with pytest.raises(ValueError, match="seed"):
+        engine_vec_env_class()("indoor", num_envs=1, seed=-1, **TINY)
+    with pytest.raises(ValueError, match="num_envs"):
+        engine_vec_env_class()("indoor", num_envs=0, **TINY)
+
+
+def test_sb3_wrappers_run_on_it_and_attributes_render_close():
+    from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor, VecNormalize
+
+    base = engine_vec_env_class()("indoor", num_envs=2, seed=0, render_mode="rgb_array",
+                                  failures={"robot_1": 2}, **TINY)
+    vec = VecNormalize(VecMonitor(VecCheckNan(base, raise_exception=True),
+                                  info_keywords=("final_entropy_bits",)))
+    vec.seed(0)
+    obs = vec.reset()
+    assert obs.shape == (10, 40)
+    episodes = []
+    for _ in range(8):
+        obs, rew, done, infos = vec.step(np.ones((10, 2), np.float32))
+        episodes += [info["episode"] for info in infos if "episode" in info]
+        assert np.isfinite(obs).all() and np.isfinite(rew).all()
+    # the failing slots (1 of each world) end at step 2, every slot at 6
+    assert len(episodes) == 2 + 10
+    assert vec.get_attr("max_cycles") == [6] * 10 and vec.get_attr("render_mode", [0, 3]) == [
+        "rgb_array"] * 2
+    assert vec.env_method("state")[0].shape == (2, base.vector_env.single_state_space.shape[0])
+    vec.set_attr("max_cycles", 6)
+    assert vec.env_is_wrapped(VecMonitor) == [False] * 10
+    frames = base.get_images()
+    assert len(frames) == 2 and frames[0].ndim == 3 and frames[0].dtype == np.uint8
+    assert vec.render(mode="rgb_array").ndim == 3
+    vec.close()
+
+
+def _first_rollout(seed):
+    from stable_baselines3 import PPO
+
+    venv = make_engine_vec_env("indoor", num_envs=2, **TINY)
+    model = PPO("MlpPolicy", venv, seed=seed, n_steps=8, batch_size=40, n_epochs=1, device="cpu")
+    model.learn(8 * venv.num_envs)
+    buf = model.rollout_buffer
+    venv.close()
+    return buf.observations.copy(), buf.actions.copy(), buf.rewards.copy()
+
+
+def test_ppo_same_seed_same_first_rollout():
+    a, b, c = _first_rollout(0), _first_rollout(0), _first_rollout(1)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a[0], c[0])
+
+
+def test_ppo_runs_a_few_hundred_steps_through_the_adapter():
+    from stable_baselines3 import PPO
+
+    venv = make_engine_vec_env("indoor", num_envs=2, seed=0, **TINY)
+    model = PPO("MlpPolicy", venv, seed=0, n_steps=16, batch_size=80, n_epochs=2, device="cpu")
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(480)
+    assert model.num_timesteps == 480
+    # two updates changed the weights (an update that never runs leaves them as they were)
+    assert any(not np.array_equal(p0.numpy(), p.detach().numpy())
+               for p0, p in zip(before, model.policy.parameters()))
+    # 48 env steps of 6-step episodes: 8 per slot, every one recorded by VecMonitor
+    assert not venv.episode_returns.any() and venv.episode_count == 8 * 10
+    venv.close()
