@@ -1,17 +1,21 @@
-"""PPO with one policy shared by every robot: SuperSuit vectorization + stable-baselines3.
+"""PPO with one policy shared by every robot: the vector engine (or SuperSuit) + stable-baselines3.
 
-The parallel env is turned into a vector env with one slot per robot and ``n_envs`` copies
-(:func:`baselines.vec_env.make_vec_env`), and one SB3 ``PPO("MlpPolicy")`` is trained on all
-the slots: **parameter sharing**. Heterogeneous robots can share one policy because every
-observation carries the robot's own ``sensor_radius`` and ``max_accuracy``.
+``num_envs`` worlds are stepped together by the vector engine and shown to SB3 as one slot per
+(world, robot) (:mod:`baselines.engine_vec_env`, ``backend="engine"``, the default); or the
+parallel env is turned into a vector env with one slot per robot and ``num_envs`` copies by
+SuperSuit (:func:`baselines.vec_env.make_vec_env`, ``backend="supersuit"``). One SB3
+``PPO("MlpPolicy")`` is trained on all the slots: **parameter sharing**. Heterogeneous robots
+can share one policy because every observation carries the robot's own ``sensor_radius`` and
+``max_accuracy``.
 
 Counting
     ``total_timesteps`` and every SB3 number (``num_timesteps``, ``time/fps``) count
     **agent-steps**: one env step of the 5-robot indoor scenario is 5 timesteps.
 Seeds
     ``train(seed=s)`` seeds torch/numpy/the action space through ``PPO(seed=s)`` and resets the
-    env copies with seeds ``s, s + 1, ...`` (the later episodes follow from those generators),
-    so a run is reproducible on one machine with ``n_cpus=0``. ``evaluate(seed=s)`` resets
+    worlds (env copies) with seeds ``s, s + 1, ...`` (the engine's later episodes use
+    ``s + k + e * num_envs``, SuperSuit's follow from the first generators), so a run is
+    reproducible on one machine (with ``n_cpus=0`` for SuperSuit). ``evaluate(seed=s)`` resets
     episode ``e`` with seed ``s + e`` for every policy, so all policies meet the same worlds.
 Normalization
     Observations and rewards are normalized by ``VecNormalize`` during training (the utility
@@ -20,9 +24,12 @@ Episode ends
     Truncation at ``max_cycles`` is treated as terminal (no bootstrap): the observation holds
     ``k / max_cycles``, so the task is a finite-horizon MDP and the value at its end is zero.
 Failures
-    ``failures={...}`` (robots leaving mid-episode) goes through SuperSuit's ``black_death_v3``:
-    a failed robot keeps its slot with zero observations and rewards; the episode ends one
-    step after its last (a step of zeros in every slot).
+    ``failures={...}`` (robots leaving mid-episode): a failed robot keeps its slot with zero
+    observations and rewards. The engine ends the failed robot's SB3 episode on the step it
+    fails (a true termination; the learning curve then has a row for it at that step) and
+    its slot holds zeros until the world resets (:mod:`baselines.engine_vec_env`). SuperSuit
+    goes through ``black_death_v3``: every slot's episode ends one step after the env's last
+    (a step of zeros in every slot).
 
 Output folder of :func:`train` (``out``): ``policy.npz`` (the data-only policy for
 evaluation and sharing, :mod:`baselines.policy_io`), ``model.zip`` and ``vecnormalize.pkl``
@@ -32,7 +39,8 @@ mean_reward, final_entropy_bits``), ``learning_curve.png``, ``checkpoints/``
 (``checkpoint_every``), TensorBoard event files (``tensorboard=True``), ``train.json``
 (arguments, wall time, fps).
 
-The module is split by job: :mod:`baselines.vec_env` (the seeded SuperSuit/SB3 vector env),
+The module is split by job: :mod:`baselines.engine_vec_env` (the engine as an SB3 vector env),
+:mod:`baselines.vec_env` (the seeded SuperSuit/SB3 vector env),
 :mod:`baselines.callbacks` (learning curve, checkpoints, progress), :mod:`baselines.policy_io`
 (loading and exporting a trained policy), this module (training and evaluation) and
 :mod:`baselines.ppo_plots` (tables and figures). Their public names are re-exported here.
@@ -54,6 +62,7 @@ from infogather_env import rollout
 
 from . import POLICIES, callbacks, make_policy
 from .callbacks import check_checkpoint_every, make_callbacks
+from .engine_vec_env import make_engine_vec_env
 from .policy_io import (  # re-exported: ppo.load_policy(...) etc.
     ENV_OPTIONS,
     POLICY_FILE,
@@ -80,6 +89,8 @@ __all__ = [
     "evaluate",
     "compare",
     "make_vec_env",
+    "make_engine_vec_env",
+    "BACKENDS",
     "load_policy",
     "load_data_policy",
     "export_policy",
@@ -97,6 +108,9 @@ __all__ = [
 
 #: the scripted baselines' names (``baselines.POLICIES``)
 BASELINES = tuple(POLICIES)
+
+#: vectorization routes of :func:`train`: the batched engine, or SuperSuit over the parallel env
+BACKENDS = ("engine", "supersuit")
 
 #: PPO hyperparameters used by :func:`train` (any of them can be replaced by ``ppo_kwargs``).
 #: A rollout is ``n_steps`` x ``n_envs`` x ``n_robots`` agent-steps (2560 for 2 indoor copies),
@@ -122,11 +136,13 @@ def train(
     total_timesteps: int = 200_000,
     seed: int = 0,
     out: str | Path | None = None,
-    n_envs: int = 2,
+    n_envs: int | None = None,
     max_cycles: int = 100,
     tensorboard: bool = False,
     checkpoint_every: int | None = None,
     *,
+    num_envs: int | None = None,
+    backend: str = "engine",
     n_cpus: int = 0,
     ppo_kwargs: dict | None = None,
     normalize: bool = True,
@@ -144,24 +160,30 @@ def train(
     total_timesteps : int
         Budget in agent-steps (one env step of ``n_r`` robots counts ``n_r``).
     seed : int
-        PPO's seed and the first env reset seed (copy ``j`` gets ``seed + j``).
+        PPO's seed and the first env reset seed (world ``k`` gets ``seed + k``).
     out : str or Path, optional
         Folder for ``policy.npz``, ``model.zip``, ``vecnormalize.pkl``, the learning curve
         (CSV + PNG), checkpoints and TensorBoard logs. ``None``: nothing is written.
-    n_envs : int
-        Env copies concatenated by SuperSuit (each gives ``n_r`` slots).
+    n_envs : int, optional
+        The former name of ``num_envs`` (give one of them; default 2).
     max_cycles : int
         Episode length (env steps).
     tensorboard : bool
         Write TensorBoard logs to ``out`` (needs ``tensorboard``).
     checkpoint_every : int, optional
         Save ``out/checkpoints/model_<steps>_steps.zip`` every that many agent-steps (>= 1).
+    num_envs : int, optional
+        Worlds stepped together (each gives ``n_r`` slots; default 2): a rollout is
+        ``n_steps * num_envs * n_r`` agent-steps.
+    backend : str
+        ``"engine"`` (the batched vector engine, :mod:`baselines.engine_vec_env`) or
+        ``"supersuit"`` (``num_envs`` parallel-env copies concatenated by SuperSuit).
     n_cpus : int
-        SuperSuit ``num_cpus``: 0 or 1 steps the copies in this process (reproducible);
-        2 or more uses worker processes (SuperSuit then seeds worker ``w``'s copy ``j`` with
-        ``seed + w + j``, so copies share seeds when ``n_envs > n_cpus``). On a 2-core
-        machine the main process's PPO update competes with the workers; in-process was
-        faster here.
+        SuperSuit ``num_cpus`` (``backend="supersuit"`` only): 0 or 1 steps the copies in this
+        process (reproducible); 2 or more uses worker processes (SuperSuit then seeds worker
+        ``w``'s copy ``j`` with ``seed + w + j``, so copies share seeds when
+        ``num_envs > n_cpus``). On a 2-core machine the main process's PPO update competes
+        with the workers; in-process was faster here.
     ppo_kwargs : dict, optional
         Replace entries of :data:`PPO_DEFAULTS` (or add any ``PPO`` argument).
     normalize : bool
@@ -174,7 +196,7 @@ def train(
         SB3 verbosity.
     **overrides
         Env options (``reward``, ``team_reward``, ``failures``) and Scenario fields, passed to
-        ``infogather_v0.parallel_env``.
+        ``infogather_v0.vector_env`` (or ``parallel_env``).
 
     Returns
     -------
@@ -187,8 +209,16 @@ def train(
 
     if isinstance(total_timesteps, bool) or int(total_timesteps) < 1:
         raise ValueError(f"total_timesteps: must be a positive integer, got {total_timesteps!r}")
-    if int(n_envs) < 1:
-        raise ValueError(f"n_envs: must be >= 1, got {n_envs!r}")
+    if n_envs is not None and num_envs is not None and int(n_envs) != int(num_envs):
+        raise ValueError(f"n_envs, num_envs: give one of them, got {n_envs!r} and {num_envs!r}")
+    n_envs = num_envs if num_envs is not None else (n_envs if n_envs is not None else 2)
+    if isinstance(n_envs, bool) or int(n_envs) < 1:
+        raise ValueError(f"num_envs: must be an integer >= 1, got {n_envs!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
+    if backend == "engine" and int(n_cpus) > 1:
+        raise ValueError("n_cpus: worker processes are SuperSuit's (backend='supersuit'); the "
+                         f"engine steps every world in this process, got n_cpus={n_cpus!r}")
     checkpoint_every = check_checkpoint_every(checkpoint_every)
     out = Path(out) if out is not None else None
     if tensorboard and out is None:
@@ -198,8 +228,13 @@ def train(
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
 
-    vec = make_vec_env(scenario, n_envs=int(n_envs), seed=None, max_cycles=max_cycles,
-                       n_cpus=int(n_cpus), **overrides)
+    if backend == "engine":
+        # truncation counts as terminal (module docstring): no TimeLimit bootstrap
+        vec = make_engine_vec_env(scenario, num_envs=int(n_envs), seed=None,
+                                  max_cycles=max_cycles, bootstrap_truncation=False, **overrides)
+    else:
+        vec = make_vec_env(scenario, n_envs=int(n_envs), seed=None, max_cycles=max_cycles,
+                           n_cpus=int(n_cpus), **overrides)
     sc = vec.scenario
     hp = {**PPO_DEFAULTS, **(ppo_kwargs or {})}
     if normalize:
@@ -231,6 +266,7 @@ def train(
         "env_steps": int(model.num_timesteps) // sc.n_robots,
         "seed": int(seed),
         "n_envs": int(n_envs),
+        "backend": backend,
         "max_cycles": int(max_cycles),
         "overrides": {k: repr(v) for k, v in overrides.items()},
         "wall_time_s": wall,

@@ -22,7 +22,8 @@ def _overrides(args) -> dict:
 def train_command(args) -> int:
     """``infogather train SCENARIO --timesteps N --out DIR [...]``.
 
-    Reads ``args.reward`` and ``args.checkpoint_every`` too when the parser defines them.
+    Reads ``args.reward``, ``args.checkpoint_every`` and ``args.num_envs`` (worlds of the vector
+    engine; ``args.envs`` when it is None) too when the parser defines them.
     """
     # refuse bad arguments before anything is built or trained
     checkpoint_every = check_checkpoint_every(getattr(args, "checkpoint_every", None))
@@ -30,12 +31,16 @@ def train_command(args) -> int:
     reward = getattr(args, "reward", None)
     if reward:
         overrides["reward"] = reward
+    num_envs = getattr(args, "num_envs", None)
+    num_envs = args.envs if num_envs is None else num_envs
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"--num-envs: must be a positive integer, got {num_envs!r}")
     out = Path(args.out)
     print(f"training PPO (shared policy) on {args.scenario}: {args.timesteps} agent-steps, "
-          f"{args.envs} env copies, seed {args.seed} -> {out}")
+          f"{num_envs} worlds, seed {args.seed} -> {out}")
     model = ppo.train(
         args.scenario, total_timesteps=args.timesteps, seed=args.seed, out=out,
-        n_envs=args.envs, max_cycles=args.max_cycles, tensorboard=args.tensorboard,
+        num_envs=num_envs, max_cycles=args.max_cycles, tensorboard=args.tensorboard,
         checkpoint_every=checkpoint_every, progress_bar=True,
         **overrides,
     )

@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", default="runs/train")
     train.add_argument("--max-cycles", type=int, default=100)
     train.add_argument("--envs", type=int, default=2, help="vectorized env copies")
+    train.add_argument("--num-envs", type=int, default=None, metavar="N",
+                       help="worlds stepped together by the vector engine (replaces --envs)")
     train.add_argument("--tensorboard", action="store_true")
     train.add_argument("--reward", choices=("utility", "entropy_drop"), default="utility")
     train.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS",

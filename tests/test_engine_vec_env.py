@@ -134,3 +134,97 @@ def test_ppo_runs_a_few_hundred_steps_through_the_adapter():
     # 48 env steps of 6-step episodes: 8 per slot, every one recorded by VecMonitor
     assert not venv.episode_returns.any() and venv.episode_count == 8 * 10
     venv.close()
+
+
+# ---------------------------------------------------------------- baselines.ppo.train through it
+TRAIN_TINY = dict(max_cycles=10, n_state_samples=30, n_obs_samples=30)
+TRAIN_PPO = dict(n_steps=32, batch_size=80, n_epochs=2)
+
+
+def test_train_through_the_engine_writes_everything(tmp_path):
+    import json
+
+    from baselines import ppo
+
+    model = ppo.train("indoor", total_timesteps=640, seed=0, out=tmp_path, num_envs=2,
+                      checkpoint_every=320, ppo_kwargs=TRAIN_PPO, **TRAIN_TINY)
+    base = model.get_env().unwrapped
+    assert type(base).__name__ == "EngineVecEnv" and base.n_worlds == 2
+    assert not base.bootstrap_truncation  # truncation is terminal in train (ppo docstring)
+    assert model.num_timesteps == 640
+    for name in ("model.zip", "vecnormalize.pkl", "policy.npz", "learning_curve.csv",
+                 "learning_curve.png", "train.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert sorted(p.name for p in (tmp_path / "checkpoints").glob("model_*_steps.zip")) == [
+        "model_320_steps.zip", "model_640_steps.zip"]
+    stats = json.loads((tmp_path / "train.json").read_text())
+    assert stats["backend"] == "engine" and stats["n_envs"] == 2 and stats["env_steps"] == 128
+    # 64 env steps per world = 6 finished 10-step episodes per world, 2 worlds
+    assert len(model.learning_curve) == 12
+    # an entropy lies in [0, n_w log2 V] = [0, 10] bits for indoor's 10 binary cells
+    assert all(0 <= r["final_entropy_bits"] <= 10 for r in model.learning_curve)
+    policy = ppo.load_data_policy(tmp_path / "policy.npz")
+    env = infogather_v0.parallel_env(scenario="indoor", **TRAIN_TINY)
+    obs, _ = env.reset(seed=1)
+    assert set(policy.actions(obs)) == set(obs)
+    model.get_env().close()
+
+
+def test_train_engine_with_failures_ends_the_failed_robots_episode_when_it_fails():
+    from baselines import ppo
+
+    model = ppo.train("indoor", total_timesteps=320, num_envs=1, ppo_kwargs=TRAIN_PPO,
+                      failures={"robot_2": 4}, **TRAIN_TINY)
+    # robot_2's episode ends at its failure (env step 4 of each 10, agent-step 4 * 5 = 20),
+    # the other robots' at step 10: rows at 20, 50, 70, 100, ... within 64 env steps
+    want = sorted([50 * e + 20 for e in range(7) if 10 * e + 4 <= 64]
+                  + [50 * e for e in range(1, 7)])
+    assert [r["timesteps"] for r in model.learning_curve] == want
+    assert all(0 <= r["final_entropy_bits"] <= 10 for r in model.learning_curve)
+    model.get_env().close()
+
+
+def test_train_engine_and_supersuit_agree_on_the_first_rollout():
+    """Both backends seed world/copy k with s + k: PPO's first rollout (inside the first
+    episode) sees the same observations, to the vector env's float32 rounding."""
+    from baselines import ppo
+
+    def rollout(backend):
+        kw = dict(n_steps=8, batch_size=80, n_epochs=1)
+        m = ppo.train("indoor", total_timesteps=80, seed=2, num_envs=2, ppo_kwargs=kw,
+                      backend=backend, normalize=False, **TRAIN_TINY)
+        m.get_env().close()
+        return m.rollout_buffer.observations.copy(), m.rollout_buffer.rewards.copy()
+
+    (eo, er), (so, sr) = rollout("engine"), rollout("supersuit")
+    np.testing.assert_allclose(eo, so, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(er, sr, rtol=1e-5, atol=1e-6)
+
+
+def test_train_rejects_bad_backend_arguments():
+    from baselines import ppo
+
+    with pytest.raises(ValueError, match="backend"):
+        ppo.train("indoor", total_timesteps=80, backend="ray")
+    with pytest.raises(ValueError, match="num_envs"):
+        ppo.train("indoor", total_timesteps=80, num_envs=0)
+    with pytest.raises(ValueError, match="n_envs, num_envs"):
+        ppo.train("indoor", total_timesteps=80, n_envs=2, num_envs=3)
+    with pytest.raises(ValueError, match="n_cpus"):
+        ppo.train("indoor", total_timesteps=80, n_cpus=2)
+
+
+def test_cli_train_num_envs(tmp_path):
+    import json
+
+    from infogather_env.cli import main
+
+    out = tmp_path / "run"
+    sets = ["--set", "n_state_samples=30", "--set", "n_obs_samples=30"]
+    assert main(["train", "indoor", "--timesteps", "960", "--out", str(out), "--num-envs", "3",
+                 "--max-cycles", "10", *sets]) == 0
+    stats = json.loads((out / "train.json").read_text())
+    assert stats["n_envs"] == 3 and stats["backend"] == "engine"
+    assert (out / "policy.npz").exists()
+    assert main(["train", "indoor", "--num-envs", "0", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()

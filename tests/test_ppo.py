@@ -97,7 +97,7 @@ def test_training_is_reproducible_with_a_seed():
 
 def test_train_with_failures_keeps_every_robots_slot():
     model = ppo.train("indoor", total_timesteps=320, n_envs=1, ppo_kwargs=TINY_PPO,
-                      failures={"robot_2": 4}, **TINY)
+                      failures={"robot_2": 4}, backend="supersuit", **TINY)
     assert model.num_timesteps == 320
     rows = model.learning_curve
     # black_death_v3 ends an episode one step after max_cycles: 64 env steps hold five
