@@ -172,6 +172,7 @@ def register_envs() -> None:
             gymnasium.register(
                 id=env_id,
                 entry_point="infogather_env.gym_view:CentralizedGymEnv",
+                vector_entry_point="infogather_env.gym_vector:CentralizedVectorEnv",
                 kwargs={"scenario": preset},
             )
 

@@ -1,0 +1,176 @@
+"""The single-agent (centralized) view, batched: a Gymnasium ``VectorEnv`` served by the engine.
+
+``gymnasium.make_vec("infogather/Indoor-v0", num_envs=N)`` returns a ``CentralizedVectorEnv``:
+``N`` worlds stepped together by the vector engine (``vector_env.py``), each seen as
+``gym_view.CentralizedGymEnv`` sees one world.
+
+| Array        | Shape                          | Meaning                                           |
+|--------------|--------------------------------|---------------------------------------------------|
+| actions      | ``(N, 2 n_r)``                 | world k, robot i: ``actions[k, 2i:2i+2]``         |
+| observations | ``(N, n_r * obs_dim) float32`` | world k, robot i: ``obs[k, i*obs_dim:(i+1)*obs_dim]`` |
+| rewards      | ``(N,) float64``               | sum (``aggregate="sum"``) or mean of robots' rewards |
+| terminations | ``(N,) bool``                  | every robot failed before ``max_cycles``          |
+| truncations  | ``(N,) bool``                  | ``max_cycles`` reached                            |
+
+A failed robot's slot is zeros from the step it fails on, as in the single view. Infos are
+a dict of arrays with a leading ``N`` (and Gymnasium's ``_key`` masks): ``entropy_bits``
+``(N, n_r)`` (NaN for failed robots), ``mean_entropy_bits`` ``(N,)``, ``utility_bits``
+``(N, n_r)`` (NaN for failed robots), ``alive`` ``(N, n_r)`` bool and, with
+``centralized_reference=True``, ``centralized_entropy_bits`` ``(N,)``.
+
+Autoreset: same-step (``metadata["autoreset_mode"]``): a world whose episode ended is reset in
+the same call; ``infos["final_obs"]`` (an object array, an observation where
+``infos["_final_obs"]``) and ``infos["final_info"]`` keep the ended episode's last.
+
+Seeding: ``reset(seed=s)`` seeds world ``k`` with ``s + k``: world ``k`` then follows
+``gymnasium.make(id)`` reset with ``s + k``; its ``e``-th automatic reset is seeded with
+``s + k + e * N`` (``vector_env.py``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium.vector.utils import batch_space
+
+from .gym_view import CentralizedGymEnv
+from .scenarios import Scenario
+from .vector_env import InfoGatherVectorEnv
+
+__all__ = ["CentralizedVectorEnv"]
+
+# gymnasium >= 1.1 names the autoreset modes with an enum; 1.0 has only the string
+_AUTORESET = getattr(getattr(gymnasium.vector, "AutoresetMode", None), "SAME_STEP", "same_step")
+
+
+class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
+    """``num_envs`` worlds of the centralized Gymnasium view (see the module docstring).
+
+    Parameters
+    ----------
+    num_envs : int
+    scenario : str or Scenario
+    max_cycles : int
+    render_mode : str or None
+    aggregate : str
+        ``"sum"`` or ``"mean"`` of the live robots' rewards.
+    **kwargs
+        The parallel env's options (``reward``, ``team_reward``, ``failures``,
+        ``centralized_reference``) and Scenario fields.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4,
+                "autoreset_mode": _AUTORESET}
+
+    def __init__(self, num_envs: int = 1, scenario: str | Scenario = "indoor",
+                 max_cycles: int = 200, render_mode: str | None = None, aggregate: str = "sum",
+                 **kwargs: Any):
+        # the single view checks aggregate and builds the single spaces: one source of truth
+        view = CentralizedGymEnv(scenario=scenario, max_cycles=max_cycles, aggregate=aggregate,
+                                 **kwargs)
+        self.vector_env = InfoGatherVectorEnv(num_envs, scenario=scenario, max_cycles=max_cycles,
+                                              render_mode=render_mode, **kwargs)
+        self.num_envs = self.vector_env.num_envs
+        self.render_mode = render_mode
+        self.aggregate = aggregate
+        self.n_robots = len(self.vector_env.possible_agents)
+        self.single_observation_space = view.observation_space
+        self.single_action_space = view.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.centralized_reference = self.vector_env.config.centralized_reference
+        self._alive = np.ones((self.num_envs, self.n_robots), dtype=bool)
+        view.close()
+
+    @property
+    def scenario(self) -> Scenario:
+        """The ``Scenario`` in use (after overrides)."""
+        return self.vector_env.scenario
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        """Reset every world: world ``k`` with ``seed + k`` (a list must be ``s, s + 1, ...``).
+
+        Returns
+        -------
+        obs : (num_envs, n_robots * obs_dim) float32
+        infos : dict of arrays with a leading num_envs
+        """
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            seeds = list(seed)
+            if len(seeds) != self.num_envs or any(s != seeds[0] + k for k, s in enumerate(seeds)):
+                raise ValueError(
+                    f"seed: a list must hold {self.num_envs} consecutive seeds s, s + 1, ... "
+                    f"(world k is seeded with s + k), got {seed!r}")
+            seed = int(seeds[0])
+        if seed is not None:
+            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(int(seed))
+        obs, infos = self.vector_env.reset(seed=seed, options=options)
+        self._alive = infos["active"].copy()
+        return obs.reshape(self.num_envs, -1), self._infos(infos, self._alive)
+
+    def step(self, actions):
+        """Step every world with ``actions`` ``(num_envs, 2 n_robots)``; ended worlds reset."""
+        a = np.asarray(actions)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"actions: must have shape {self.action_space.shape}, got {a.shape}")
+        obs, rewards, terms, truncs, infos = self.vector_env.step(
+            a.reshape(self.num_envs, self.n_robots, 2))
+        ended = infos["_final"]
+        stepped = self._alive  # the robots the single view steps (and sums rewards over)
+        alive = stepped & ~terms  # robots failing in this step show zeros, as in the single view
+        if self.aggregate == "sum":
+            reward = rewards.sum(axis=1)
+        else:
+            n = stepped.sum(axis=1)
+            reward = np.where(n > 0, rewards.sum(axis=1) / np.maximum(n, 1), 0.0)
+        truncated = truncs.any(axis=1)
+        terminated = ended & ~truncated
+        final_obs = np.where(alive[:, :, None], infos.get("final_observation", obs), 0.0)
+        obs = np.where(alive[:, :, None] | ended[:, None, None], obs, 0.0).astype(np.float32)
+        out_infos = self._infos(infos, np.where(ended[:, None], infos["active"], alive))
+        if ended.any():
+            final = np.full(self.num_envs, None, dtype=object)
+            for k in np.flatnonzero(ended):
+                final[k] = final_obs[k].reshape(-1).astype(np.float32)
+            out_infos["final_obs"], out_infos["_final_obs"] = final, ended.copy()
+            fin = self._infos(infos["final_info"], alive)
+            out_infos["final_info"] = {
+                key: val for key, val in fin.items() if not key.startswith("_")}
+            for key in list(out_infos["final_info"]):
+                out_infos["final_info"]["_" + key] = ended.copy()
+            out_infos["_final_info"] = ended.copy()
+        self._alive = np.where(ended[:, None], infos["active"], alive)
+        return obs.reshape(self.num_envs, -1), reward, terminated, truncated, out_infos
+
+    def _infos(self, infos: dict, alive: np.ndarray) -> dict[str, np.ndarray]:
+        """The single view's infos, batched, with Gymnasium's ``_key`` masks (all True)."""
+        ent = np.where(alive, infos["entropy_bits"], np.nan)
+        n = alive.sum(axis=1)
+        mean = np.where(n > 0, np.where(alive, ent, 0.0).sum(axis=1) / np.maximum(n, 1), np.nan)
+        out = {
+            "entropy_bits": ent,
+            "mean_entropy_bits": mean,
+            "utility_bits": np.where(alive, infos["utility_bits"], np.nan),
+            "alive": alive.copy(),
+        }
+        if self.centralized_reference:
+            # the same value in every live robot's slot (0 in a failed one; an entropy is >= 0)
+            out["centralized_entropy_bits"] = infos["centralized_entropy_bits"].max(axis=1)
+        every = np.ones(self.num_envs, dtype=bool)
+        for key in list(out):
+            out["_" + key] = every
+        return out
+
+    def render(self):
+        """Every world's frame (``rgb_array``: a tuple of (H, W, 3) uint8 arrays)."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; nothing drawn")
+            return None
+        return tuple(self.vector_env.render(world=k) for k in range(self.num_envs))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        """Close the renderer's window, if any."""
+        if getattr(self, "vector_env", None) is not None:  # None if __init__ raised
+            self.vector_env.close()
