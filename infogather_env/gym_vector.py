@@ -25,6 +25,9 @@ the same call; ``infos["final_obs"]`` (an object array, an observation where
 Seeding: ``reset(seed=s)`` seeds world ``k`` with ``s + k``: world ``k`` then follows
 ``gymnasium.make(id)`` reset with ``s + k``; its ``e``-th automatic reset is seeded with
 ``s + k + e * N`` (``vector_env.py``).
+
+TorchRL: ``torchrl.envs.GymWrapper(gymnasium.make_vec(id, num_envs=N))`` is a batched TorchRL
+env of batch size ``(N,)`` (it reads ``autoreset_mode`` and ``final_obs``).
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
                                               render_mode=render_mode, **kwargs)
         self.num_envs = self.vector_env.num_envs
         self.render_mode = render_mode
+        self.autoreset_mode = _AUTORESET  # as gymnasium's SyncVectorEnv (TorchRL reads it)
         self.aggregate = aggregate
         self.n_robots = len(self.vector_env.possible_agents)
         self.single_observation_space = view.observation_space

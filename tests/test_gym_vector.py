@@ -103,3 +103,31 @@ def test_bad_input_and_render():
     assert len(frames) == 2 and frames[0].dtype == np.uint8 and frames[0].ndim == 3
     vec.close()
     assert vec.closed
+
+
+def test_torchrl_wraps_it_as_a_batched_env():
+    """TorchRL's GymWrapper over make_vec: the direct vector env, driven by the rollout's
+    actions, is the oracle for every observation, reward and done flag."""
+    pytest.importorskip("torchrl")
+    from torchrl.envs import GymWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    env = GymWrapper(gymnasium.make_vec("infogather/Indoor-v0", num_envs=3, **TINY))
+    assert tuple(env.batch_size) == (3,)
+    check_env_specs(env)
+    td = env.rollout(10, break_when_any_done=False, auto_reset=False,
+                     tensordict=env.reset(seed=5))
+    ref = CentralizedVectorEnv(3, **TINY)
+    obs, _ = ref.reset(seed=5)
+    np.testing.assert_array_equal(td["observation"][:, 0].numpy(), obs)
+    for t in range(10):
+        obs, rew, term, trunc, infos = ref.step(td["action"][:, t].numpy())
+        done = term | trunc
+        nxt = np.stack([infos["final_obs"][k] if done[k] else obs[k] for k in range(3)])
+        np.testing.assert_array_equal(td["next", "observation"][:, t].numpy(), nxt)
+        np.testing.assert_allclose(td["next", "reward"][:, t, 0].numpy(), rew, rtol=1e-6)
+        np.testing.assert_array_equal(td["next", "done"][:, t, 0].numpy(), done)
+        if done.all():  # TorchRL resets every world itself (unseeded) when all are done
+            obs, _ = ref.reset()
+        if t < 9:
+            np.testing.assert_array_equal(td["observation"][:, t + 1].numpy(), obs)
