@@ -115,7 +115,11 @@ def engine_vec_env_class():
             return obs.reshape(self.num_envs, -1)
 
         def step_async(self, actions: np.ndarray) -> None:
-            self._actions = np.asarray(actions).reshape(self.n_worlds, self.n_robots, 2)
+            """Keep ``actions`` ``(num_envs, 2)`` (slot order) for the next ``step_wait``."""
+            a = np.asarray(actions)
+            if a.shape != (self.num_envs, 2):
+                raise ValueError(f"actions: must have shape {(self.num_envs, 2)}, got {a.shape}")
+            self._actions = a.reshape(self.n_worlds, self.n_robots, 2)
 
         def step_wait(self):
             """One engine step of every world; the SB3 view of its outputs (module docstring)."""

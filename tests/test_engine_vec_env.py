@@ -68,6 +68,10 @@ def test_seed_reaches_the_worlds_and_truncation_bootstrap_can_be_off():
     for _ in range(TINY["max_cycles"]):
         _, _, done, infos = vec.step(np.zeros((10, 2), np.float32))
     assert done.all() and not any("TimeLimit.truncated" in info for info in infos)
+    with pytest.raises(ValueError, match="actions"):
+        vec.step(np.zeros((5, 2), np.float32))
+    with pytest.raises(ValueError, match="actions"):
+        vec.step(np.full((10, 2), np.nan, np.float32))  # the vector env refuses NaN
     with pytest.raises(ValueError, match="seed"):
         engine_vec_env_class()("indoor", num_envs=1, seed=-1, **TINY)
     with pytest.raises(ValueError, match="num_envs"):
