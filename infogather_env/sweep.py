@@ -705,7 +705,9 @@ def _execute_ray(specs, jobs: int, address: str | None, on_done) -> None:
                     first = False
                 on_done(*ray.get(ref))
     finally:
-        if not started:  # on a cluster: cancel this sweep's tasks (a local instance is shut down)
+        # Ray initialised by the caller: cancel this sweep's tasks; otherwise ray.shutdown()
+        # ends this driver's job, and a cluster at ``address`` drops its pending tasks with it
+        if not started:
             for ref in pending:  # not force=True: killing a task as it completes can crash Ray
                 with contextlib.suppress(Exception):
                     ray.cancel(ref)

@@ -111,6 +111,18 @@ def _driver_pids(address: str) -> set[int]:
     return set(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
+def _wait_until_idle(address: str, cpus: float, timeout: float = 60.0) -> None:
+    """Wait until the cluster has ``cpus`` CPUs free (no task of an earlier driver running)."""
+    code = ("import ray, time; ray.init(address=%r, logging_level='ERROR', log_to_driver=False); "
+            "t = time.monotonic() + %r\n"
+            "while ray.available_resources().get('CPU', 0) < %r and time.monotonic() < t:\n"
+            "    time.sleep(0.5)\n"
+            "print(ray.available_resources().get('CPU', 0))")
+    out = subprocess.run([sys.executable, "-c", code % (address, timeout, cpus)], env=ENV,
+                         capture_output=True, text=True, timeout=timeout + 60, check=True)
+    assert float(out.stdout.strip().splitlines()[-1]) == cpus, "tasks still run on the cluster"
+
+
 def _sweep(args, out: Path) -> tuple[int, str]:
     """Run ``infogather sweep`` in its own process; ``(its pid, its stdout)``."""
     proc = subprocess.Popen([*CLI, *SWEEP, *args, "--out", str(out)], env=ENV,
@@ -141,14 +153,30 @@ def test_sweep_on_a_ray_start_cluster_resumes_and_matches_local(tmp_path):
 
         cluster = tmp_path / "cluster"
         first, _ = _sweep(["--runs", "2", "--backend", "ray", "--address", address], cluster)
-        second, text = _sweep(["--runs", "4", "--backend", "ray", "--address", address], cluster)
-        # the second sweep shares seeds 0, 1 of both cells with the first: it reuses those 4 files
-        assert "4 of 8 runs already done" in text
+        # a larger sweep shares seeds 0, 1 of both cells with the first: it reuses those 4 files;
+        # interrupted (SIGINT, as Ctrl-C) once some of its own runs are stored
+        big = [*CLI, *SWEEP, "--runs", "100", "--backend", "ray", "--address", address,
+               "--out", str(cluster)]
+        proc = subprocess.Popen(big, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        deadline = time.monotonic() + 120
+        while (len(list((cluster / "runs").glob("*.npz"))) < 4 + 10 and proc.poll() is None
+               and time.monotonic() < deadline):
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+        assert proc.returncode == 130, (proc.returncode, stderr[-3000:])
+        assert "4 of 200 runs already done" in stdout
+        kept = len(list((cluster / "runs").glob("*.npz")))
+        assert 4 + 10 <= kept < 200
+        _wait_until_idle(address, cpus=2.0)  # the cluster dropped the interrupted sweep's tasks
+        second, text = _sweep(["--runs", "100", "--backend", "ray", "--address", address], cluster)
+        assert f"{kept} of 200 runs already done" in text
         drivers = _driver_pids(address)
-        assert {first, second} <= drivers, "the sweeps did not run on the cluster at --address"
+        assert {first, proc.pid, second} <= drivers, "the sweeps did not run at --address"
 
         local = tmp_path / "local"
-        _sweep(["--runs", "4", "--backend", "local", "--jobs", "1"], local)
+        _sweep(["--runs", "100", "--backend", "local", "--jobs", "1"], local)
         assert (cluster / "summary.csv").read_bytes() == (local / "summary.csv").read_bytes()
     finally:
         procs = _cluster_processes(psutil, [psutil.Process(r.pid) for r in roots
