@@ -24,6 +24,7 @@ pytestmark = pytest.mark.slow
 
 RAY = Path(sys.executable).with_name("ray")
 ENV = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg", RAY_USAGE_STATS_ENABLED="0",
+           PYTHONUNBUFFERED="1",  # a SIGKILLed sweep has printed what it printed
            PYTHONPATH=str(Path(__file__).resolve().parent.parent))
 CLI = [sys.executable, "-m", "infogather_env.cli"]
 SWEEP = ["sweep", "indoor", "--grid", "n_robots=1,2", "--steps", "3",
@@ -154,26 +155,29 @@ def test_sweep_on_a_ray_start_cluster_resumes_and_matches_local(tmp_path):
         cluster = tmp_path / "cluster"
         first, _ = _sweep(["--runs", "2", "--backend", "ray", "--address", address], cluster)
         # a larger sweep shares seeds 0, 1 of both cells with the first: it reuses those 4 files;
-        # interrupted (SIGINT, as Ctrl-C) once some of its own runs are stored
+        # interrupted once some of its own runs are stored, by SIGINT (Ctrl-C), then by SIGKILL
         big = [*CLI, *SWEEP, "--runs", "100", "--backend", "ray", "--address", address,
                "--out", str(cluster)]
-        proc = subprocess.Popen(big, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
-        deadline = time.monotonic() + 120
-        while (len(list((cluster / "runs").glob("*.npz"))) < 4 + 10 and proc.poll() is None
-               and time.monotonic() < deadline):
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
-        assert proc.returncode == 130, (proc.returncode, stderr[-3000:])
-        assert "4 of 200 runs already done" in stdout
-        kept = len(list((cluster / "runs").glob("*.npz")))
-        assert 4 + 10 <= kept < 200
-        _wait_until_idle(address, cpus=2.0)  # the cluster dropped the interrupted sweep's tasks
+        drivers, kept = [], 4
+        for sig, rc in ((signal.SIGINT, 130), (signal.SIGKILL, -signal.SIGKILL)):
+            proc = subprocess.Popen(big, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                    text=True)
+            drivers.append(proc.pid)
+            deadline = time.monotonic() + 120
+            while (len(list((cluster / "runs").glob("*.npz"))) < kept + 10
+                   and proc.poll() is None and time.monotonic() < deadline):
+                time.sleep(0.05)
+            proc.send_signal(sig)
+            stdout, stderr = proc.communicate(timeout=60)
+            assert proc.returncode == rc, (sig, proc.returncode, stderr[-3000:])
+            assert f"{kept} of 200 runs already done" in stdout
+            now = len(list((cluster / "runs").glob("*.npz")))
+            assert kept + 10 <= now < 200
+            kept = now
+            _wait_until_idle(address, cpus=2.0)  # the cluster dropped the driver's tasks
         second, text = _sweep(["--runs", "100", "--backend", "ray", "--address", address], cluster)
         assert f"{kept} of 200 runs already done" in text
-        drivers = _driver_pids(address)
-        assert {first, proc.pid, second} <= drivers, "the sweeps did not run at --address"
+        assert {first, *drivers, second} <= _driver_pids(address), "not run at --address"
 
         local = tmp_path / "local"
         _sweep(["--runs", "100", "--backend", "local", "--jobs", "1"], local)
