@@ -683,8 +683,8 @@ def _execute_ray(specs, jobs: int, address: str | None, on_done) -> None:
         main = threading.current_thread() is threading.main_thread()
         on_term = signal.getsignal(signal.SIGTERM) if main else None
         reaper = _Reaper() if address is None else None
-        if address is None:
-            ray.init(num_cpus=jobs, **kwargs)
+        if address is None:  # "local": a new instance even if RAY_ADDRESS or `ray start` names one
+            ray.init(address="local", num_cpus=jobs, **kwargs)
         else:
             ray.init(address=address, **kwargs)
         started = True

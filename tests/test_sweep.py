@@ -153,8 +153,11 @@ def test_any_field_can_be_swept_from_python(tmp_path):
 
 
 # --------------------------------------------------------------------- backends agree
-def test_ray_backend_gives_identical_summary_on_two_workers(local_sweep, tmp_path):
+def test_ray_backend_gives_identical_summary_on_two_workers(local_sweep, tmp_path, monkeypatch):
     pytest.importorskip("ray")
+    # without --address the instance is a new local one, even when the environment names a
+    # cluster (RAY_ADDRESS, or `ray start` on this machine); nothing listens on port 1
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
     rc = main(["sweep", "indoor", "--rounds", "0,3", "--runs", "2", "--steps", "6", "--jobs", "2",
                "--backend", "ray", "--out", str(tmp_path), *TINY_ARGS])
     assert rc == 0
