@@ -92,8 +92,17 @@ def observed_log_likelihood(
     (n_robots, n_state_samples) float64
         ``log p[i]_j``, the input of ``sir_update``.
     """
-    h = one_hot(states, n_values)  # (n_r, n_x, n_w V)
-    return beta[:, None] * (h @ log_pi[:, :, None])[:, :, 0]  # eq. (21): beta H log pi
+    # eq. (21): beta H log pi, with H reduced to [x_m = v] for v >= 1 (the v = 0 terms are
+    # sum_m log pi[m V] - sum_{v >= 1} [x_m = v] log pi[m V]): n_w (V - 1) products per sample
+    nr, nx, nw = states.shape
+    lp = log_pi.reshape(nr, nw, n_values)
+    diff = (lp[:, :, 1:] - lp[:, :, :1]).reshape(nr, -1, 1)  # (n_r, n_w (V - 1), 1)
+    if n_values == 2:
+        h = states.astype(np.float64)
+    else:
+        h = (states[..., None] == np.arange(1, n_values, dtype=states.dtype)).reshape(nr, nx, -1)
+        h = h.astype(np.float64)
+    return beta[:, None] * (np.matmul(h, diff)[:, :, 0] + lp[:, :, 0].sum(axis=1)[:, None])
 
 
 def draw_indices(

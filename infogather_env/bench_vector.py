@@ -20,7 +20,7 @@ __all__ = ["vector_rate", "single_rate", "breakdown", "main"]
 
 _PARTS = {
     "utility (information.prepare, evaluate)": (information, ("prepare", "evaluate")),
-    "consensus (belief_consensus)": (consensus, ("belief_consensus",)),
+    "consensus (belief_consensus, world_consensus)": (consensus, ("belief_consensus", "world_consensus")),
     "physics (BatchedPhysics.step)": (physics.BatchedPhysics, ("step",)),
 }
 

@@ -62,6 +62,7 @@ __all__ = [
     "floodmax",
     "metropolis_weights",
     "belief_consensus",
+    "world_consensus",
     "consensus_with_weights",
     "consensus_weights",
 ]
@@ -312,6 +313,73 @@ def belief_consensus(
     if sp.issparse(psi):
         return log_pi, 1.0 / psi.max(axis=1).toarray().ravel()
     return log_pi, 1.0 / psi.max(axis=1)
+
+
+def world_consensus(
+    log_pi0: np.ndarray, adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Belief consensus (Algorithm 3) in each of several independent networks at once.
+
+    The dense form of :func:`belief_consensus` with a leading world axis: world ``w``'s result
+    is ``belief_consensus(log_pi0[w], adjacency[w], n_rounds, rule, method="dense")`` (to
+    rounding), for ``O(n_worlds n_r^2 (n_pi n_r + F))`` work in batched products. Meant for
+    many small networks (the worlds of a world-batched simulation); robots absent from a world
+    are rows without links (their result is their own ``log_pi0`` with ``beta = 1``).
+
+    Parameters
+    ----------
+    log_pi0 : (n_worlds, n_robots, ...) float64
+    adjacency : (n_worlds, n_robots, n_robots)
+        Each world's symmetric 0/1 adjacency without self loops.
+    n_rounds : int
+    rule : str
+
+    Returns
+    -------
+    log_pi : (n_worlds, n_robots, ...) float64
+    beta : (n_worlds, n_robots) float64
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule: must be one of {RULES}, got {rule!r}")
+    if int(n_rounds) != n_rounds or n_rounds < 0:
+        raise ValueError(f"n_rounds: must be an integer >= 0, got {n_rounds}")
+    l0 = np.asarray(log_pi0, dtype=np.float64)
+    a = np.asarray(adjacency)
+    nw, nr = l0.shape[:2]
+    if a.shape != (nw, nr, nr):
+        raise ValueError(f"adjacency: expected shape ({nw}, {nr}, {nr}), got {a.shape}")
+    if not np.all((a == 0) | (a == 1)):
+        raise ValueError("adjacency: entries must be 0 or 1")
+    if not np.array_equal(a, a.transpose(0, 2, 1)):
+        raise ValueError("adjacency: must be symmetric (undirected graph)")
+    if np.any(a[:, np.arange(nr), np.arange(nr)] != 0):
+        raise ValueError("adjacency: must have no self loops (zero diagonal)")
+    if not np.all(np.isfinite(l0)):
+        raise ValueError("log_pi0: must be finite")
+    a = a.astype(np.float64)
+    psi0 = np.broadcast_to(np.eye(nr), (nw, nr, nr))
+    psi = psi0.copy()
+    deg = a.sum(axis=2)
+    if rule == "metropolis":
+        w = a / (1.0 + np.maximum(deg[:, :, None], deg[:, None, :]))
+        w[:, np.arange(nr), np.arange(nr)] = 1.0 - w.sum(axis=2)
+        for _ in range(int(n_rounds)):
+            psi = w @ psi
+    else:
+        mask = a > 0
+        delta = deg + 1.0
+        for _ in range(int(n_rounds)):
+            # eq. (15) first in every round (Remark 8), then eq. (17) with delta before/after
+            neigh = np.where(mask, delta[:, None, :], -np.inf).max(axis=2, initial=-np.inf)
+            new = np.maximum(delta, neigh)
+            ca = ((new - delta) / new)[:, :, None]
+            cb = ((delta - deg) / new)[:, :, None]
+            cc = (1.0 / new)[:, :, None]
+            psi = ca * psi0 + cb * psi + cc * (a @ psi)
+            delta = new
+    # log pi[i] = sum_v psi[i, v] log pi_0[v] (see consensus_with_weights)
+    lpi = np.matmul(psi, l0.reshape(nw, nr, -1)).reshape(l0.shape)
+    return lpi, 1.0 / psi.max(axis=2)
 
 
 def consensus_weights(adjacency, n_rounds: int, rule: str = "floodmax") -> np.ndarray:

@@ -118,29 +118,38 @@ class WorldStreams:
     def __init__(self, rngs, row_world: np.ndarray, shared: bool = False):
         self._rngs = rngs
         self.row_world = np.asarray(row_world, dtype=np.intp)
-        self._counts = np.bincount(self.row_world, minlength=len(rngs))
+        counts = np.bincount(self.row_world, minlength=len(rngs))
+        worlds = np.flatnonzero(counts)
+        ends = np.cumsum(counts[worlds])
+        # (world, first row, end row) of each world with rows, in world order
+        self._blocks = list(zip(worlds.tolist(), (ends - counts[worlds]).tolist(), ends.tolist()))
         self._shared = shared
 
-    def _draw(self, size, draw) -> np.ndarray:
+    def _size(self, size) -> tuple:
         size = (size,) if np.isscalar(size) else tuple(size)
         if size[0] != len(self.row_world):
             raise ValueError(f"size: {len(self.row_world)} rows expected, got {size}")
-        parts = []
-        for k in np.flatnonzero(self._counts):
-            n = int(self._counts[k])
-            if self._shared:
-                parts.append(np.repeat(draw(self._rngs[k], (1, *size[1:])), n, axis=0))
-            else:
-                parts.append(draw(self._rngs[k], (n, *size[1:])))
-        return np.concatenate(parts) if parts else draw(np.random.default_rng(0), size)
+        return size
 
     def random(self, size) -> np.ndarray:
         """Uniforms in [0, 1): ``(n_rows, ...)`` float64."""
-        return self._draw(size, lambda rng, shape: rng.random(shape))
+        size = self._size(size)
+        out = np.empty(size)
+        for k, start, stop in self._blocks:  # each world's rows drawn straight into place
+            if self._shared:
+                out[start:stop] = self._rngs[k].random((1, *size[1:]))
+            else:
+                self._rngs[k].random(out=out[start:stop])
+        return out
 
     def integers(self, low, high=None, size=None) -> np.ndarray:
         """Integers in [low, high): ``(n_rows, ...)`` int64."""
-        return self._draw(size, lambda rng, shape: rng.integers(low, high, size=shape))
+        size = self._size(size)
+        out = np.empty(size, dtype=np.int64)
+        for k, start, stop in self._blocks:
+            shape = (1 if self._shared else stop - start, *size[1:])
+            out[start:stop] = self._rngs[k].integers(low, high, size=shape)
+        return out
 
     def subset(self, rows) -> WorldStreams:
         """The streams of ``rows`` (ascending indices into this object's rows)."""
@@ -450,6 +459,40 @@ def _row_worlds(flat: np.ndarray, n_robots: int) -> np.ndarray:
     return flat // n_robots
 
 
+def _consensus(config: EngineConfig, adjacency: np.ndarray, l0: np.ndarray, flat: np.ndarray):
+    """Belief consensus of the robots ``flat`` in their own worlds: ``(log_pi, beta)`` per row.
+
+    Small networks run per world in batched products (``consensus.world_consensus``, the dense
+    form the single environment uses); from ``consensus.AUTO_SPARSE_MIN`` robots on, the
+    worlds' block-diagonal adjacency goes to the sparse form.
+
+    Parameters
+    ----------
+    adjacency : (W, n_r, n_r) 0/1, zero for robots not in ``flat``
+    l0 : (n, ...) float64
+        The log beliefs of the robots ``flat`` (flat world-major indices, ascending).
+    """
+    sc = config.scenario
+    nr = sc.n_robots
+    if nr >= consensus.AUTO_SPARSE_MIN:
+        adj = _block_adjacency(adjacency, flat)
+        return consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
+    rows = _row_worlds(flat, nr)
+    worlds = np.unique(rows)
+    if len(flat) == len(worlds) * nr:  # every robot of these worlds: the rows are in place
+        blocks = l0.reshape(len(worlds), nr, *l0.shape[1:])
+        local = None
+    else:
+        local = np.searchsorted(worlds, rows) * nr + flat % nr
+        blocks = np.zeros((len(worlds) * nr, *l0.shape[1:]))
+        blocks[local] = l0
+        blocks = blocks.reshape(len(worlds), nr, *l0.shape[1:])
+    adj = adjacency if len(worlds) == config.n_worlds else adjacency[worlds]
+    lpi, beta = consensus.world_consensus(blocks, adj, sc.n_consensus_rounds, sc.consensus_rule)
+    lpi, beta = lpi.reshape(-1, *l0.shape[1:]), beta.ravel()
+    return (lpi, beta) if local is None else (lpi[local], beta[local])
+
+
 def _block_adjacency(adjacency: np.ndarray, flat: np.ndarray):
     """The live robots' block-diagonal adjacency ``(n, n)`` from per-world graphs.
 
@@ -517,13 +560,12 @@ def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray)
     # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
     live = np.zeros(w * nr, dtype=bool)
     live[flat] = True
-    adj = _block_adjacency(_disk_graphs(state.positions, live.reshape(w, nr), sc.comm_radius), flat)
+    adjacency = _disk_graphs(state.positions, live.reshape(w, nr), sc.comm_radius)
     l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
-    lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
+    lpi, beta = _consensus(config, adjacency, l0, flat)
     states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)
     log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)
-    h = belief.one_hot(states[flat], sc.n_values)
-    log_p = beta[:, None] * (h @ lpi[:, :, None])[:, :, 0]  # log [p]_j = beta log [pi]_xi
+    log_p = belief.observed_log_likelihood(states[flat], lpi, beta, sc.n_values)  # eq. (21)
     # sequential importance resampling (Algorithm 2)
     new_states, new_lw, _ = belief.sir_update(
         states[flat], log_weights[flat], log_p, sc.stay_probability, sc.n_values, streams,
@@ -572,9 +614,8 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
     index = belief.draw_indices(log_weights, sc.n_obs_samples, index_streams)
     drawn = np.take_along_axis(states, index[:, :, None], axis=1)
     y = sensors.sample_observations(drawn, q, sc.n_values, streams)
-    adj = _block_adjacency(adjacency, flat)
     l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
-    lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
+    lpi, beta = _consensus(config, adjacency, l0, flat)
     everything = bool(worlds.all())
     field, utility, grad = information.prepare(
         states, log_weights, y, lpi, beta, pos, config.sensors.subset(flat), sc.n_values,

@@ -160,10 +160,11 @@ def observation_log_likelihood(observations: np.ndarray, q: np.ndarray, n_values
         match = observations[:, :, None] == values  # (nr, nw, V)
         table = np.where(match, log_hit[:, :, None], log_miss[:, :, None])
         return table.reshape(len(q), -1)
-    match = observations[:, :, :, None] == values  # (nr, ny, nw, V)
-    table = np.where(match, log_hit[:, None, :, None], log_miss[:, None, :, None])
+    # written in the output's (nr, nw, V, ny) order directly: no transposed copy
+    match = observations.transpose(0, 2, 1)[:, :, None, :] == values[:, None]  # (nr, nw, V, ny)
+    table = np.where(match, log_hit[:, :, None, None], log_miss[:, :, None, None])
     nr, ny = observations.shape[:2]
-    return table.reshape(nr, ny, -1).transpose(0, 2, 1).copy()
+    return table.reshape(nr, -1, ny)
 
 
 def sample_observations(

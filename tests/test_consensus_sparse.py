@@ -220,3 +220,40 @@ def test_block_disk_graph_is_the_worlds_disk_graphs_on_the_diagonal():
         ld, bd = consensus.belief_consensus(l0[9 * w : 9 * w + 9], blocks[w], 4, method="dense")
         np.testing.assert_allclose(ls[9 * w : 9 * w + 9], ld, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(bs[9 * w : 9 * w + 9], bd, rtol=1e-12)
+
+
+# --------------------------------------------------------------------- world-batched dense form
+@pytest.mark.parametrize("rule", consensus.RULES)
+@pytest.mark.parametrize("rounds", ROUNDS)
+def test_world_consensus_is_the_dense_form_in_every_world(rule, rounds):
+    """Worlds stacked on a leading axis, with absent (linkless) robots: each world's result is
+    the dense reference run on that world alone."""
+    rng = np.random.default_rng(rounds)
+    n_worlds, n = 5, 9
+    pos = rng.uniform(0, 5, size=(n_worlds, n, 2))
+    present = rng.random((n_worlds, n)) > 0.2
+    adj = np.stack([consensus.disk_graph(pos[w], 2.0, present[w]) for w in range(n_worlds)])
+    l0 = rng.normal(size=(n_worlds, n, 4, 3))
+    lpi, beta = consensus.world_consensus(l0, adj, rounds, rule)
+    assert lpi.shape == l0.shape and beta.shape == (n_worlds, n)
+    for w in range(n_worlds):
+        ld, bd = consensus.belief_consensus(l0[w], adj[w], rounds, rule, method="dense")
+        np.testing.assert_allclose(lpi[w], ld, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(beta[w], bd, rtol=1e-12)
+
+
+def test_world_consensus_refuses_bad_input():
+    l0 = np.zeros((2, 3, 4))
+    good = np.zeros((2, 3, 3), dtype=np.int8)
+    one_way = good.copy()
+    one_way[1, 0, 1] = 1
+    loop = good.copy()
+    loop[0, 2, 2] = 1
+    for adj, match in ((good[:1], "shape"), (good + 2, "0 or 1"), (one_way, "symmetric"),
+                       (loop, "self loops")):
+        with pytest.raises(ValueError, match=match):
+            consensus.world_consensus(l0, adj, 2)
+    with pytest.raises(ValueError, match="rule"):
+        consensus.world_consensus(l0, good, 2, rule="gossip")
+    with pytest.raises(ValueError, match="finite"):
+        consensus.world_consensus(np.full((2, 3, 4), np.nan), good, 2)
