@@ -16,6 +16,12 @@ are no longer uniform), then times, in the same process and with the same single
   needs. The floor is the faster of a loop over robots on one reused buffer and chunks of
   robots in batched products, in the scenario's compute dtype.
 
+With ``--num-envs 1,16,64,256`` the benchmark also times ``vector_env`` (the world-batched
+engine) on one scenario (``--vector-scenario``, default ``indoor@100``): agent-steps per CPU
+second and microseconds per agent-step, beside the same floor per agent, measured in the same
+run over all ``num_envs * n_robots`` robots at once (``vector_bench``). ``--peers`` adds other
+environments timed in the same process (``bench_peers``; the ``[bench]`` extra).
+
 Speed is reported as the ratio to that floor and in microseconds per robot. Times are medians
 over ``repeats`` of the thread's CPU time (``time.thread_time``; BLAS runs single-threaded),
 which stays meaningful when other processes share the cores (cache contention still shows).
@@ -25,13 +31,15 @@ RL-size row ``indoor@100``).
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 
 import numpy as np
 
 from ._blas import single_threaded
 
-__all__ = ["bench_scenario", "bench_command", "floor_time"]
+__all__ = ["bench_scenario", "bench_command", "floor_time", "vector_bench"]
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -164,6 +172,111 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
     }
 
 
+def _vector_actions(venv, rng) -> np.ndarray:
+    """Velocity commands for every robot of every world: uniform in [-1, 1]."""
+    return rng.uniform(-1.0, 1.0, venv.action_space.shape)
+
+
+def _parse_spec(spec: str, samples: int | None) -> tuple[str, int | None]:
+    name, _, n = spec.partition("@")
+    if n:
+        try:
+            samples = int(n)
+        except ValueError:
+            raise ValueError(f"{spec!r}: expected NAME or NAME@N_SAMPLES") from None
+    return name, samples
+
+
+def vector_bench(num_envs: int, scenario: str = "indoor", samples: int | None = 100, steps: int = 10,
+                 repeats: int = 3, overrides: dict | None = None, warmup: int = 2, seed: int = 0) -> dict:
+    """Time ``vector_env(num_envs, ...)`` steps and the dense floor per agent, in this run.
+
+    Each step's CPU time (``time.thread_time``, BLAS single-threaded) is measured under random
+    actions after ``warmup`` untimed steps; the median step is reported. The floor is
+    :func:`floor_time` for all ``num_envs * n_robots`` robots at once (the shapes of the
+    world-batched engine), divided per agent.
+
+    Returns
+    -------
+    dict
+        ``num_envs``, ``n_robots``, ``nx``, ``dtype``, ``step_s`` (median seconds per step),
+        ``agent_steps_per_s``, ``us_per_agent_step``, ``floor_us_per_agent`` and ``ratio``
+        (``us_per_agent_step / floor_us_per_agent``).
+    """
+    from . import infogather_v0
+
+    if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+        raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+    if steps < 1:
+        raise ValueError(f"steps: must be >= 1, got {steps}")
+    kw = dict(overrides or {})
+    if samples is not None:
+        kw.setdefault("n_state_samples", samples)
+        kw.setdefault("n_obs_samples", samples)
+    venv = infogather_v0.vector_env(int(num_envs), scenario=scenario, max_cycles=10**9, **kw)
+    sc = venv.scenario
+    rng = np.random.default_rng(seed)
+    venv.reset(seed=seed)
+    for _ in range(warmup):
+        venv.step(_vector_actions(venv, rng))
+    times = []
+    for _ in range(steps):
+        actions = _vector_actions(venv, rng)
+        t0 = time.thread_time()
+        venv.step(actions)
+        times.append(time.thread_time() - t0)
+    t_step = float(np.median(times))
+    st = venv._state
+    n_agents = venv.num_envs * sc.n_robots
+    flat = np.flatnonzero(st.active.ravel())
+    q = venv.config.sensors.accuracy(st.positions.reshape(-1, 2)[flat], flat)
+    k = int((q != 1.0 / sc.n_values).sum(axis=1).max()) if len(flat) else 0
+    t_floor = floor_time(
+        n_agents, sc.n_state_samples, sc.n_obs_samples, sc.n_cells, sc.n_values, repeats,
+        np.random.default_rng(seed), n_reduce=k * (sc.n_values - 1) + 1, dtype=sc.dtype,
+    )
+    us_agent = 1e6 * t_step / n_agents
+    floor_agent = 1e6 * t_floor / n_agents
+    return {
+        "num_envs": venv.num_envs,
+        "n_robots": sc.n_robots,
+        "nx": sc.n_state_samples,
+        "dtype": sc.dtype,
+        "step_s": t_step,
+        "agent_steps_per_s": n_agents / t_step,
+        "us_per_agent_step": us_agent,
+        "floor_us_per_agent": floor_agent,
+        "ratio": us_agent / floor_agent,
+    }
+
+
+def format_vector_table(scenario: str, rows: list[dict]) -> str:
+    """The rows of :func:`vector_bench` as a plain-text table."""
+    header = (f"{'vector_env':<16}{'dtype':>8}{'worlds':>7}{'agents':>7}{'n_x=n_y':>9}"
+              f"{'step ms':>10}{'agent-steps/s':>15}{'us/agent':>10}{'floor us/a':>11}{'x floor':>9}")
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        lines.append(
+            f"{scenario:<16}{r['dtype']:>8}{r['num_envs']:>7}{r['num_envs'] * r['n_robots']:>7}"
+            f"{r['nx']:>9}{1e3 * r['step_s']:>10.2f}{r['agent_steps_per_s']:>15,.0f}"
+            f"{r['us_per_agent_step']:>10.1f}{r['floor_us_per_agent']:>11.1f}{r['ratio']:>9.2f}"
+        )
+    with contextlib.suppress(OSError, AttributeError):  # getloadavg is Unix-only
+        load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+        lines.append(f"CPU time of one thread, random actions; load average {load}")
+    return "\n".join(lines)
+
+
+def _parse_num_envs(text: str) -> list[int]:
+    try:
+        counts = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--num-envs: expected comma-separated integers, got {text!r}") from None
+    if not counts or min(counts) < 1:
+        raise ValueError(f"--num-envs: expected integers >= 1, got {text!r}")
+    return counts
+
+
 def bench_command(args) -> int:
     """CLI entry: ``infogather bench [--scenarios a,b] [--repeats R] [--samples N] [--set F=V]``."""
     from tqdm import tqdm
@@ -171,21 +284,57 @@ def bench_command(args) -> int:
     from .scenarios import parse_overrides
 
     overrides = parse_overrides(args.overrides)
-    specs = [s.strip() for s in args.scenarios.split(",") if s.strip()]
-    if not specs:
+    num_envs = getattr(args, "num_envs", None)
+    scenarios = args.scenarios
+    if scenarios is None:  # the single-env table by default, the vector one alone if asked
+        scenarios = "" if num_envs else DEFAULT_SCENARIOS
+    specs = [s.strip() for s in scenarios.split(",") if s.strip()]
+    if not specs and not num_envs:
         raise ValueError("--scenarios: give at least one scenario name")
     if args.repeats < 1:
         raise ValueError(f"--repeats: must be >= 1, got {args.repeats}")
+    counts = _parse_num_envs(num_envs) if num_envs else []
+    vector_steps = getattr(args, "vector_steps", 10)
+    if vector_steps < 1:
+        raise ValueError(f"--vector-steps: must be >= 1, got {vector_steps}")
+    parsed = []
+    for spec in specs:
+        try:
+            parsed.append(_parse_spec(spec, args.samples))
+        except ValueError as err:
+            raise ValueError(f"--scenarios: {err}") from None
+    vector_spec = getattr(args, "vector_scenario", "indoor@100")
+    try:
+        vector_name, vector_samples = _parse_spec(vector_spec, args.samples)
+    except ValueError as err:
+        raise ValueError(f"--vector-scenario: {err}") from None
+    if args.peers_seconds is not None and not args.peers_seconds > 0:
+        raise ValueError(f"--peers-seconds: must be > 0, got {args.peers_seconds}")
     rows = []
-    for spec in tqdm(specs, desc="bench", unit="scenario"):
-        name, _, n = spec.partition("@")
-        samples = args.samples
-        if n:
-            try:
-                samples = int(n)
-            except ValueError:
-                raise ValueError(f"--scenarios: {spec!r}: expected NAME or NAME@N_SAMPLES") from None
+    for name, samples in tqdm(parsed, desc="bench", unit="scenario", disable=not parsed):
         rows.append(bench_scenario(name, args.repeats, samples, args.env_steps, overrides))
+    vector_rows = [
+        vector_bench(w, vector_name, vector_samples, vector_steps, args.repeats, overrides)
+        for w in tqdm(counts, desc="vector_env", unit="setting", disable=not counts)
+    ]
+    if rows:
+        _print_scenario_table(rows)
+    if vector_rows:
+        if rows:
+            print()
+        print(format_vector_table(vector_spec, vector_rows))
+    if args.peers:
+        from .bench_peers import format_table, peer_rows
+
+        print()
+        print(format_table(peer_rows(2.0 if args.peers_seconds is None else args.peers_seconds)))
+    return 0
+
+
+DEFAULT_SCENARIOS = "indoor,outdoor,swarm100,indoor@100"
+
+
+def _print_scenario_table(rows: list[dict]) -> None:
     header = (
         f"{'scenario':<16}{'dtype':>8}{'n_r':>5}{'n_w':>5}{'n_x=n_y':>9}{'floor ms':>10}"
         f"{'infer ms':>10}{'x floor':>9}{'us/robot':>10}{'floor us/r':>11}{'env ms':>10}{'x floor':>9}"
@@ -199,4 +348,3 @@ def bench_command(args) -> int:
             f"{r['inference_us_per_robot']:>10.0f}{r['floor_us_per_robot']:>11.0f}"
             f"{1e3 * r['env_step_s']:>10.2f}{r['env_step_ratio']:>9.2f}"
         )
-    return 0

@@ -77,7 +77,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="time the inference step and the env step vs the floor")
     _add_common(bench, scenario=False)
-    bench.add_argument("--scenarios", default="indoor,outdoor,swarm100,indoor@100")
+    bench.add_argument("--scenarios", default=None,
+                       help="single-env rows, e.g. indoor,outdoor,swarm100,indoor@100 (the default "
+                       "unless --num-envs is given)")
+    bench.add_argument("--num-envs", default=None, metavar="N,N,...",
+                       help="also time vector_env with these numbers of worlds, e.g. 1,16,64,256")
+    bench.add_argument("--vector-scenario", default="indoor@100", metavar="NAME[@N]",
+                       help="the scenario of the --num-envs rows")
+    bench.add_argument("--vector-steps", type=int, default=10, help="timed steps per --num-envs row")
+    bench.add_argument("--peers", action="store_true",
+                       help="also time peer environments (PettingZoo, MPE2, VMAS: the [bench] extra)")
+    bench.add_argument("--peers-seconds", type=float, default=None,
+                       help="wall-clock budget per peer (default 2)")
     bench.add_argument("--repeats", type=int, default=5)
     bench.add_argument("--samples", type=int, default=None, help="override n_x = n_y")
     bench.add_argument("--env-steps", action=argparse.BooleanOptionalAction, default=True,

@@ -68,3 +68,56 @@ def test_floor_does_the_shapes_of_work_prepare_does(V, monkeypatch):
         np.testing.assert_allclose(x, last)
         red = arrays["reduced"][0] if batch is None else arrays["reduced"][-1]
         np.testing.assert_allclose(red, last @ arrays["y"][-1])
+
+
+# --------------------------------------------------------------------------- vector engine rows
+def test_bench_num_envs_prints_vector_rows_beside_the_floor_per_agent(capsys, monkeypatch):
+    seen = []
+    real = bench.floor_time
+    monkeypatch.setattr(bench, "floor_time", lambda n, *a, **k: seen.append(n) or real(n, *a, **k))
+    rc = cli.main(["bench", "--num-envs", "1,3", "--vector-scenario", "indoor@12",
+                   "--vector-steps", "2", "--repeats", "1", "--set", "n_robots=4"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "agent-steps/s" in out and "floor us/a" in out and "x floor" in out
+    assert "load average" in out
+    rows = [ln.split() for ln in out.splitlines() if ln.startswith("indoor@12")]
+    assert [(r[2], r[3], r[4]) for r in rows] == [("1", "4", "12"), ("3", "12", "12")]
+    assert seen == [4, 12]  # the floor is measured for every robot of every world
+    assert not any(ln.startswith("indoor ") for ln in out.splitlines())  # no single-env table
+
+
+def test_vector_bench_reports_consistent_rates():
+    r = bench.vector_bench(2, "indoor", samples=10, steps=2, repeats=1, overrides={"n_robots": 3})
+    assert (r["num_envs"], r["n_robots"], r["nx"], r["dtype"]) == (2, 3, 10, "float64")
+    for key in ("step_s", "agent_steps_per_s", "us_per_agent_step", "floor_us_per_agent", "ratio"):
+        assert np.isfinite(r[key]) and r[key] > 0
+    assert r["agent_steps_per_s"] == pytest.approx(6 / r["step_s"])
+    assert r["us_per_agent_step"] == pytest.approx(1e6 / r["agent_steps_per_s"])
+    assert r["ratio"] == pytest.approx(r["us_per_agent_step"] / r["floor_us_per_agent"])
+    r32 = bench.vector_bench(1, "indoor", samples=10, steps=1, repeats=1,
+                             overrides={"n_robots": 2, "dtype": "float32"})
+    assert r32["dtype"] == "float32"
+
+
+def test_bench_peers_rows_are_printed(capsys, monkeypatch):
+    from infogather_env import bench_peers
+
+    budgets = []
+    row = {"peer": "pursuit", "env": "sisl.pursuit", "status": "not installed (pettingzoo)"}
+    monkeypatch.setattr(bench_peers, "peer_rows", lambda seconds: budgets.append(seconds) or [row])
+    assert cli.main(["bench", "--num-envs", "1", "--vector-scenario", "indoor@8", "--vector-steps",
+                     "1", "--repeats", "1", "--set", "n_robots=2", "--peers",
+                     "--peers-seconds", "0.5"]) == 0
+    out = capsys.readouterr().out
+    assert budgets == [0.5]
+    assert "pursuit" in out and "not installed (pettingzoo)" in out and "indoor@8" in out
+
+
+@pytest.mark.parametrize("argv", [["--num-envs", "0"], ["--num-envs", "a,2"], ["--num-envs", ","],
+                                  ["--num-envs", "2", "--vector-steps", "0"],
+                                  ["--num-envs", "2", "--vector-scenario", "indoor@x"],
+                                  ["--num-envs", "2", "--peers", "--peers-seconds", "0"]])
+def test_bench_refuses_bad_vector_arguments(argv, capsys):
+    assert cli.main(["bench", *argv]) == 2
+    assert "error" in capsys.readouterr().err
