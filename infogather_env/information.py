@@ -365,10 +365,8 @@ def _footprint(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _on_cells(samples: np.ndarray, cells: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """``samples[i][:, cells[i]]`` with padded cells set to value 0: ``(n, n_s, K)`` int8."""
-    out = samples[np.arange(len(samples))[:, None, None], np.arange(samples.shape[1])[:, None],
-                  cells[:, None, :]]
-    out *= valid[:, None, :]
-    return out
+    picked = samples[np.arange(len(samples))[:, None], :, cells]  # (n, K, n_s): one gather per cell
+    return picked.transpose(0, 2, 1) * valid[:, None, :]
 
 
 def _reduced_one_hot(values: np.ndarray, n_values: int, dtype) -> np.ndarray:

@@ -160,10 +160,12 @@ def observation_log_likelihood(observations: np.ndarray, q: np.ndarray, n_values
         match = observations[:, :, None] == values  # (nr, nw, V)
         table = np.where(match, log_hit[:, :, None], log_miss[:, :, None])
         return table.reshape(len(q), -1)
-    # written in the output's (nr, nw, V, ny) order directly: no transposed copy
-    match = observations.transpose(0, 2, 1)[:, :, None, :] == values[:, None]  # (nr, nw, V, ny)
-    table = np.where(match, log_hit[:, :, None, None], log_miss[:, :, None, None])
-    nr, ny = observations.shape[:2]
+    # written in the output's (nr, nw, V, ny) order directly, one value at a time
+    nr, ny, nw = observations.shape
+    seen = observations.transpose(0, 2, 1)  # (nr, nw, ny)
+    table = np.empty((nr, nw, n_values, ny))
+    for v in values:
+        table[:, :, v] = np.where(seen == v, log_hit[:, :, None], log_miss[:, :, None])
     return table.reshape(nr, -1, ny)
 
 
