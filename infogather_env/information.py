@@ -465,18 +465,151 @@ def _spans(lr: np.ndarray) -> np.ndarray:
     return np.abs(lr).sum(axis=1)
 
 
+_MAX_FACTOR_GROUPS = 3  # cell groups up to which the factored chain replaces the dense one
+
+
+def _factor_groups(n_cells: int, n_values: int, n_x: int) -> np.ndarray | None:
+    """Boundaries ``(G + 1,)`` of the fewest groups of consecutive cells whose code tables have
+    at most ``n_x`` rows in all, or ``None`` (more than ``_MAX_FACTOR_GROUPS`` groups needed)."""
+    for g in range(1, _MAX_FACTOR_GROUPS + 1):
+        size = -(-n_cells // g)
+        sizes = [min(size, n_cells - start) for start in range(0, n_cells, size)]
+        if sum(n_values**k for k in sizes) <= n_x:
+            return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    return None
+
+
+def _factored_chain_loops(shifted, cell_exp, states, bounds, n_values, log_weights, b, r):
+    """The chain of :func:`_chain` with ``exp(beta log pi)`` factored over groups of cells.
+
+    ``beta log pi̯[j, l] = sum_m L[m, x_jm, l]``; with each ``L[m, v, :]`` shifted by its maximum
+    over ``l`` (``shifted <= 0``, the dense chain's bound ``U``) a group of cells contributes a
+    term that depends on the sample only through its code ``a = sum_k x_k V**k`` on the group:
+    ``T_g[a, l]`` (a sum) and ``exp(T_g[a, l])`` (a product of ``cell_exp = exp(shifted)``), so
+    ``e[j, l] = prod_g exp(T_g)[a_gj, l]`` needs no ``exp`` over ``(n_x, n_y)``. Plain loops,
+    compiled by numba when it is installed (:func:`_factored_kernel`); ``B'`` is written into
+    ``b`` and ``r = w / s`` into ``r`` as in :func:`_chain`.
+
+    Parameters
+    ----------
+    shifted : (n, n_w, V, n_y) float64
+    cell_exp : (n, n_w, V, n_y)
+        ``exp(shifted)`` in the compute dtype.
+    states : (n, n_x, n_w) int8
+    bounds : (G + 1,) int64
+        Group ``g`` holds cells ``bounds[g]`` to ``bounds[g + 1] - 1``.
+    log_weights : (n, n_x) float64
+    b : (n, n_x, n_y) float64 or float32
+    r : (n, n_x) float64
+    """
+    n, nw, v, ny = shifted.shape
+    nx = states.shape[1]
+    ng = len(bounds) - 1
+    codes = np.empty((nx, ng), np.int64)
+    rows = 1
+    for g in range(ng):
+        rows = max(rows, n_values ** (bounds[g + 1] - bounds[g]))
+    dt = b.dtype
+    t = np.empty((ng, rows, ny), dt)
+    et = np.empty((ng, rows, ny), dt)
+    e = np.empty((nx, ny), dt)
+    s = np.empty(nx)
+    m = np.empty(ny)
+    for i in range(n):
+        for g in range(ng):  # the group tables T_g and exp(T_g), by doubling over the cells
+            size = 1
+            for col in range(ny):
+                t[g, 0, col] = 0.0
+                et[g, 0, col] = 1.0
+            for c in range(bounds[g], bounds[g + 1]):
+                for a in range(size):  # codes with this cell (the new highest digit) = d
+                    for d in range(n_values - 1, -1, -1):  # d = 0 last: it overwrites code a
+                        to = a + d * size
+                        for col in range(ny):
+                            t[g, to, col] = t[g, a, col] + shifted[i, c, d, col]
+                            et[g, to, col] = et[g, a, col] * cell_exp[i, c, d, col]
+                size *= n_values
+        for j in range(nx):  # each sample's code on each group
+            for g in range(ng):
+                code = 0
+                for c in range(bounds[g + 1] - 1, bounds[g] - 1, -1):
+                    code = code * n_values + states[i, j, c]
+                codes[j, g] = code
+        m[:] = 0.0
+        for j in range(nx):
+            row = et[0, codes[j, 0]]
+            for col in range(ny):
+                e[j, col] = row[col]
+            for g in range(1, ng):
+                row = et[g, codes[j, g]]
+                for col in range(ny):
+                    e[j, col] *= row[col]  # pi^beta up to a row factor
+            total = 0.0
+            for col in range(ny):
+                total += e[j, col]
+            s[j] = total  # p̌ = e / s
+            ws = np.exp(log_weights[i, j]) / total
+            r[i, j] = ws
+            for col in range(ny):
+                m[col] += ws * e[j, col]  # m_l = sum_j w_j p̌_jl
+        for col in range(ny):
+            m[col] = np.log(m[col])
+        for j in range(nx):
+            out = b[i, j]
+            log_s = np.log(s[j])
+            row = t[0, codes[j, 0]]
+            for col in range(ny):
+                out[col] = row[col] - m[col] - log_s
+            for g in range(1, ng):
+                row = t[g, codes[j, g]]
+                for col in range(ny):
+                    out[col] += row[col]
+            for col in range(ny):
+                out[col] *= e[j, col]  # B' = e log(p̌ / m)
+
+
+_KERNELS: dict = {}
+
+
+def _factored_kernel():
+    """:func:`_factored_chain_loops` compiled by numba (the ``[fast]`` extra), or ``None``."""
+    if "factored" not in _KERNELS:
+        try:
+            import numba
+        except ImportError:
+            _KERNELS["factored"] = None
+        else:
+            _KERNELS["factored"] = numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")(_factored_chain_loops)
+    return _KERNELS["factored"]
+
+
+def _factored_inputs(states, lb4, dtype):
+    """``shifted``, ``cell_exp`` and ``states`` of :func:`_factored_chain_loops`."""
+    shifted = lb4 - lb4.max(axis=3, keepdims=True)
+    cell_exp = np.exp(shifted.astype(dtype))
+    return shifted, cell_exp, np.ascontiguousarray(states)
+
+
 def _chain(states, log_weights, log_belief, beta, n_values, b, r, limit, dtype):
     """Eq. (20) and eq. (11)'s ``B`` at ``c_k`` for a chunk, written into ``b`` as ``B'``; ``r = w / s``.
 
     ``x = beta log pi - U`` with ``U_j = sum_m max_l beta log pi̯[(m, x_jm), l]`` >= the row
     maximum, so ``exp(x) <= 1``; when a row may span more than ``limit`` below ``U`` the true
     row maximum is subtracted and ``x`` clamped at ``-limit`` instead (no subnormal numbers).
+    With few cells, no such row and numba installed: the compiled factored form instead
+    (:func:`_factored_chain_loops`; this dense form is its oracle).
     """
     n, nx, nw = states.shape
     ny = log_belief.shape[2]
     v = n_values
     lb = beta[:, None, None] * log_belief  # (n, nw V, ny)
     lb4 = lb.reshape(n, nw, v, ny)
+    span = np.ptp(lb4, axis=3).max(axis=2).sum(axis=1)  # a row's max - min is at most this
+    kernel = _factored_kernel()
+    bounds = _factor_groups(nw, v, nx) if kernel is not None else None
+    if bounds is not None and span.max() <= limit and b.flags.c_contiguous:
+        kernel(*_factored_inputs(states, lb4, dtype), bounds, v, log_weights, b, r)
+        return
     ncol = nw * (v - 1) + 2
     d = np.empty((n, ncol, ny), dtype=dtype)
     d[:, :-2] = (lb4[:, :, 1:] - lb4[:, :, :1]).reshape(n, -1, ny)
@@ -487,7 +620,6 @@ def _chain(states, log_weights, log_belief, beta, n_values, b, r, limit, dtype):
     mx = lb4.max(axis=3)  # (n, nw, V)
     upper = h[:, :, :-2] @ (mx[:, :, 1:] - mx[:, :, :1]).reshape(n, -1, 1)
     upper += mx[:, :, 0].sum(axis=1)[:, None, None]
-    span = np.ptp(lb4, axis=3).max(axis=2).sum(axis=1)  # a row's max - min is at most this
     safe = span.max() > limit
     h[:, :, -1] = 0.0 if safe else -upper[:, :, 0]
     np.matmul(h, d, out=b)  # x = beta log pi (- U)

@@ -444,3 +444,39 @@ def test_a_copied_field_keeps_its_own_data_and_never_goes_stale():
         information.evaluate(field, pos)
     for clone in clones:
         np.testing.assert_allclose(information.evaluate(clone, pos, gradient=False)[0], u)
+
+
+# --------------------------------------------------------------------------- factored chain
+@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("V, n_cells, nx", [(2, 10, 80), (2, 4, 10), (3, 4, 24)])
+def test_factored_chain_equals_the_dense_chain_and_the_oracle(V, n_cells, nx, compiled, monkeypatch):
+    """The factored chain (group code tables, no exp over (n_x, n_y)) against the dense numpy
+    chain and the per-robot oracle; ``compiled=False`` runs its plain loops uncompiled."""
+    if compiled:
+        pytest.importorskip("numba")
+        kernel = information._factored_kernel()
+    else:
+        kernel = information._factored_chain_loops
+    part = square_cells(n_cells)
+    pos = np.array([[0.4, 0.5], [2.2, 0.4], [n_cells - 0.5, 0.6]])
+    sens, states, lw, y, lb, beta = build(part, [1.2, 2.0, 0.8], [0.9, 0.85, 0.95], pos, nx, 7,
+                                          V=V, rounds=1, comm=1.5, seed=V)
+    assert information._factor_groups(n_cells, V, nx) is not None
+    calls = []
+    monkeypatch.setitem(information._KERNELS, "factored", lambda *a: calls.append(1) or kernel(*a))
+    field, u, g = information.prepare(states, lw, y, lb, beta, pos, sens, V)
+    assert calls  # the factored route was taken
+    monkeypatch.setitem(information._KERNELS, "factored", None)
+    dense, u_d, g_d = information.prepare(states, lw, y, lb, beta, pos, sens, V)
+    ref, u_ref, g_ref = information.prepare(states, lw, y, lb, beta, pos, sens, V, fast=False)
+    for a, b in ((u, u_d), (g, g_d), (field.b, dense.b), (u, u_ref), (g, g_ref), (field.b, ref.b)):
+        assert_rounding(a, b)
+    moved = pos + [[0.3, 0.1], [-0.2, 0.2], [0.1, -0.3]]
+    assert_rounding(information.evaluate(field, moved)[0], information.evaluate(ref, moved, fast=False)[0])
+
+
+def test_factor_groups_cover_the_cells_within_the_row_budget():
+    assert information._factor_groups(10, 2, 100).tolist() == [0, 5, 10]  # 2 x 32 rows <= 100
+    assert information._factor_groups(10, 2, 2000).tolist() == [0, 10]  # 1024 rows
+    assert information._factor_groups(10, 2, 40).tolist() == [0, 4, 8, 10]  # 16 + 16 + 4
+    assert information._factor_groups(58, 2, 500) is None  # more than three groups needed
