@@ -469,8 +469,10 @@ _MAX_FACTOR_GROUPS = 3  # cell groups up to which the factored chain replaces th
 
 
 def _factor_groups(n_cells: int, n_values: int, n_x: int) -> np.ndarray | None:
-    """Boundaries ``(G + 1,)`` of the fewest groups of consecutive cells whose code tables have
-    at most ``n_x`` rows in all, or ``None`` (more than ``_MAX_FACTOR_GROUPS`` groups needed)."""
+    """Boundaries ``(G + 1,)`` of the fewest cell groups with at most ``n_x`` table rows in all.
+
+    Groups are consecutive cells; ``None`` when more than ``_MAX_FACTOR_GROUPS`` are needed.
+    """
     for g in range(1, _MAX_FACTOR_GROUPS + 1):
         size = -(-n_cells // g)
         sizes = [min(size, n_cells - start) for start in range(0, n_cells, size)]
@@ -579,7 +581,9 @@ def _factored_kernel():
         except ImportError:
             _KERNELS["factored"] = None
         else:
-            _KERNELS["factored"] = numba.njit(cache=True, nogil=True, fastmath=True, error_model="numpy")(_factored_chain_loops)
+            # reassociation only (sums vectorized): no finite-math or approximate-function flags
+            jit = numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"}, error_model="numpy")
+            _KERNELS["factored"] = jit(_factored_chain_loops)
     return _KERNELS["factored"]
 
 
