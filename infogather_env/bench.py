@@ -14,7 +14,10 @@ are no longer uniform), then times, in the same process and with the same single
   ``(n_x x n_y) @ (n_y x (K (V - 1) + 1))`` reduction onto the observations of the ``K``
   footprint cells (``K`` the largest footprint at the timed step) that the gradient (eq. 12)
   needs. The floor is the faster of a loop over robots on one reused buffer and chunks of
-  robots in batched products, in the scenario's compute dtype.
+  robots in batched products, in the scenario's compute dtype. It is the minimum of the dense
+  formulation: with numba installed (the ``[fast]`` extra), scenarios with few cells (indoor and
+  the swarms: 10 cells) build eq. (11)'s ``B`` from code tables of cell groups instead of the
+  dense product and ``exp`` (``information._factored_chain_loops``), and that part runs below it.
 
 With ``--num-envs 1,16,64,256`` the benchmark also times ``vector_env`` (the world-batched
 engine) on one scenario (``--vector-scenario``, default ``indoor@100``): agent-steps per CPU

@@ -23,6 +23,11 @@ robots at a time (so the temporaries stay in cache). The row shift that keeps ``
 is an upper bound on each row's maximum folded into the product as an extra column, so no
 separate max/subtract pass is needed.
 ``B`` is stored as ``B'`` with a row factor ``r = w / s`` (``B = r[:, :, None] * B'``).
+With few cells (up to three groups of cells whose value codes number at most ``n_x`` in all,
+e.g. 10 binary cells as two groups of 32 codes) and numba installed (the ``[fast]`` extra),
+``exp(beta log pi)`` is a product of per-group code tables built from ``n_w V n_y`` exponentials
+and ``B'`` is written in one compiled pass (``_factored_chain_loops``); the dense chain is the
+path without numba and the tests' oracle for it.
 
 Only cells whose measurement probability differs from ``1 / V`` enter ``P̌_i`` (the others give
 factors constant in ``l`` that cancel in the normalization), i.e. the robot's footprint. All
