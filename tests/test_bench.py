@@ -36,6 +36,8 @@ def test_bench_scenario_reports_times_and_ratios():
 def test_floor_does_the_shapes_of_work_prepare_does(V, monkeypatch):
     """The floor's products have the shapes of prepare's dense product and of its reduction,
     write into preallocated outputs, and compute what they claim."""
+    # the floor is the dense formulation's: without the compiled factored chain (numba)
+    monkeypatch.setitem(information._KERNELS, "factored", None)
     env = InfoGatherEnv("indoor", n_state_samples=40, n_obs_samples=30, n_values=V)
     env.reset(seed=0)
     sc = env.scenario
