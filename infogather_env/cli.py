@@ -122,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also track and store the exact centralized reference")
     sweep.add_argument("--out", default="runs/sweep")
 
-    train = sub.add_parser("train", help="train PPO with one shared policy (SB3 over the vector engine, or SuperSuit)")
+    train = sub.add_parser("train", help="train PPO with one shared policy (SB3 over the engine or SuperSuit)")
     _add_common(train)
     train.add_argument("--timesteps", type=int, default=100_000)
     train.add_argument("--seed", type=int, default=0)
@@ -150,7 +150,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="time the inference step and the env step vs the floor")
     _add_common(bench, scenario=False)
-    bench.add_argument("--scenarios", default="indoor,outdoor,swarm100,indoor@100")
+    bench.add_argument("--scenarios", default=None,
+                       help="single-env rows, e.g. indoor,outdoor,swarm100,indoor@100 (the default "
+                       "unless --num-envs is given)")
+    bench.add_argument("--num-envs", default=None, metavar="N,N,...",
+                       help="also time vector_env with these numbers of worlds, e.g. 1,16,64,256")
+    bench.add_argument("--vector-scenario", default="indoor@100", metavar="NAME[@N]",
+                       help="the scenario of the --num-envs rows")
+    bench.add_argument("--vector-steps", type=int, default=10, help="timed steps per --num-envs row")
+    bench.add_argument("--peers", action="store_true",
+                       help="also time peer environments (PettingZoo, MPE2, VMAS: the [bench] extra)")
+    bench.add_argument("--peers-seconds", type=float, default=None,
+                       help="wall-clock budget per peer (default 2)")
     bench.add_argument("--repeats", type=int, default=5)
     bench.add_argument("--samples", type=int, default=None, help="override n_x = n_y")
     bench.add_argument("--env-steps", action=argparse.BooleanOptionalAction, default=True,
@@ -167,7 +178,7 @@ def _check_bench(args) -> None:
         raise ValueError(f"--samples: must be an integer >= 1, got {args.samples}")
     from .bench import scenario_specs
 
-    specs = scenario_specs(args.scenarios, args.samples)
+    specs = scenario_specs(args)
     overrides = parse_overrides(args.overrides)
     for name, _ in specs:
         get(name, **overrides)  # names an unknown preset or a bad field
