@@ -122,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also track and store the exact centralized reference")
     sweep.add_argument("--out", default="runs/sweep")
 
-    train = sub.add_parser("train", help="train PPO with one shared policy (SB3 over the engine or SuperSuit)")
+    train = sub.add_parser("train", help="train PPO with one shared policy (SB3, engine or SuperSuit)")
     _add_common(train)
     train.add_argument("--timesteps", type=int, default=100_000)
     train.add_argument("--seed", type=int, default=0)
