@@ -16,7 +16,7 @@ $(VENV)/.core: pyproject.toml
 # torch first, pinned: an unpinned torch pulled in by stable-baselines3 would fetch a CUDA build.
 $(VENV)/.all: $(VENV)/.core
 	$(PY) -m pip install torch==2.13.0
-	$(PY) -m pip install -e ".[rl,rllib,torchrl,test]"
+	$(PY) -m pip install -e ".[rl,rllib,torchrl,fast,test]"
 	touch $@
 
 test: $(VENV)/.all
