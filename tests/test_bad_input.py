@@ -170,6 +170,11 @@ def test_memory_estimate_matches_the_allocation():
     import tracemalloc
 
     env = infogather_v0.parallel_env(scenario="indoor", n_state_samples=400, n_obs_samples=300)
+    # one step of another env first: compiled kernels (numba) are built and cached once per
+    # process, memory that is not the env's
+    warm = infogather_v0.parallel_env(scenario="indoor", n_state_samples=40, n_obs_samples=30)
+    warm.reset(seed=0)
+    warm.step({a: np.ones(2) for a in warm.agents})
     tracemalloc.start()
     env.reset(seed=0)
     env.step({a: np.ones(2) for a in env.agents})

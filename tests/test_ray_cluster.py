@@ -5,6 +5,10 @@ The recipe of docs/REPRODUCTION.md ("Scale-out on a Ray cluster") on loopback: a
 one CPU each; the sweep reaches them through ``--address``, resumes through it, and gives the
 local backend's summary byte for byte. Every process the cluster started is stopped by pid in a
 ``finally`` block (never ``ray stop``, which would stop every Ray instance on the machine).
+
+Opt-in (``INFOGATHER_TEST_RAY_CLUSTER=1``): it starts a two-node cluster and interrupts a sweep
+midway, which needs the machine to itself — on a loaded 2-core machine the sweep can finish before
+the interrupt lands, and the test then fails for want of an interruption.
 """
 
 import json
@@ -20,7 +24,11 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(os.environ.get("INFOGATHER_TEST_RAY_CLUSTER") != "1",
+                       reason="starts a Ray cluster: set INFOGATHER_TEST_RAY_CLUSTER=1"),
+]
 
 RAY = Path(sys.executable).with_name("ray")
 ENV = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg", RAY_USAGE_STATS_ENABLED="0",
