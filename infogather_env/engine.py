@@ -43,8 +43,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from gymnasium.utils import seeding
+from scipy.sparse.csgraph import connected_components
 
-from . import belief, consensus, information, sensors
+from . import belief, consensus, estimators, information, sensors
 from .exact import FactoredFilter
 from .physics import BatchedPhysics
 from .scenarios import Scenario, start_positions
@@ -219,7 +220,11 @@ class EngineConfig:
 
     @property
     def sensors(self) -> sensors.SensorArray:
-        """The sensors of every robot of every world, world-major: ``n_worlds * n_robots`` rows."""
+        """The scenario's sensors for every world, world-major: ``n_worlds * n_robots`` rows.
+
+        The sensors of an episode are :attr:`EngineState.sensors` (they differ from these with
+        ``resample_sensors``).
+        """
         sc = self.scenario
         return sensors.SensorArray(
             sc.partition.centers, np.tile(sc.sensor_radii, self.n_worlds),
@@ -241,6 +246,12 @@ class EngineState:
         ``c[i]``.
     active : (W, n_r) bool
         Robots that have not failed.
+    released : (W, n_r) bool
+        Robots released by the schedule (robot ``i`` at step ``i * release_interval``); only
+        robots both active and released move, sense and communicate.
+    sensors : sensors.SensorArray
+        The episode's sensors of every world, world-major (``W n_r`` rows): the scenario's, or
+        drawn anew at each reset with ``resample_sensors``.
     truth : (W, n_w) int8
         The ground truth.
     states : (W, n_r, n_x, n_w) int8
@@ -277,6 +288,8 @@ class EngineState:
     num_steps: np.ndarray
     positions: np.ndarray
     active: np.ndarray
+    released: np.ndarray
+    sensors: sensors.SensorArray
     truth: np.ndarray
     states: np.ndarray
     log_weights: np.ndarray
@@ -301,7 +314,8 @@ class StepOutputs:
     Attributes
     ----------
     live : (W, n_r) bool
-        Robots alive during the step (they get rewards and observations).
+        Robots alive during the step (they get rewards and observations; those not yet
+        released get reward 0).
     rewards : (W, n_r) float64
         0 for robots not live.
     terminated : (W, n_r) bool
@@ -328,6 +342,8 @@ def make_state(config: EngineConfig) -> EngineState:
         num_steps=np.zeros(w, dtype=np.int64),
         positions=physics.positions,
         active=np.zeros((w, nr), dtype=bool),
+        released=np.zeros((w, nr), dtype=bool),
+        sensors=config.sensors,
         truth=np.zeros((w, nw), dtype=np.int8),
         states=np.zeros((w, nr, nx, nw), dtype=np.int8),
         log_weights=np.full((w, nr, nx), -np.log(nx)),
@@ -349,8 +365,8 @@ def make_state(config: EngineConfig) -> EngineState:
 def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -> EngineState:
     """Start new episodes in ``worlds``: ground truth, uniform beliefs, starts, step-0 consensus.
 
-    Draws as the single environment's ``reset``: the truth, the initial samples, then the first
-    sampled consensus, each from the world's own generator.
+    Draws as the single environment's ``reset``: the sensors (``resample_sensors``), the truth,
+    the initial samples, then the first sampled consensus, each from the world's own generator.
 
     Parameters
     ----------
@@ -371,18 +387,29 @@ def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -
     seeds = [None] * len(ks) if seeds is None else list(seeds)
     if len(seeds) != len(ks):
         raise ValueError(f"seeds: one per reset world expected ({len(ks)}), got {len(seeds)}")
+    radii = state.sensors.radii.reshape(config.n_worlds, sc.n_robots).copy()
+    p_max = state.sensors.max_accuracy.reshape(config.n_worlds, sc.n_robots).copy()
+    pairs = np.unique(np.stack([sc.sensor_radii, sc.max_accuracy], axis=1), axis=0)
     for k, seed in zip(ks, seeds):  # per-world draws, in the single environment's order
         if seed is not None:
             state.rngs[k] = seeding.np_random(int(seed))[0]
         rng = state.rngs[k]
+        if sc.resample_sensors:  # Sec. V-D: each robot's (radius, p_max) drawn from the set
+            pick = rng.integers(0, len(pairs), size=sc.n_robots)
+            radii[k], p_max[k] = pairs[pick, 0], pairs[pick, 1]
         state.truth[k] = sample_truth(sc.n_cells, sc.n_values, rng)
         state.states[k], state.log_weights[k] = belief.init_samples(
             sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values, rng
         )
         if state.reference is not None:
             state.reference[k] = FactoredFilter(sc.n_cells, sc.n_values, sc.stay_probability)
+    if sc.resample_sensors:
+        state.sensors = sensors.SensorArray(
+            sc.partition.centers, radii.ravel(), p_max.ravel(), sc.min_accuracy, sc.sensor_profile
+        )
     state.num_steps[worlds] = 0
     state.active[worlds] = True
+    state.released = _released(config, state.num_steps)
     state.physics.reset_worlds(worlds, start_positions(sc))
     state.positions = state.physics.positions
     state.marginals[worlds] = belief.marginals(
@@ -403,7 +430,7 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
     ----------
     velocities : (n_worlds, n_robots, 2) float64
         Velocity commands as a fraction of ``max_speed``, already clipped to [-1, 1]; rows of
-        failed robots are ignored.
+        failed robots and of robots not yet released are ignored.
 
     Returns
     -------
@@ -414,10 +441,11 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
     sc = config.scenario
     w, nr = config.n_worlds, sc.n_robots
     live = state.active.copy()
-    u = np.where(live[..., None], velocities, 0.0)
+    part = live & state.released  # moving, sensing and communicating
+    u = np.where(part[..., None], velocities, 0.0)
     # eq. (8): integrator dynamics for T_s, velocities in U = [-max_speed, max_speed]^2
-    state.positions = state.physics.step(u * sc.max_speed, sc.sample_period, active=live)
-    flat = np.flatnonzero(live.ravel())
+    state.positions = state.physics.step(u * sc.max_speed, sc.sample_period, active=part)
+    flat = np.flatnonzero(part.ravel())
     pos = state.positions.reshape(-1, 2)
     # reward: U[i] (eq. 11) at the configuration where the observation is taken
     state.utility_bits = np.zeros((w, nr))
@@ -436,13 +464,14 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
     ).reshape(w, nr, sc.n_cells, sc.n_values)
     state.entropy = belief.entropy_bits(state.marginals)
     state.num_steps = state.num_steps + 1
+    state.released = _released(config, state.num_steps)
 
-    # rewards for the robots alive during this step
+    # rewards for the robots alive during this step (0 for those not yet released)
     r = state.utility_bits.copy() if config.reward == "utility" else old_entropy - state.entropy
     if config.team_reward:
-        n_live = live.sum(axis=1)
-        mean = np.where(live, r, 0.0).sum(axis=1) / np.maximum(n_live, 1)
-        r = np.broadcast_to(mean[:, None], (w, nr)).copy()
+        n_part = part.sum(axis=1)
+        mean = np.where(part, r, 0.0).sum(axis=1) / np.maximum(n_part, 1)
+        r = np.where(part, mean[:, None], 0.0)
     rewards = np.where(live, r, 0.0)
 
     # failures: the robot is terminated and leaves the network
@@ -457,6 +486,12 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
 
 def _row_worlds(flat: np.ndarray, n_robots: int) -> np.ndarray:
     return flat // n_robots
+
+
+def _released(config: EngineConfig, num_steps: np.ndarray) -> np.ndarray:
+    """``(W, n_r) bool``: robot ``i`` is released at step ``i * release_interval``."""
+    release_step = np.arange(config.scenario.n_robots) * config.scenario.release_interval
+    return release_step[None, :] <= num_steps[:, None]
 
 
 def _consensus(config: EngineConfig, adjacency: np.ndarray, l0: np.ndarray, flat: np.ndarray):
@@ -554,7 +589,7 @@ def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray)
         return
     streams = WorldStreams(state.rngs, _row_worlds(flat, nr))
     pos = state.positions.reshape(-1, 2)[flat]
-    q = config.sensors.accuracy(pos, flat)
+    q = state.sensors.accuracy(pos, flat)
     truth = state.truth[_row_worlds(flat, nr)]
     y = sensors.sample_observations(truth, q, sc.n_values, streams)
     # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
@@ -586,7 +621,7 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
     """
     sc = config.scenario
     w, nr = config.n_worlds, sc.n_robots
-    chosen = state.active & worlds[:, None]
+    chosen = state.active & state.released & worlds[:, None]
     flat = np.flatnonzero(chosen.ravel())
     adjacency = _disk_graphs(state.positions, chosen, sc.comm_radius)
     state.adjacency = np.where(worlds[:, None, None], adjacency, state.adjacency)
@@ -606,19 +641,23 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
     rows = _row_worlds(flat, nr)
     streams = WorldStreams(state.rngs, rows)
     pos = state.positions.reshape(-1, 2)[flat]
-    q = config.sensors.accuracy(pos, flat)
+    q = state.sensors.accuracy(pos, flat)
     states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)[flat]
     log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)[flat]
-    # Fig. 6, as belief.draw_observation_samples, with common random numbers per world
-    index_streams = streams.shared() if sc.common_random_numbers else streams
-    index = belief.draw_indices(log_weights, sc.n_obs_samples, index_streams)
-    drawn = np.take_along_axis(states, index[:, :, None], axis=1)
+    if sc.sampled_estimator == "shared_draws":
+        drawn = _shared_state_draws(states, log_weights, adjacency, flat, sc.n_obs_samples, streams)
+    else:
+        # Fig. 6, as belief.draw_observation_samples, with common random numbers per world
+        index_streams = streams.shared() if sc.common_random_numbers else streams
+        index = belief.draw_indices(log_weights, sc.n_obs_samples, index_streams)
+        drawn = np.take_along_axis(states, index[:, :, None], axis=1)
     y = sensors.sample_observations(drawn, q, sc.n_values, streams)
     l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
     lpi, beta = _consensus(config, adjacency, l0, flat)
     everything = bool(worlds.all())
     field, utility, grad = information.prepare(
-        states, log_weights, y, lpi, beta, pos, config.sensors.subset(flat), sc.n_values,
+        states, log_weights, y, lpi, estimators.sampled_beta(beta, sc.sampled_estimator), pos,
+        state.sensors.subset(flat), sc.n_values,
         out=state.b_buffer if everything else None, dtype=sc.dtype,
     )
     state.beta.ravel()[flat] = beta
@@ -632,6 +671,44 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
             state.field_index[~worlds] = -1
         return
     state.field, state.field_index = _merge_fields(state.field, keep, field, flat)
+
+
+def _shared_state_draws(states, log_weights, adjacency, flat, n_obs_samples, streams):
+    """``estimators.shared_state_draws`` in every world at once: ``(n, n_y, n_w)`` int8.
+
+    Each connected component of each world's graph observes the ``n_y`` states drawn by its
+    lowest-indexed robot; the leaders draw from their own world's generator, in index order,
+    as the single environment's leaders do (one ``(n_groups, n_y)`` draw per world).
+
+    Parameters
+    ----------
+    states : (n, n_x, n_w) int8
+        Of the robots ``flat``.
+    log_weights : (n, n_x)
+    adjacency : (W, n_r, n_r) 0/1, zero for robots not in ``flat``
+    flat : (n,) int
+        Flat (world-major) indices of the robots, ascending.
+    streams : WorldStreams
+        Over the rows ``flat``.
+    """
+    w, nr, _ = adjacency.shape
+    n = len(flat)
+    compact = np.full(w * nr, -1, dtype=np.intp)
+    compact[flat] = np.arange(n)
+    k, i, j = np.nonzero(adjacency)
+    graph = sp.csr_matrix(
+        (np.ones(len(k), dtype=np.int8), (compact[k * nr + i], compact[k * nr + j])), shape=(n, n)
+    )
+    n_groups, label = connected_components(graph, directed=False)  # worlds never connect
+    leader = np.full(n_groups, n, dtype=np.intp)
+    np.minimum.at(leader, label, np.arange(n))
+    order = np.argsort(leader)  # world-major, lowest index first within a world
+    rank = np.empty(n_groups, dtype=np.intp)
+    rank[order] = np.arange(n_groups)
+    leader = leader[order]
+    idx = belief.draw_indices(log_weights[leader], n_obs_samples, streams.subset(leader))
+    drawn = np.take_along_axis(states[leader], idx[:, :, None], axis=1)
+    return drawn[rank[label]]
 
 
 def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):
@@ -663,15 +740,16 @@ def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):
 def observations(config: EngineConfig, state: EngineState) -> np.ndarray:
     """Every robot's observation, the single environment's layout: ``(W, n_r, obs_dim)`` float32.
 
-    Failed robots' rows are computed as for the others (callers mask them).
+    Failed robots' rows are computed as for the others (callers mask them). Robots not yet
+    released have no links, ``beta = 0``, utility and gradient 0 (the single environment's).
     """
     sc = config.scenario
     lay = config.layout
     w, nr = config.n_worlds, sc.n_robots
     obs = np.zeros((w, nr, config.obs_dim), dtype=np.float32)
     obs[..., lay["position"]] = state.positions
-    obs[..., lay["sensor_radius"]] = np.asarray(sc.sensor_radii)[:, None]
-    obs[..., lay["max_accuracy"]] = np.asarray(sc.max_accuracy)[:, None]
+    obs[..., lay["sensor_radius"]] = state.sensors.radii.reshape(w, nr, 1)
+    obs[..., lay["max_accuracy"]] = state.sensors.max_accuracy.reshape(w, nr, 1)
     obs[..., lay["marginals"]] = state.marginals[..., 1:].reshape(w, nr, -1)
     offsets = sc.partition.centers[None, None] - state.positions[:, :, None]
     obs[..., lay["cell_offsets"]] = offsets.reshape(w, nr, -1)

@@ -38,8 +38,13 @@ env's); ``observation_space`` ``(num_envs, n_robots, obs_dim)`` and ``action_spa
 ``(num_envs, n_robots, 2)`` are the batched ones.
 
 Infos (arrays with a leading ``(num_envs, n_robots)``): ``entropy_bits``, ``utility_bits``,
-``n_neighbors`` (int64), ``beta``, ``position`` (``(..., 2)``), ``active`` (bool), and
-``centralized_entropy_bits`` with ``centralized_reference=True``.
+``n_neighbors`` (int64), ``beta``, ``position`` (``(..., 2)``), ``active`` (bool), ``released``
+(bool), and ``centralized_entropy_bits`` with ``centralized_reference=True``.
+
+Every Scenario option works as in the single env: the release schedule (``release_interval``:
+robots not yet released are live slots with reward 0, ``beta = 0`` and
+``infos["released"] = False``), ``resample_sensors`` (each world's sensors drawn anew from its
+own generator at every reset) and the ``sampled_estimator`` alternatives.
 """
 
 from __future__ import annotations
@@ -55,10 +60,6 @@ from .env import InfoGatherEnv
 from .scenarios import Scenario
 
 __all__ = ["InfoGatherVectorEnv"]
-
-
-#: Scenario fields the engine does not batch yet, with the only value it accepts
-_NOT_YET_BATCHED = {"release_interval": 0, "resample_sensors": False, "sampled_estimator": "paper"}
 
 
 class InfoGatherVectorEnv:
@@ -104,12 +105,6 @@ class InfoGatherVectorEnv:
             failures=failures, **scenario_overrides,
         )
         sc = single.scenario
-        for name, default in _NOT_YET_BATCHED.items():
-            if getattr(sc, name) != default:
-                raise ValueError(
-                    f"{name}: the vector engine supports only {default!r} so far, got "
-                    f"{getattr(sc, name)!r}; use parallel_env for this setting"
-                )
         self.num_envs = int(num_envs)
         self.scenario = sc
         self.max_cycles = single.max_cycles
@@ -249,7 +244,7 @@ class InfoGatherVectorEnv:
             "beta": np.where(mask, st.beta, 0.0),
             "position": np.where(mask[..., None], st.positions, 0.0),
             "active": st.active.copy(),
-            "released": mask.copy(),  # no release schedule in the engine yet: every live slot
+            "released": mask & st.released,
         }
         if self.config.centralized_reference:
             central = engine.centralized_entropy_bits(st)
@@ -288,7 +283,7 @@ class InfoGatherVectorEnv:
             truth=st.truth[world],
             positions=st.positions[world],
             marginals=marg,
-            sensor_radii=np.asarray(sc.sensor_radii),
+            sensor_radii=st.sensors.radii.reshape(self.num_envs, sc.n_robots)[world],
             adjacency=st.adjacency[world],
             active=active,
             step=int(st.num_steps[world]),

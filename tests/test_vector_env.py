@@ -59,9 +59,15 @@ def check_against_singles(n_worlds, n_steps, seed=5, **kw):
          "centralized_reference": True, "failures": {"robot_0": 3}},
         {"scenario": "indoor", "common_random_numbers": True, "reward": "entropy_drop", "team_reward": True},
         {"scenario": "indoor", "dtype": "float32"},
+        {"scenario": "swarm100", "n_robots": 8, "release_interval": 2},
+        {"scenario": "swarm100", "n_robots": 8, "release_interval": 3, "team_reward": True,
+         "failures": {"robot_2": 4, "robot_6": 5}},
+        {"scenario": "indoor", "resample_sensors": True},
+        {"scenario": "swarm100", "n_robots": 8, "sampled_estimator": "shared_draws"},
+        {"scenario": "swarm100", "n_robots": 8, "sampled_estimator": "tempered"},
     ],
     ids=["indoor-failures", "outdoor-entropy", "swarm12-team", "rounds0-crn", "rounds10-metro", "crn-team",
-         "float32"],
+         "float32", "release2", "release3-team-failures", "resample-sensors", "shared-draws", "tempered"],
 )
 def test_each_world_follows_parallel_env_with_its_seed(kw):
     check_against_singles(3, 25, **kw, **SMALL)
@@ -207,11 +213,29 @@ def test_bench_vector_measures_and_restores_the_kernels():
     assert kernels() == originals
 
 
-@pytest.mark.parametrize(
-    "field, value",
-    [("release_interval", 1), ("resample_sensors", True), ("sampled_estimator", "shared_draws")],
-)
-def test_settings_the_engine_does_not_batch_yet_are_refused(field, value):
-    """The engine has no release schedule, sensor redraw or alternative estimator yet: say so."""
-    with pytest.raises(ValueError, match=field):
-        infogather_v0.vector_env(2, **{field: value}, **SMALL)
+def test_release_schedule_flags_and_holds_the_waiting_robots():
+    """Robot i leaves at step i k: until then it is live, released=False, beta 0, unmoved."""
+    venv = infogather_v0.vector_env(2, scenario="swarm100", n_robots=6, release_interval=2, **SMALL)
+    obs, infos = venv.reset(seed=0)
+    start = infos["position"].copy()
+    for t in range(1, 12):
+        obs, rewards, terms, truncs, infos = venv.step(np.ones((2, 6, 2)))
+        released = np.arange(6) * 2 <= t
+        np.testing.assert_array_equal(infos["released"], np.broadcast_to(released, (2, 6)))
+        assert np.all(infos["beta"][:, ~released] == 0) and np.all(rewards[:, ~released] == 0)
+        assert np.all(infos["beta"][:, released] >= 1)
+        np.testing.assert_array_equal(infos["position"][:, ~released], start[:, ~released])
+
+
+def test_resampled_sensors_differ_between_worlds_and_episodes():
+    venv = infogather_v0.vector_env(4, scenario="indoor", resample_sensors=True, **SMALL)
+    lay = venv.layout
+    first, _ = venv.reset(seed=0)
+    second, _ = venv.reset(seed=4)
+    radii = np.concatenate([first, second])[:, :, lay["sensor_radius"]][..., 0]
+    # 8 draws of 5 robots from the indoor set: identical rows would have chance < 1e-6
+    assert len({tuple(r) for r in radii}) > 1
+    pairs = set(zip(venv.scenario.sensor_radii, venv.scenario.max_accuracy))
+    got = np.concatenate([first, second])[:, :, [lay["sensor_radius"].start, lay["max_accuracy"].start]]
+    assert {tuple(p) for p in got.reshape(-1, 2).astype(np.float64).round(5)} <= {
+        (round(float(np.float32(r)), 5), round(float(np.float32(a)), 5)) for r, a in pairs}
