@@ -18,6 +18,11 @@ treat each robot independently, and consensus runs once over the block-diagonal 
 all worlds' disk graphs, which is consensus in each world separately. Physics moves every
 world in one call (:class:`~infogather_env.physics.BatchedPhysics`).
 
+The Scenario's options act as in the single environment: with ``release_interval = k`` only
+robots both active and released (robot ``i`` from step ``i k``) move, sense and communicate;
+``resample_sensors`` draws each world's sensors at its reset; ``sampled_estimator`` selects the
+sampled consensus's draws and exponent (``estimators.py``).
+
 Seeding: each world has its own ``numpy.random.Generator``. :class:`WorldStreams` gives the
 kernels one generator-like object over the flattened robot axis that draws each world's rows
 from that world's generator, in world order, with the shapes the single environment draws, so
@@ -699,16 +704,12 @@ def _shared_state_draws(states, log_weights, adjacency, flat, n_obs_samples, str
     graph = sp.csr_matrix(
         (np.ones(len(k), dtype=np.int8), (compact[k * nr + i], compact[k * nr + j])), shape=(n, n)
     )
-    n_groups, label = connected_components(graph, directed=False)  # worlds never connect
-    leader = np.full(n_groups, n, dtype=np.intp)
-    np.minimum.at(leader, label, np.arange(n))
-    order = np.argsort(leader)  # world-major, lowest index first within a world
-    rank = np.empty(n_groups, dtype=np.intp)
-    rank[order] = np.arange(n_groups)
-    leader = leader[order]
+    # labels in order of each component's lowest row, as the single environment's: world-major
+    _, label = connected_components(graph, directed=False)
+    _, leader = np.unique(label, return_index=True)  # each component's lowest-indexed robot
     idx = belief.draw_indices(log_weights[leader], n_obs_samples, streams.subset(leader))
     drawn = np.take_along_axis(states[leader], idx[:, :, None], axis=1)
-    return drawn[rank[label]]
+    return drawn[label]
 
 
 def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):

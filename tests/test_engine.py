@@ -42,6 +42,37 @@ def test_world_streams_subset_and_shared():
         streams.random((4, 2))
 
 
+def test_shared_state_draws_of_all_worlds_are_each_worlds_own():
+    """The batched leaders' draws equal estimators.shared_state_draws world by world."""
+    from infogather_env import estimators
+
+    rng = np.random.default_rng(0)
+    w, nr, nx, nw, ny = 3, 6, 7, 4, 5
+    states = rng.integers(0, 2, (w, nr, nx, nw)).astype(np.int8)
+    log_weights = np.log(rng.dirichlet(np.ones(nx), (w, nr)))
+    # world 0: {0, 4} {1} {2, 3, 5}; world 1: robot 3 out of the network, {0..2} {4, 5}
+    adjacency = np.zeros((w, nr, nr), dtype=np.int8)
+    for k, i, j in [(0, 0, 4), (0, 2, 3), (0, 3, 5), (1, 0, 1), (1, 1, 2), (1, 4, 5), (2, 0, 5)]:
+        adjacency[k, i, j] = adjacency[k, j, i] = 1
+    chosen = np.ones((w, nr), dtype=bool)
+    chosen[1, 3] = False
+    flat = np.flatnonzero(chosen.ravel())
+    streams = engine.WorldStreams(generators([3, 4, 5]), flat // nr)
+    got = engine._shared_state_draws(
+        states.reshape(-1, nx, nw)[flat], log_weights.reshape(-1, nx)[flat], adjacency, flat, ny,
+        streams,
+    )
+    ref = generators([3, 4, 5])
+    want = [
+        estimators.shared_state_draws(
+            states[k][chosen[k]], log_weights[k][chosen[k]],
+            adjacency[k][np.ix_(chosen[k], chosen[k])], ny, ref[k],
+        )
+        for k in range(w)
+    ]
+    np.testing.assert_array_equal(got, np.concatenate(want))
+
+
 def test_observation_layout_is_the_single_envs():
     for nw, v in ((10, 2), (58, 3)):
         assert engine.observation_layout(nw, v) == observation_layout(nw, v)

@@ -65,9 +65,12 @@ def check_against_singles(n_worlds, n_steps, seed=5, **kw):
         {"scenario": "indoor", "resample_sensors": True},
         {"scenario": "swarm100", "n_robots": 8, "sampled_estimator": "shared_draws"},
         {"scenario": "swarm100", "n_robots": 8, "sampled_estimator": "tempered"},
+        # components {0}, {1}, {2, 3, 4} at the start (neighbours 2.30, 2.30, 2.20, 2.20 m apart)
+        {"scenario": "indoor", "sampled_estimator": "shared_draws", "comm_radius": 2.25},
     ],
     ids=["indoor-failures", "outdoor-entropy", "swarm12-team", "rounds0-crn", "rounds10-metro", "crn-team",
-         "float32", "release2", "release3-team-failures", "resample-sensors", "shared-draws", "tempered"],
+         "float32", "release2", "release3-team-failures", "resample-sensors", "shared-draws", "tempered",
+         "shared-draws-components"],
 )
 def test_each_world_follows_parallel_env_with_its_seed(kw):
     check_against_singles(3, 25, **kw, **SMALL)
@@ -232,10 +235,11 @@ def test_resampled_sensors_differ_between_worlds_and_episodes():
     lay = venv.layout
     first, _ = venv.reset(seed=0)
     second, _ = venv.reset(seed=4)
-    radii = np.concatenate([first, second])[:, :, lay["sensor_radius"]][..., 0]
-    # 8 draws of 5 robots from the indoor set: identical rows would have chance < 1e-6
+    obs = np.concatenate([first, second])  # 8 episodes
+    radii = obs[:, :, lay["sensor_radius"]][..., 0]
+    # 5 distinct pairs in the indoor set: all 8 rows alike by chance has probability (5**-5)**7
     assert len({tuple(r) for r in radii}) > 1
-    pairs = set(zip(venv.scenario.sensor_radii, venv.scenario.max_accuracy))
-    got = np.concatenate([first, second])[:, :, [lay["sensor_radius"].start, lay["max_accuracy"].start]]
-    assert {tuple(p) for p in got.reshape(-1, 2).astype(np.float64).round(5)} <= {
-        (round(float(np.float32(r)), 5), round(float(np.float32(a)), 5)) for r, a in pairs}
+    pairs = {(np.float32(r), np.float32(a))
+             for r, a in zip(venv.scenario.sensor_radii, venv.scenario.max_accuracy)}
+    got = obs[:, :, [lay["sensor_radius"].start, lay["max_accuracy"].start]].reshape(-1, 2)
+    assert {tuple(p) for p in got} <= pairs  # every robot carries one of the set's pairs
