@@ -148,11 +148,19 @@ def test_each_world_is_the_single_env_with_its_seed(kw, n_worlds):
             rewards = out.rewards
 
 
-def test_resetting_some_worlds_leaves_the_others_untouched():
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"resample_sensors": True, "release_interval": 1, "sampled_estimator": "shared_draws"}],
+    ids=["default", "resample-release-shared"],
+)
+def test_resetting_some_worlds_leaves_the_others_untouched(kw):
+    """World 1 restarts (its sensors redrawn, its release schedule from step 0 again) while
+    the others keep their sensors, schedules and generators."""
     n_worlds, seed = 3, 4
+    kw = {**kw, **SMALL}
     actions = np.random.default_rng(1).uniform(-1, 1, (12, n_worlds, 5, 2))
-    config, state = make_engine(n_worlds, **SMALL)
-    _, plain = make_engine(n_worlds, **SMALL)
+    config, state = make_engine(n_worlds, **kw)
+    _, plain = make_engine(n_worlds, **kw)
     every = np.ones(n_worlds, dtype=bool)
     engine.reset_worlds(config, state, every, seed + np.arange(n_worlds))
     engine.reset_worlds(config, plain, every, seed + np.arange(n_worlds))
@@ -161,7 +169,7 @@ def test_resetting_some_worlds_leaves_the_others_untouched():
         engine.step(config, plain, actions[t])
     # world 1 starts over with seed 99 while worlds 0 and 2 carry on
     engine.reset_worlds(config, state, np.array([False, True, False]), [99])
-    single = run_singles([99], actions[5:, 1:2], **SMALL)[0]
+    single = run_singles([99], actions[5:, 1:2], **kw)[0]
     rewards = None
     for t in range(5, 12):
         for k in (0, 2):

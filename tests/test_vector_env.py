@@ -76,14 +76,33 @@ def test_each_world_follows_parallel_env_with_its_seed(kw):
     check_against_singles(3, 25, **kw, **SMALL)
 
 
-def test_autoreset_restarts_with_the_next_seed_of_the_worlds_stream():
+@pytest.mark.parametrize("sampled_estimator", ["paper", "shared_draws"])
+def test_release_schedule_on_the_sparse_consensus_path(monkeypatch, sampled_estimator):
+    """From consensus.AUTO_SPARSE_MIN robots on the engine runs one block-diagonal consensus
+    over the released robots of every world: lowered here so 8 robots take that path."""
+    from infogather_env import consensus
+
+    monkeypatch.setattr(consensus, "AUTO_SPARSE_MIN", 4)
+    check_against_singles(2, 25, scenario="swarm100", n_robots=8, release_interval=2,
+                          sampled_estimator=sampled_estimator, **SMALL)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"resample_sensors": True}, {"release_interval": 2, "sampled_estimator": "shared_draws"}],
+    ids=["default", "resample-sensors", "release-shared-draws"],
+)
+def test_autoreset_restarts_with_the_next_seed_of_the_worlds_stream(kw):
+    """Episode e of world k is parallel_env reset with seed s + k + e n: sensors redrawn and
+    the release schedule restarted at every automatic reset too."""
     n_worlds, seed, cycles = 2, 7, 6
-    venv = infogather_v0.vector_env(n_worlds, max_cycles=cycles, **SMALL)
+    kw = {**kw, **SMALL}
+    venv = infogather_v0.vector_env(n_worlds, max_cycles=cycles, **kw)
     out = venv.reset(seed=seed)
     actions = random_actions(3 * cycles, n_worlds, 5, seed=3)
     for episode in range(3):
         # episode e of world k is parallel_env reset with seed s + k + e * num_envs
-        singles = [infogather_v0.parallel_env(max_cycles=cycles, **SMALL) for _ in range(n_worlds)]
+        singles = [infogather_v0.parallel_env(max_cycles=cycles, **kw) for _ in range(n_worlds)]
         for k, env in enumerate(singles):
             first, _ = env.reset(seed=seed + k + episode * n_worlds)
             # the observation returned by reset, or by the previous episode's last step
