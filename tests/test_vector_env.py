@@ -262,3 +262,14 @@ def test_resampled_sensors_differ_between_worlds_and_episodes():
              for r, a in zip(venv.scenario.sensor_radii, venv.scenario.max_accuracy)}
     got = obs[:, :, [lay["sensor_radius"].start, lay["max_accuracy"].start]].reshape(-1, 2)
     assert {tuple(p) for p in got} <= pairs  # every robot carries one of the set's pairs
+
+
+def test_render_draws_the_worlds_own_resampled_sensors():
+    venv = infogather_v0.vector_env(2, render_mode="rgb_array", resample_sensors=True, **SMALL)
+    env = infogather_v0.parallel_env(render_mode="rgb_array", resample_sensors=True, **SMALL)
+    venv.reset(seed=20)
+    env.reset(seed=21)
+    assert not np.array_equal(env.sensors.radii, venv.scenario.sensor_radii)  # seed 21 redraws them
+    np.testing.assert_array_equal(venv.render(world=1), env.render())
+    venv.close()
+    env.close()
