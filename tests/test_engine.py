@@ -42,6 +42,37 @@ def test_world_streams_subset_and_shared():
         streams.random((4, 2))
 
 
+def test_shared_state_draws_of_all_worlds_are_each_worlds_own():
+    """The batched leaders' draws equal estimators.shared_state_draws world by world."""
+    from infogather_env import estimators
+
+    rng = np.random.default_rng(0)
+    w, nr, nx, nw, ny = 3, 6, 7, 4, 5
+    states = rng.integers(0, 2, (w, nr, nx, nw)).astype(np.int8)
+    log_weights = np.log(rng.dirichlet(np.ones(nx), (w, nr)))
+    # world 0: {0, 4} {1} {2, 3, 5}; world 1: robot 3 out of the network, {0..2} {4, 5}
+    adjacency = np.zeros((w, nr, nr), dtype=np.int8)
+    for k, i, j in [(0, 0, 4), (0, 2, 3), (0, 3, 5), (1, 0, 1), (1, 1, 2), (1, 4, 5), (2, 0, 5)]:
+        adjacency[k, i, j] = adjacency[k, j, i] = 1
+    chosen = np.ones((w, nr), dtype=bool)
+    chosen[1, 3] = False
+    flat = np.flatnonzero(chosen.ravel())
+    streams = engine.WorldStreams(generators([3, 4, 5]), flat // nr)
+    got = engine._shared_state_draws(
+        states.reshape(-1, nx, nw)[flat], log_weights.reshape(-1, nx)[flat], adjacency, flat, ny,
+        streams,
+    )
+    ref = generators([3, 4, 5])
+    want = [
+        estimators.shared_state_draws(
+            states[k][chosen[k]], log_weights[k][chosen[k]],
+            adjacency[k][np.ix_(chosen[k], chosen[k])], ny, ref[k],
+        )
+        for k in range(w)
+    ]
+    np.testing.assert_array_equal(got, np.concatenate(want))
+
+
 def test_observation_layout_is_the_single_envs():
     for nw, v in ((10, 2), (58, 3)):
         assert engine.observation_layout(nw, v) == observation_layout(nw, v)
@@ -117,11 +148,19 @@ def test_each_world_is_the_single_env_with_its_seed(kw, n_worlds):
             rewards = out.rewards
 
 
-def test_resetting_some_worlds_leaves_the_others_untouched():
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"resample_sensors": True, "release_interval": 1, "sampled_estimator": "shared_draws"}],
+    ids=["default", "resample-release-shared"],
+)
+def test_resetting_some_worlds_leaves_the_others_untouched(kw):
+    """World 1 restarts (its sensors redrawn, its release schedule from step 0 again) while
+    the others keep their sensors, schedules and generators."""
     n_worlds, seed = 3, 4
+    kw = {**kw, **SMALL}
     actions = np.random.default_rng(1).uniform(-1, 1, (12, n_worlds, 5, 2))
-    config, state = make_engine(n_worlds, **SMALL)
-    _, plain = make_engine(n_worlds, **SMALL)
+    config, state = make_engine(n_worlds, **kw)
+    _, plain = make_engine(n_worlds, **kw)
     every = np.ones(n_worlds, dtype=bool)
     engine.reset_worlds(config, state, every, seed + np.arange(n_worlds))
     engine.reset_worlds(config, plain, every, seed + np.arange(n_worlds))
@@ -130,7 +169,7 @@ def test_resetting_some_worlds_leaves_the_others_untouched():
         engine.step(config, plain, actions[t])
     # world 1 starts over with seed 99 while worlds 0 and 2 carry on
     engine.reset_worlds(config, state, np.array([False, True, False]), [99])
-    single = run_singles([99], actions[5:, 1:2], **SMALL)[0]
+    single = run_singles([99], actions[5:, 1:2], **kw)[0]
     rewards = None
     for t in range(5, 12):
         for k in (0, 2):

@@ -59,22 +59,50 @@ def check_against_singles(n_worlds, n_steps, seed=5, **kw):
          "centralized_reference": True, "failures": {"robot_0": 3}},
         {"scenario": "indoor", "common_random_numbers": True, "reward": "entropy_drop", "team_reward": True},
         {"scenario": "indoor", "dtype": "float32"},
+        {"scenario": "swarm100", "n_robots": 8, "release_interval": 2},
+        {"scenario": "swarm100", "n_robots": 8, "release_interval": 3, "team_reward": True,
+         "failures": {"robot_2": 4, "robot_6": 5}},
+        {"scenario": "indoor", "resample_sensors": True},
+        {"scenario": "swarm100", "n_robots": 8, "sampled_estimator": "shared_draws"},
+        {"scenario": "swarm100", "n_robots": 8, "sampled_estimator": "tempered"},
+        # components {0}, {1}, {2, 3, 4} at the start (neighbours 2.30, 2.30, 2.20, 2.20 m apart)
+        {"scenario": "indoor", "sampled_estimator": "shared_draws", "comm_radius": 2.25},
     ],
     ids=["indoor-failures", "outdoor-entropy", "swarm12-team", "rounds0-crn", "rounds10-metro", "crn-team",
-         "float32"],
+         "float32", "release2", "release3-team-failures", "resample-sensors", "shared-draws", "tempered",
+         "shared-draws-components"],
 )
 def test_each_world_follows_parallel_env_with_its_seed(kw):
     check_against_singles(3, 25, **kw, **SMALL)
 
 
-def test_autoreset_restarts_with_the_next_seed_of_the_worlds_stream():
+@pytest.mark.parametrize("sampled_estimator", ["paper", "shared_draws"])
+def test_release_schedule_on_the_sparse_consensus_path(monkeypatch, sampled_estimator):
+    """From consensus.AUTO_SPARSE_MIN robots on the engine runs one block-diagonal consensus
+    over the released robots of every world: lowered here so 8 robots take that path."""
+    from infogather_env import consensus
+
+    monkeypatch.setattr(consensus, "AUTO_SPARSE_MIN", 4)
+    check_against_singles(2, 25, scenario="swarm100", n_robots=8, release_interval=2,
+                          sampled_estimator=sampled_estimator, **SMALL)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"resample_sensors": True}, {"release_interval": 2, "sampled_estimator": "shared_draws"}],
+    ids=["default", "resample-sensors", "release-shared-draws"],
+)
+def test_autoreset_restarts_with_the_next_seed_of_the_worlds_stream(kw):
+    """Episode e of world k is parallel_env reset with seed s + k + e n: sensors redrawn and
+    the release schedule restarted at every automatic reset too."""
     n_worlds, seed, cycles = 2, 7, 6
-    venv = infogather_v0.vector_env(n_worlds, max_cycles=cycles, **SMALL)
+    kw = {**kw, **SMALL}
+    venv = infogather_v0.vector_env(n_worlds, max_cycles=cycles, **kw)
     out = venv.reset(seed=seed)
     actions = random_actions(3 * cycles, n_worlds, 5, seed=3)
     for episode in range(3):
         # episode e of world k is parallel_env reset with seed s + k + e * num_envs
-        singles = [infogather_v0.parallel_env(max_cycles=cycles, **SMALL) for _ in range(n_worlds)]
+        singles = [infogather_v0.parallel_env(max_cycles=cycles, **kw) for _ in range(n_worlds)]
         for k, env in enumerate(singles):
             first, _ = env.reset(seed=seed + k + episode * n_worlds)
             # the observation returned by reset, or by the previous episode's last step
@@ -207,11 +235,41 @@ def test_bench_vector_measures_and_restores_the_kernels():
     assert kernels() == originals
 
 
-@pytest.mark.parametrize(
-    "field, value",
-    [("release_interval", 1), ("resample_sensors", True), ("sampled_estimator", "shared_draws")],
-)
-def test_settings_the_engine_does_not_batch_yet_are_refused(field, value):
-    """The engine has no release schedule, sensor redraw or alternative estimator yet: say so."""
-    with pytest.raises(ValueError, match=field):
-        infogather_v0.vector_env(2, **{field: value}, **SMALL)
+def test_release_schedule_flags_and_holds_the_waiting_robots():
+    """Robot i leaves at step i k: until then it is live, released=False, beta 0, unmoved."""
+    venv = infogather_v0.vector_env(2, scenario="swarm100", n_robots=6, release_interval=2, **SMALL)
+    obs, infos = venv.reset(seed=0)
+    start = infos["position"].copy()
+    for t in range(1, 12):
+        obs, rewards, terms, truncs, infos = venv.step(np.ones((2, 6, 2)))
+        released = np.arange(6) * 2 <= t
+        np.testing.assert_array_equal(infos["released"], np.broadcast_to(released, (2, 6)))
+        assert np.all(infos["beta"][:, ~released] == 0) and np.all(rewards[:, ~released] == 0)
+        assert np.all(infos["beta"][:, released] >= 1)
+        np.testing.assert_array_equal(infos["position"][:, ~released], start[:, ~released])
+
+
+def test_resampled_sensors_differ_between_worlds_and_episodes():
+    venv = infogather_v0.vector_env(4, scenario="indoor", resample_sensors=True, **SMALL)
+    lay = venv.layout
+    first, _ = venv.reset(seed=0)
+    second, _ = venv.reset(seed=4)
+    obs = np.concatenate([first, second])  # 8 episodes
+    radii = obs[:, :, lay["sensor_radius"]][..., 0]
+    # 5 distinct pairs in the indoor set: all 8 rows alike by chance has probability (5**-5)**7
+    assert len({tuple(r) for r in radii}) > 1
+    pairs = {(np.float32(r), np.float32(a))
+             for r, a in zip(venv.scenario.sensor_radii, venv.scenario.max_accuracy)}
+    got = obs[:, :, [lay["sensor_radius"].start, lay["max_accuracy"].start]].reshape(-1, 2)
+    assert {tuple(p) for p in got} <= pairs  # every robot carries one of the set's pairs
+
+
+def test_render_draws_the_worlds_own_resampled_sensors():
+    venv = infogather_v0.vector_env(2, render_mode="rgb_array", resample_sensors=True, **SMALL)
+    env = infogather_v0.parallel_env(render_mode="rgb_array", resample_sensors=True, **SMALL)
+    venv.reset(seed=20)
+    env.reset(seed=21)
+    assert not np.array_equal(env.sensors.radii, venv.scenario.sensor_radii)  # seed 21 redraws them
+    np.testing.assert_array_equal(venv.render(world=1), env.render())
+    venv.close()
+    env.close()
