@@ -413,7 +413,8 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     if backend == "ray":
         pytest.importorskip("ray")
     out = tmp_path / "sweep"
-    cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "3", "--steps", "15", "--jobs", "2",
+    # 16 runs: enough that the signal lands mid-sweep even when the machine is busy
+    cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "8", "--steps", "15", "--jobs", "2",
            "--backend", backend, "--out", str(out), *TINY_ARGS]
     log = open(tmp_path / "stderr.txt", "wb")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=log)
@@ -434,7 +435,7 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     alive = _survivors(children, timeout=15)  # workers poll their parent every 0.25 s
     assert not alive, f"left behind: {[p.pid for p in alive]}"
     done = _mtimes(out)
-    assert 1 <= len(done) < 6, "the sweep should have been killed midway"
+    assert 1 <= len(done) < 16, "the sweep should have been killed midway"
     log.close()
     if sig != signal.SIGKILL:
         assert proc.returncode == 130, (tmp_path / "stderr.txt").read_text()[-3000:]
@@ -442,10 +443,10 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     # a run killed while writing leaves a temporary file of a dead process: removed at start
     stray = out / "runs" / f".seed3_0123456789abcdef.npz.{_dead_pid()}.abcd1234.tmp"
     stray.write_bytes(b"half a zip")
-    rows = run_sweep("indoor", [0, 2], 3, 15, out, jobs=1, overrides=TINY, policy=GRADIENT,
+    rows = run_sweep("indoor", [0, 2], 8, 15, out, jobs=1, overrides=TINY, policy=GRADIENT,
                      progress=False)
     after = _mtimes(out)
-    assert len(after) == 6
+    assert len(after) == 16
     assert all(after[name] == t for name, t in done.items())  # finished runs were not redone
     assert not stray.exists()
     assert len(rows) == 2 * 16
