@@ -169,7 +169,8 @@ def test_sweep_on_a_ray_start_cluster_resumes_and_matches_local(tmp_path):
         drivers, kept = [], 4
         for sig, rc in ((signal.SIGINT, 130), (signal.SIGKILL, -signal.SIGKILL)):
             proc = subprocess.Popen(big, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                    text=True)
+                                    text=True,  # SIGINT as a foreground job has it (not ignored)
+                                    preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
             drivers.append(proc.pid)
             deadline = time.monotonic() + 120
             while (len(list((cluster / "runs").glob("*.npz"))) < kept + 10

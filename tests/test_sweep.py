@@ -417,7 +417,10 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "8", "--steps", "15", "--jobs", "2",
            "--backend", backend, "--out", str(out), *TINY_ARGS]
     log = open(tmp_path / "stderr.txt", "wb")  # noqa: SIM115 - closed below
-    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=log)
+    # a process started in the background inherits SIGINT ignored, and Python then keeps it
+    # ignored: give the sweep the default disposition, as a terminal's foreground job has
+    proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=log,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     parent = psutil.Process(proc.pid)
     children = []
     try:
