@@ -59,7 +59,31 @@ _ACTIVATIONS = {
 
 
 # --------------------------------------------------------------------------- SB3 in memory
-class SharedPPOPolicy:
+class _SharedPolicy:
+    """One network for every robot: ``predict`` on stacked observations, ``actions`` on dicts."""
+
+    def reset(self) -> None:
+        """Stateless: nothing to reset."""
+
+    def predict(self, obs: np.ndarray) -> np.ndarray:  # pragma: no cover - every subclass has one
+        """``(n, obs_size)`` raw observations -> ``(n, 2) float32`` deterministic actions."""
+        raise NotImplementedError
+
+    def actions(self, observations: dict) -> dict:
+        """Map ``{agent: obs}`` to ``{agent: action}`` in ``[-1, 1]^2``."""
+        agents = list(observations)
+        if not agents:
+            return {}
+        act = self.predict(np.stack([observations[a] for a in agents]))
+        return {a: act[k] for k, a in enumerate(agents)}
+
+
+def _normalize(obs: np.ndarray, mean, var, epsilon: float, clip: float) -> np.ndarray:
+    """``VecNormalize.normalize_obs``: ``clip((obs - mean) / sqrt(var + epsilon))``, as float32."""
+    return np.clip((obs - mean) / np.sqrt(var + epsilon), -clip, clip).astype(np.float32)
+
+
+class SharedPPOPolicy(_SharedPolicy):
     """A trained shared PPO model acting for every robot: ``.actions(observations)``.
 
     All agents' observations go through one batched, deterministic ``predict`` call.
@@ -79,27 +103,13 @@ class SharedPPOPolicy:
         self.clip_obs = clip_obs
         self.epsilon = epsilon
 
-    def reset(self) -> None:
-        """Stateless: nothing to reset."""
-
     def predict(self, obs: np.ndarray) -> np.ndarray:
         """``(n, obs_size)`` raw observations -> ``(n, 2) float32`` deterministic actions."""
         obs = np.asarray(obs, dtype=np.float32)
         if self.obs_rms is not None:
-            obs = np.clip(
-                (obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
-                -self.clip_obs, self.clip_obs,
-            ).astype(np.float32)
+            obs = _normalize(obs, self.obs_rms.mean, self.obs_rms.var, self.epsilon, self.clip_obs)
         act, _ = self.model.predict(obs, deterministic=True)
         return np.clip(np.asarray(act, dtype=np.float32), -1.0, 1.0)
-
-    def actions(self, observations: dict) -> dict:
-        """Map ``{agent: obs}`` to ``{agent: action}`` in ``[-1, 1]^2``."""
-        agents = list(observations)
-        if not agents:
-            return {}
-        act = self.predict(np.stack([observations[a] for a in agents]))
-        return {a: act[k] for k, a in enumerate(agents)}
 
     @classmethod
     def from_model(cls, model) -> SharedPPOPolicy:
@@ -290,7 +300,7 @@ def export_policy(model, path: str | Path, scenario: Scenario, env_options: dict
 
 
 # --------------------------------------------------------------------------- data-only policy
-class DataOnlyPolicy:
+class DataOnlyPolicy(_SharedPolicy):
     """A policy read from a data-only file: a numpy forward pass of the deterministic action.
 
     Built by :func:`load_data_policy`. Bind it to an env with :meth:`check` (done by
@@ -348,9 +358,6 @@ class DataOnlyPolicy:
             )
         return self
 
-    def reset(self) -> None:
-        """Stateless: nothing to reset."""
-
     def predict(self, obs: np.ndarray) -> np.ndarray:
         """``(n, obs_size)`` raw observations -> ``(n, 2) float32`` deterministic actions."""
         x = np.asarray(obs, dtype=np.float32)
@@ -359,20 +366,12 @@ class DataOnlyPolicy:
                              f"got shape {x.shape}")
         if self.obs_mean is not None:
             # VecNormalize.normalize_obs, in float64, then float32 as the torch policy sees it
-            x = np.clip((x - self.obs_mean) / np.sqrt(self.obs_var + self.epsilon),
-                        -self.clip_obs, self.clip_obs).astype(np.float32)
+            x = _normalize(x, self.obs_mean, self.obs_var, self.epsilon, self.clip_obs)
         for w, b in self.layers[:-1]:
             x = self._act(x @ w.T + b)
         w, b = self.layers[-1]
         return np.clip(x @ w.T + b, -1.0, 1.0).astype(np.float32)
 
-    def actions(self, observations: dict) -> dict:
-        """Map ``{agent: obs}`` to ``{agent: action}`` in ``[-1, 1]^2``."""
-        agents = list(observations)
-        if not agents:
-            return {}
-        act = self.predict(np.stack([observations[a] for a in agents]))
-        return {a: act[k] for k, a in enumerate(agents)}
 
 
 def _float_array(data, key: str, shape: tuple) -> np.ndarray:
