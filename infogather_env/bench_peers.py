@@ -119,6 +119,19 @@ def _parallel_stepper(env, seed: int) -> Callable[[], int]:
     return step
 
 
+def _parallel_row(peer: str, env_name: str, version: str, env, seconds, max_steps, warmup_steps,
+                  seed) -> dict:
+    """Time a PettingZoo parallel ``env`` under random actions on one thread; its row."""
+    try:
+        with single_threaded():
+            timing = _measure(_parallel_stepper(env, seed), seconds, max_steps, warmup_steps)
+    finally:
+        env.close()
+    agent = env.possible_agents[0]
+    return _row(peer, env_name, version=version, n_agents=len(env.possible_agents), num_envs=1,
+                actions=str(env.action_space(agent)), **timing)
+
+
 def bench_pursuit(seconds: float = 2.0, max_steps: int | None = None, warmup_steps: int = 20,
                   seed: int = 0) -> dict:
     """Agent-steps/s of PettingZoo pursuit (``sisl.pursuit_v5``, or v4 on older PettingZoo).
@@ -152,16 +165,8 @@ def bench_pursuit(seconds: float = 2.0, max_steps: int | None = None, warmup_ste
         return _missing("pursuit", candidates[0], error, "pettingzoo")
     import pettingzoo
 
-    env = module.parallel_env()
-    try:
-        with single_threaded():
-            timing = _measure(_parallel_stepper(env, seed), seconds, max_steps, warmup_steps)
-    finally:
-        env.close()
-    agent = env.possible_agents[0]
-    return _row("pursuit", env_name, version=f"pettingzoo {pettingzoo.__version__}",
-                n_agents=len(env.possible_agents), num_envs=1, actions=str(env.action_space(agent)),
-                **timing)
+    return _parallel_row("pursuit", env_name, f"pettingzoo {pettingzoo.__version__}",
+                         module.parallel_env(), seconds, max_steps, warmup_steps, seed)
 
 
 def bench_simple_spread(seconds: float = 2.0, max_steps: int | None = None, warmup_steps: int = 20,
@@ -183,16 +188,8 @@ def bench_simple_spread(seconds: float = 2.0, max_steps: int | None = None, warm
         mpe2_version = version("mpe2")
     except PackageNotFoundError:  # pragma: no cover - importable but without metadata
         mpe2_version = getattr(mpe2, "__version__", "?")
-    env = module.parallel_env()
-    try:
-        with single_threaded():
-            timing = _measure(_parallel_stepper(env, seed), seconds, max_steps, warmup_steps)
-    finally:
-        env.close()
-    agent = env.possible_agents[0]
-    return _row("simple_spread", env_name, version=f"mpe2 {mpe2_version}",
-                n_agents=len(env.possible_agents), num_envs=1, actions=str(env.action_space(agent)),
-                **timing)
+    return _parallel_row("simple_spread", env_name, f"mpe2 {mpe2_version}", module.parallel_env(),
+                         seconds, max_steps, warmup_steps, seed)
 
 
 @contextlib.contextmanager
