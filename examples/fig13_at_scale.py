@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from baselines import POLICIES
 from infogather_env.sweep import run_sweep
 
 PRESETS = ("swarm100", "swarm100_staggered", "swarm100_spread")
@@ -42,7 +43,8 @@ def main(argv=None) -> None:
     rounds = [int(r) for r in args.rounds.split(",")]
     for preset in args.presets.split(","):
         rows = run_sweep(preset, rounds, args.runs, args.steps, Path(args.out) / preset,
-                         jobs=args.jobs, backend=args.backend, overrides=overrides)
+                         jobs=args.jobs, backend=args.backend, overrides=overrides,
+                         policy=POLICIES["gradient"])
         print(f"\n{preset}: mean entropy [bits] (95 % interval) over {args.runs} runs")
         print("n_pi  " + "  ".join(f"k={k:<18}" for k in SNAPSHOTS if k <= args.steps))
         for nr in rounds:

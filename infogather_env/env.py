@@ -133,6 +133,7 @@ like any robot's; ``log.beta > 0`` selects the released robots.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import warnings
 from typing import Any
@@ -142,13 +143,12 @@ import numpy as np
 from gymnasium.utils import EzPickle, seeding
 from pettingzoo import ParallelEnv
 
-from . import belief, consensus, estimators, information, sensors
+from . import engine, information, sensors
 from ._blas import single_threaded
 from .engine import REWARDS, observation_layout  # one layout for the single env and the engine
 from .exact import FactoredFilter
-from .physics import RobotPhysics
-from .scenarios import Scenario, get, start_positions
-from .world import evolve_truth, sample_truth
+from .physics import BatchedPhysics
+from .scenarios import Scenario, get
 
 __all__ = [
     "InfoGatherEnv",
@@ -291,7 +291,37 @@ def check_seed(seed) -> int | None:
 class InfoGatherEnv(ParallelEnv, EzPickle):
     """Distributed information gathering (Julian et al. 2012) as a ParallelEnv.
 
-    See the module docstring for observations, actions, rewards and arguments.
+    See the module docstring for observations, actions, rewards and arguments. The env is the
+    one-world case of the batched engine (``engine.py``): ``reset`` and ``step`` call
+    :func:`engine.reset_worlds` and :func:`engine.step` on a one-world
+    :class:`engine.EngineState`, and the attributes below are views of that world.
+
+    Attributes
+    ----------
+    positions : (n_robots, 2) float64
+        ``c[i]``.
+    states : (n_robots, n_state_samples, n_cells) int8
+        State samples ``x[i, j]``.
+    log_weights : (n_robots, n_state_samples) float64
+        Normalized log weights.
+    truth : (n_cells,) int8
+        The ground truth.
+    marginals : (n_robots, n_cells, V) float64
+    entropy : (n_robots,) float64
+        Belief entropy, bits.
+    adjacency : (n_robots, n_robots) int8
+        The disk graph of the last sampled consensus.
+    beta, utility_k : (n_robots,) float64
+        Consensus exponents; ``U[i](c_k)`` in bits.
+    gradient_k : (n_robots, 2) float64
+        ``dU[i]/dc[i]`` at ``c_k``, bits per metre.
+    utility_bits : (n_robots,) float64
+        ``U[i]`` where the last observation was taken (the ``utility`` reward).
+    active, released : (n_robots,) bool
+        Robots that have not failed; robots the release schedule has let go.
+    num_steps : int
+    sensors : sensors.SensorArray
+        The episode's sensors (drawn at each reset with ``resample_sensors``).
     """
 
     metadata = {
@@ -337,7 +367,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         for name, val in (("team_reward", team_reward), ("centralized_reference", centralized_reference)):
             if not isinstance(val, (bool, np.bool_)):
                 raise ValueError(f"{name}: must be True or False, got {val!r}")
-        self.max_cycles = int(max_cycles)
+        self._max_cycles = int(max_cycles)
         self.render_mode = render_mode
         self.reward_mode = reward
         self.team_reward = bool(team_reward)
@@ -350,15 +380,20 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         _check_memory(sc)
         _warn_degenerate(sc)
         self.agents: list[str] = []
-
-        self.sensors = sensors.SensorArray(
-            sc.partition.centers, sc.sensor_radii, sc.max_accuracy, sc.min_accuracy, sc.sensor_profile
+        fail_step = np.zeros(sc.n_robots, dtype=np.int64)
+        for i, k in self.failures.items():
+            fail_step[i] = k
+        self._config = engine.EngineConfig(
+            scenario=sc, n_worlds=1, max_cycles=self._max_cycles, reward=reward,
+            team_reward=self.team_reward, centralized_reference=self.centralized_reference,
+            fail_step=fail_step,
         )
+        self._state: engine.EngineState | None = None  # allocated by the first reset
         self.layout = observation_layout(sc.n_cells, sc.n_values)
         self._build_spaces()
         self._renderer = None
         self._initialized = False
-        self.np_random, self._np_random_seed = seeding.np_random(None)
+        self._rng, self._np_random_seed = seeding.np_random(None)
 
     # ------------------------------------------------------------------ spaces
     def _check_failures(self, failures) -> dict[int, int]:
@@ -394,59 +429,100 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         """``Box(-1, 1, (2,), float32)``."""
         return self.action_spaces[agent]
 
-    # ------------------------------------------------------------------ reset / step
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        """Start an episode: ground truth, uniform beliefs, start positions, step-0 consensus."""
-        seed = check_seed(seed)
-        with single_threaded():
-            return self._reset(seed)
+    @property
+    def max_cycles(self) -> int:
+        """Steps before truncation (settable, as PettingZoo's test utilities do)."""
+        return self._max_cycles
 
-    def _reset(self, seed: int | None):
-        if seed is not None or not self._initialized:
-            self.np_random, self._np_random_seed = seeding.np_random(seed)
-        rng = self.np_random
-        sc = self.scenario
-        self._initialized = True
-        self.agents = list(self.possible_agents)
-        self.num_steps = 0
-        self.active = np.ones(sc.n_robots, dtype=bool)
-        self._update_released()
-        if sc.resample_sensors:  # Sec. V-D: sensors drawn anew from the set for every run
-            pairs = np.unique(np.stack([sc.sensor_radii, sc.max_accuracy], axis=1), axis=0)
-            pick = rng.integers(0, len(pairs), size=sc.n_robots)
-            self.sensors = sensors.SensorArray(
-                sc.partition.centers, pairs[pick, 0], pairs[pick, 1], sc.min_accuracy,
-                sc.sensor_profile,
-            )
-        self.truth = sample_truth(sc.n_cells, sc.n_values, rng)
-        self.states, self.log_weights = belief.init_samples(
-            sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values, rng
-        )
-        self.physics = RobotPhysics(
-            start_positions(sc), sc.safety_radius, sc.bounds, substeps=sc.physics_substeps
-        )
-        self.positions = self.physics.positions
-        self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
-        self.entropy = belief.entropy_bits(self.marginals)
-        # eq. (11)'s B for every robot, reused step after step (a large array: no page faults)
-        self._b_buffer = np.empty((sc.n_robots, sc.n_state_samples, sc.n_obs_samples), dtype=sc.dtype)
-        self.reference = (
-            FactoredFilter(sc.n_cells, sc.n_values, sc.stay_probability)
-            if self.centralized_reference else None
-        )
-        self._sampled_consensus()
-        self.utility_bits = self.utility_k.copy()  # before any move, U at c_0
-        return self._observations(), self._infos()
+    @max_cycles.setter
+    def max_cycles(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"max_cycles: must be an integer >= 1, got {value!r}")
+        self._max_cycles = int(value)
+        self._config = dataclasses.replace(self._config, max_cycles=int(value))
 
-    def _update_released(self) -> None:
-        """Robot ``i`` is released at step ``i * release_interval`` (module docstring)."""
-        release_step = np.arange(self.scenario.n_robots) * self.scenario.release_interval
-        self.released = release_step <= self.num_steps
+    # ------------------------------------------------------------------ the world's arrays
+    @property
+    def np_random(self) -> np.random.Generator:
+        """The episode's generator (every draw of the world comes from it)."""
+        return self._rng if self._state is None else self._state.rngs[0]
+
+    @np_random.setter
+    def np_random(self, value: np.random.Generator) -> None:
+        self._rng = value
+        if self._state is not None:
+            self._state.rngs[0] = value
+
+    def _world(self, name: str):
+        if self._state is None:
+            raise AttributeError(f"{name}: call reset() first")
+        return getattr(self._state, name)[0]
+
+    positions = property(lambda self: self._world("positions"), doc="``(n_robots, 2)`` float64")
+    states = property(lambda self: self._world("states"), doc="``(n_robots, n_x, n_w)`` int8")
+    log_weights = property(lambda self: self._world("log_weights"), doc="``(n_robots, n_x)``")
+    truth = property(lambda self: self._world("truth"), doc="``(n_cells,)`` int8")
+    marginals = property(lambda self: self._world("marginals"), doc="``(n_robots, n_w, V)``")
+    entropy = property(lambda self: self._world("entropy"), doc="``(n_robots,)`` bits")
+    adjacency = property(lambda self: self._world("adjacency"), doc="``(n_robots, n_robots)`` int8")
+    beta = property(lambda self: self._world("beta"), doc="``(n_robots,)``")
+    utility_k = property(lambda self: self._world("utility_k"), doc="``U[i](c_k)``, bits")
+    gradient_k = property(lambda self: self._world("gradient_k"), doc="``(n_robots, 2)`` bits / m")
+    utility_bits = property(lambda self: self._world("utility_bits"), doc="the utility reward")
+    active = property(lambda self: self._world("active"), doc="``(n_robots,)`` bool")
+    released = property(lambda self: self._world("released"), doc="``(n_robots,)`` bool")
+    _field_index = property(lambda self: self._world("field_index"))
+
+    @property
+    def num_steps(self) -> int:
+        """Steps taken in the episode."""
+        return int(self._world("num_steps"))
+
+    @property
+    def field(self) -> information.UtilityField:
+        """The step's utility field (eq. 11-12) of the participating robots."""
+        if self._state is None:
+            raise AttributeError("field: call reset() first")
+        return self._state.field
+
+    @property
+    def sensors(self) -> sensors.SensorArray:
+        """The episode's sensors, ``n_robots`` rows (before the first reset: the scenario's)."""
+        return self._config.sensors if self._state is None else self._state.sensors
+
+    @property
+    def physics(self) -> BatchedPhysics:
+        """The robots' motion (one world of :class:`~infogather_env.physics.BatchedPhysics`)."""
+        if self._state is None:
+            raise AttributeError("physics: call reset() first")
+        return self._state.physics
+
+    @property
+    def reference(self) -> FactoredFilter | None:
+        """The exact centralized posterior (``centralized_reference=True``), else None."""
+        if self._state is None or self._state.reference is None:
+            return None
+        return self._state.reference[0]
 
     @property
     def _participating(self) -> np.ndarray:
         """``(n_robots,) bool``: alive and released, i.e. moving, sensing and communicating."""
         return self.active & self.released
+
+    # ------------------------------------------------------------------ reset / step
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode: ground truth, uniform beliefs, start positions, step-0 consensus."""
+        seed = check_seed(seed)
+        with single_threaded():
+            if seed is not None or not self._initialized:
+                self.np_random, self._np_random_seed = seeding.np_random(seed)
+            if self._state is None:
+                self._state = engine.make_state(self._config)
+                self._state.rngs[0] = self._rng
+            engine.reset_worlds(self._config, self._state, np.ones(1, dtype=bool), seeds=[None])
+            self._initialized = True
+            self.agents = list(self.possible_agents)
+            return self._observations(), self._infos()
 
     def _validate_actions(self, actions: dict) -> np.ndarray:
         if not isinstance(actions, dict):
@@ -462,15 +538,15 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         """The whole episode (the pymunk space included); the copy has no window of its own.
 
         pymunk restores a copied space's cached contacts, but not bit for bit like the live
-        space, so the original's space is replaced by a second copy of the same snapshot:
+        space, so the original's physics is replaced by a second copy of the same snapshot:
         both envs then continue identically under the same actions.
         """
         new = object.__new__(type(self))
         memo[id(self)] = new
         for key, value in self.__dict__.items():
             new.__dict__[key] = None if key == "_renderer" else copy.deepcopy(value, memo)
-        if getattr(self, "physics", None) is not None:
-            self.physics = copy.deepcopy(self.physics)
+        if self._state is not None:
+            self._state.physics = copy.deepcopy(self._state.physics)
         return new
 
     def step(self, actions: dict):
@@ -485,50 +561,13 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             return {}, {}, {}, {}, {}
         u = self._validate_actions(actions)  # raises before any state changes
         with single_threaded():
-            return self._step(u)
-
-    def _step(self, u: np.ndarray):
-        sc = self.scenario
-        rng = self.np_random
-        act = self._participating
-        u[~act] = 0.0
-        # eq. (8): integrator dynamics for T_s, velocities in U = [-max_speed, max_speed]^2
-        self.positions = self.physics.step(u * sc.max_speed, sc.sample_period, active=act)
-        idx = np.flatnonzero(act)
-        # reward: U[i] (eq. 11) at the configuration where the observation is taken
-        utility_new, _ = information.evaluate(
-            self.field, self.positions[idx], self._field_index[idx], gradient=False
-        )
-        self.utility_bits = np.zeros(sc.n_robots)
-        self.utility_bits[idx] = utility_new * information.LOG2E
-        self._observed_update()
-        self.truth = evolve_truth(self.truth, sc.truth_flip_probability, sc.n_values, rng)
-        old_entropy = self.entropy
-        self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
-        self.entropy = belief.entropy_bits(self.marginals)
-        self.num_steps += 1
-        self._update_released()
-
-        # rewards for the robots alive during this step
+            _, out = engine.step(self._config, self._state, u[None])
         live = list(self.agents)
-        if self.reward_mode == "utility":
-            r = self.utility_bits.copy()
-        else:
-            r = old_entropy - self.entropy
-        if self.team_reward:
-            r = np.where(act, r[idx].mean(), 0.0)  # robots not yet released earn nothing
-        rewards = {a: float(r[self._index[a]]) for a in live}
-
-        # failures: the robot is terminated and leaves the network
-        failed = [i for i, k in self.failures.items() if k == self.num_steps and self.active[i]]
-        for i in failed:
-            self.active[i] = False
-            self.physics.remove(i)
-        terminations = {a: self._index[a] in failed for a in live}
-        truncated = self.num_steps >= self.max_cycles
+        rewards = {a: float(out.rewards[0, self._index[a]]) for a in live}
+        terminated = out.terminated[0]
+        terminations = {a: bool(terminated[self._index[a]]) for a in live}
+        truncated = bool(out.truncated[0])
         truncations = {a: truncated for a in live}
-
-        self._sampled_consensus()
         observations = {a: o for a, o in self._observations().items() if a in live}
         infos = {a: i for a, i in self._infos().items() if a in live}
         self.agents = [a for a in live if not terminations[a] and not truncated]
@@ -537,88 +576,19 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         return observations, rewards, terminations, truncations, infos
 
     def _observed_update(self) -> None:
-        """Observe the ground truth, belief consensus (observed), SIR, centralized reference."""
-        sc = self.scenario
-        rng = self.np_random
-        idx = np.flatnonzero(self._participating)
-        q = self.sensors.accuracy(self.positions[idx], idx)
-        truth = np.broadcast_to(self.truth, (len(idx), sc.n_cells))
-        y = sensors.sample_observations(truth, q, sc.n_values, rng)
-        # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
-        adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
-        l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
-        lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
-        log_p = belief.observed_log_likelihood(self.states[idx], lpi, beta, sc.n_values)  # eq. (21)
-        # sequential importance resampling (Algorithm 2)
-        new_states, new_lw, _ = belief.sir_update(
-            self.states[idx], self.log_weights[idx], log_p, sc.stay_probability, sc.n_values, rng,
-            sc.resample_threshold,
-        )
-        self.states[idx], self.log_weights[idx] = new_states, new_lw
-        if self.reference is not None:
-            self.reference.update(y, q)
-            self.reference.predict()
+        """Observe, observed consensus and SIR of the participating robots, without moving."""
+        engine._observed_update(self._config, self._state, np.flatnonzero(self._participating))
 
     def _sampled_consensus(self) -> None:
-        """Observation samples + belief consensus (sampled) + utility field for the live robots."""
-        sc = self.scenario
-        idx = np.flatnonzero(self._participating)
-        if len(idx) == 0:  # every robot has failed: nothing left to compute
-            self.adjacency = np.zeros((sc.n_robots, sc.n_robots), dtype=np.int8)
-            self.beta = np.zeros(sc.n_robots)
-            self.utility_k = np.zeros(sc.n_robots)
-            self.gradient_k = np.zeros((sc.n_robots, 2))
-            return
-        q = self.sensors.accuracy(self.positions[idx], idx)
-        adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
-        if sc.sampled_estimator == "shared_draws":
-            drawn = estimators.shared_state_draws(
-                self.states[idx], self.log_weights[idx], adj, sc.n_obs_samples, self.np_random
-            )
-            y = sensors.sample_observations(drawn, q, sc.n_values, self.np_random)
-        else:
-            y = belief.draw_observation_samples(
-                self.states[idx], self.log_weights[idx], q, sc.n_obs_samples, sc.n_values,
-                self.np_random, sc.common_random_numbers,
-            )
-        self.adjacency = np.zeros((sc.n_robots, sc.n_robots), dtype=np.int8)
-        self.adjacency[np.ix_(idx, idx)] = adj
-        l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
-        lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
-        field, utility, grad = information.prepare(
-            self.states[idx], self.log_weights[idx], y, lpi,
-            estimators.sampled_beta(beta, sc.sampled_estimator), self.positions[idx],
-            self.sensors.subset(idx),
-            sc.n_values, out=self._b_buffer, dtype=sc.dtype,
-        )
-        self.field = field
-        self._field_index = np.full(sc.n_robots, -1)
-        self._field_index[idx] = np.arange(len(idx))
-        self.beta = np.zeros(sc.n_robots)
-        self.beta[idx] = beta
-        self.utility_k = np.zeros(sc.n_robots)
-        self.utility_k[idx] = utility * information.LOG2E
-        self.gradient_k = np.zeros((sc.n_robots, 2))
-        self.gradient_k[idx] = grad * information.LOG2E
+        """Observation samples, sampled consensus and the utility field at ``c_k``."""
+        engine._sampled_consensus(self._config, self._state, np.ones(1, dtype=bool))
 
     # ------------------------------------------------------------------ outputs
     def _observations(self) -> dict[str, np.ndarray]:
-        sc = self.scenario
-        lay = self.layout
-        nr = sc.n_robots
-        obs = np.zeros((nr, lay["time"].stop), dtype=np.float32)
-        obs[:, lay["position"]] = self.positions
-        obs[:, lay["sensor_radius"]] = self.sensors.radii[:, None]
-        obs[:, lay["max_accuracy"]] = self.sensors.max_accuracy[:, None]
-        obs[:, lay["marginals"]] = self.marginals[:, :, 1:].reshape(nr, -1)
-        offsets = sc.partition.centers[None] - self.positions[:, None]
-        obs[:, lay["cell_offsets"]] = offsets.reshape(nr, -1)
-        obs[:, lay["n_neighbors"]] = self.adjacency.sum(axis=1, keepdims=True)
-        obs[:, lay["beta"]] = self.beta[:, None]
+        obs = engine.observations(self._config, self._state)[0]
         # U(c_k) is a mutual information: clip the rounding outside [0, U_max]
-        obs[:, lay["utility"]] = np.clip(self.utility_k, 0.0, self._utility_max)[:, None]
-        obs[:, lay["utility_gradient"]] = self.gradient_k
-        obs[:, lay["time"]] = min(1.0, self.num_steps / self.max_cycles)
+        u = obs[:, self.layout["utility"]]
+        np.clip(u, 0.0, self._utility_max, out=u)
         return {a: obs[self._index[a]].copy() for a in self.agents}
 
     def _infos(self) -> dict[str, dict]:
@@ -627,15 +597,17 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             central = self.reference.marginal_entropy_bits()
         out = {}
         deg = self.adjacency.sum(axis=1)
+        entropy, utility, beta = self.entropy, self.utility_bits, self.beta
+        positions, released = self.positions, self.released
         for a in self.agents:
             i = self._index[a]
             info = {
-                "entropy_bits": float(self.entropy[i]),
-                "utility_bits": float(self.utility_bits[i]),
+                "entropy_bits": float(entropy[i]),
+                "utility_bits": float(utility[i]),
                 "n_neighbors": int(deg[i]),
-                "beta": float(self.beta[i]),
-                "position": self.positions[i].copy(),
-                "released": bool(self.released[i]),
+                "beta": float(beta[i]),
+                "position": positions[i].copy(),
+                "released": bool(released[i]),
             }
             if central is not None:
                 info["centralized_entropy_bits"] = central
@@ -652,18 +624,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         """
         if not self._initialized:
             raise RuntimeError("state() called before reset()")
-        sc = self.scenario
-        parts = [
-            self.positions.ravel(),
-            self.active.astype(np.float64),
-            self.beta,
-            self.marginals[:, :, 1:].ravel(),
-            self.truth.astype(np.float64),
-            [min(1.0, self.num_steps / self.max_cycles)],
-        ]
-        out = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts]).astype(np.float32)
-        assert out.shape == self.state_space.shape, (out.shape, sc)
-        return out
+        return engine.global_state(self._config, self._state)[0]
 
     # ------------------------------------------------------------------ utility API
     def _robot(self, agent: str) -> int:

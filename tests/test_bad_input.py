@@ -254,7 +254,11 @@ def test_deepcopy_mid_episode_continues_identically(start):
     for _ in range(3):
         env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
     clone = copy.deepcopy(env)
-    assert clone.physics is not env.physics and clone.physics.space is not env.physics.space
+    assert clone.physics is not env.physics
+    # the one world's pymunk space (kept while robots may touch) is copied, not shared
+    space, clone_space = env.physics._spaces[0], clone.physics._spaces[0]
+    assert (space is None) == (clone_space is None) == (start != "center")
+    assert space is None or clone_space.space is not space.space
     assert_same(snapshot(clone), snapshot(env))
     for _ in range(8):
         actions = {a: rng.uniform(-1, 1, 2) for a in env.agents}
@@ -268,7 +272,7 @@ def test_deepcopy_is_independent():
     clone = copy.deepcopy(env)
     env.step({a: np.ones(2) for a in env.agents})
     assert clone.num_steps == 0
-    np.testing.assert_array_equal(clone.positions, clone.physics.positions)
+    np.testing.assert_array_equal(clone.positions, clone.physics.positions[0])
     assert not np.array_equal(clone.positions, env.positions)
 
 

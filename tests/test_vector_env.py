@@ -1,7 +1,13 @@
-"""Tests of infogather_v0.vector_env: world k equals parallel_env reset with seed s + k."""
+"""Tests of infogather_v0.vector_env: world k equals parallel_env reset with seed s + k.
+
+``parallel_env`` is itself the engine's one-world case, so the main oracle test also runs each
+world against ``reference_env.ReferenceEnv``, the single environment's timeline written out
+without the engine (tests/reference_env.py).
+"""
 
 import numpy as np
 import pytest
+from reference_env import ReferenceEnv
 
 from infogather_env import InfoGatherVectorEnv, infogather_v0
 
@@ -31,11 +37,11 @@ def compare(venv_out, single_out, k):
             np.testing.assert_allclose(src_infos[key][k, i], val, rtol=1e-6, atol=1e-9, err_msg=key)
 
 
-def check_against_singles(n_worlds, n_steps, seed=5, **kw):
-    """Run a vector env and one parallel_env per world side by side; compare every output."""
+def check_against_singles(n_worlds, n_steps, seed=5, single=infogather_v0.parallel_env, **kw):
+    """Run a vector env and one ``single`` env per world side by side; compare every output."""
     venv = infogather_v0.vector_env(n_worlds, **kw)
     obs, infos = venv.reset(seed=seed)
-    singles = [infogather_v0.parallel_env(**kw) for _ in range(n_worlds)]
+    singles = [single(**kw) for _ in range(n_worlds)]
     for k, env in enumerate(singles):
         s_obs, s_infos = env.reset(seed=seed + k)
         compare((obs, np.zeros(obs.shape[:2]), *np.zeros((2, *obs.shape[:2]), bool), infos),
@@ -72,8 +78,11 @@ def check_against_singles(n_worlds, n_steps, seed=5, **kw):
          "float32", "release2", "release3-team-failures", "resample-sensors", "shared-draws", "tempered",
          "shared-draws-components"],
 )
-def test_each_world_follows_parallel_env_with_its_seed(kw):
-    check_against_singles(3, 25, **kw, **SMALL)
+@pytest.mark.parametrize("single", [infogather_v0.parallel_env, ReferenceEnv], ids=["engine", "reference"])
+def test_each_world_follows_parallel_env_with_its_seed(kw, single):
+    venv, singles = check_against_singles(3, 25, single=single, **kw, **SMALL)
+    for k, env in enumerate(singles):  # the global state too
+        np.testing.assert_allclose(venv.state()[k], env.state(), rtol=RTOL, atol=ATOL)
 
 
 @pytest.mark.parametrize("sampled_estimator", ["paper", "shared_draws"])
