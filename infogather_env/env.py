@@ -28,6 +28,11 @@ state. Every step each robot (Fig. 5, Algorithm 1):
 4. updates its weighted sample set by sequential importance resampling (Algorithm 2);
 5. draws the next step's samples and runs the next sampled consensus, so a policy can act.
 
+The simulation is the world-batched engine's (``engine.py``) with one world: this class adds the
+PettingZoo side (agent dicts, validation, spaces, infos, rendering). ``infogather_v0.vector_env``
+runs many worlds through the same code, world ``k`` reset with seed ``s + k`` being this env
+reset with ``s + k``.
+
 ### Observations
 
 One ``Box(float32)`` of the same shape for every agent; the layout is exported as named slices
