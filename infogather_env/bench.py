@@ -25,6 +25,13 @@ second and microseconds per agent-step, beside the same floor per agent, measure
 run over all ``num_envs * n_robots`` robots at once (``vector_bench``). ``--peers`` adds other
 environments timed in the same process (``bench_peers``; the ``[bench]`` extra).
 
+With ``--swarm-scaling 100,1000`` it times whole env steps (gradient actions + ``env.step``) of
+``swarm100_spread`` grown to each size (``swarm_scaling_bench``): once with the disk radius
+scaled so that the mean number of neighbours at the start stays the first size's ("same
+density"), once with the preset's 1.5 m ("same radius", the degree grows with ``n_r``), each as
+the ratio to the first size and split (cProfile) into consensus, ``information.prepare``, the
+reward's utility, sample drawing, SIR and physics.
+
 Speed is reported as the ratio to that floor and in microseconds per robot. Times are medians
 over ``repeats`` of the thread's CPU time (``time.thread_time``; BLAS runs single-threaded),
 which stays meaningful when other processes share the cores (cache contention still shows).
@@ -42,7 +49,8 @@ import numpy as np
 
 from ._blas import single_threaded
 
-__all__ = ["bench_scenario", "bench_command", "floor_time", "vector_bench"]
+__all__ = ["bench_scenario", "bench_command", "floor_time", "vector_bench", "swarm_scaling_bench",
+           "swarm_scenario"]
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -186,12 +194,12 @@ def scenario_specs(args) -> list[tuple[str, int | None]]:
     """The single-env rows ``bench`` was asked for: ``[(name, n_x = n_y or None), ...]``.
 
     ``--scenarios "indoor,swarm100@200"`` (``NAME[@N]``); by default :data:`DEFAULT_SCENARIOS`,
-    or none when only ``--num-envs`` rows are asked for.
+    or none when only ``--num-envs`` or ``--swarm-scaling`` rows are asked for.
     """
-    num_envs = getattr(args, "num_envs", None)
+    others = getattr(args, "num_envs", None) or getattr(args, "swarm_scaling", None)
     text = args.scenarios
-    if text is None:  # the single-env table by default, the vector one alone if asked
-        text = "" if num_envs else DEFAULT_SCENARIOS
+    if text is None:  # the single-env table by default, the other tables alone if asked
+        text = "" if others else DEFAULT_SCENARIOS
     specs = []
     for spec in (s.strip() for s in text.split(",")):
         if spec:
@@ -199,7 +207,7 @@ def scenario_specs(args) -> list[tuple[str, int | None]]:
                 specs.append(_parse_spec(spec, args.samples))
             except ValueError as err:
                 raise ValueError(f"--scenarios: {err}") from None
-    if not specs and not num_envs:
+    if not specs and not others:
         raise ValueError(f"--scenarios: give at least one scenario name, got {text!r}")
     return specs
 
@@ -312,7 +320,9 @@ def _parse_num_envs(text: str) -> list[int]:
 
 
 def bench_command(args, policy_factory) -> int:
-    """CLI entry: ``infogather bench [--scenarios a,b] [--num-envs 1,16] [--peers] [--set F=V]``.
+    """CLI entry: ``infogather bench [--scenarios a,b] [--num-envs 1,16] [--swarm-scaling N,N]``.
+
+    Also ``[--peers] [--set F=V]``.
 
     ``policy_factory`` as in :func:`bench_scenario`.
     """
@@ -336,6 +346,11 @@ def bench_command(args, policy_factory) -> int:
         raise ValueError(f"--vector-scenario: {err}") from None
     if args.peers_seconds is not None and not args.peers_seconds > 0:
         raise ValueError(f"--peers-seconds: must be > 0, got {args.peers_seconds}")
+    swarm = getattr(args, "swarm_scaling", None)
+    sizes = _parse_sizes(swarm) if swarm else []
+    swarm_steps = getattr(args, "swarm_steps", 5)
+    if swarm_steps < 1:
+        raise ValueError(f"--swarm-steps: must be >= 1, got {swarm_steps}")
     rows = []
     for name, samples in tqdm(parsed, desc="bench", unit="scenario", disable=not parsed):
         rows.append(bench_scenario(name, args.repeats, samples, args.env_steps, overrides,
@@ -350,6 +365,16 @@ def bench_command(args, policy_factory) -> int:
         if rows:
             print()
         print(format_vector_table(vector_spec, vector_rows))
+    if sizes:
+        swarm_rows = [
+            row
+            for same_density in tqdm((True, False), desc="swarm scaling", unit="variant")
+            for row in swarm_scaling_bench(sizes, args.samples or 100, swarm_steps, same_density,
+                                           overrides=overrides, policy_factory=policy_factory)
+        ]
+        if rows or vector_rows:
+            print()
+        print(format_swarm_table(swarm_rows))
     if args.peers:
         from .bench_peers import format_table, peer_rows
 
@@ -375,3 +400,231 @@ def _print_scenario_table(rows: list[dict]) -> None:
             f"{r['inference_us_per_robot']:>10.0f}{r['floor_us_per_robot']:>11.0f}"
             f"{1e3 * r['env_step_s']:>10.2f}{r['env_step_ratio']:>9.2f}"
         )
+
+
+# --------------------------------------------------------------------------- swarm scaling
+#: the step's parts in the ``--swarm-scaling`` split: name -> ((module file, function), ...);
+#: each function's cumulative CPU time under cProfile, summed (none calls another)
+SPLIT_PARTS = {
+    "consensus": (("consensus.py", "belief_consensus"), ("consensus.py", "disk_graph")),
+    "prepare": (("information.py", "prepare"),),
+    "reward": (("information.py", "evaluate"),),
+    "samples": (("belief.py", "draw_observation_samples"), ("sensors.py", "sample_observations"),
+                ("sensors.py", "observation_log_likelihood")),
+    "sir": (("belief.py", "sir_update"),),
+    "physics": (("physics.py", "step"),),
+}
+
+
+def _start_distances2(sc) -> np.ndarray:
+    """Squared distances of every pair ``i < j`` at the start, computed as ``disk_graph`` does."""
+    from .scenarios import start_positions
+
+    p = start_positions(sc)
+    i, j = np.triu_indices(len(p), 1)
+    dx, dy = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]
+    return dx * dx + dy * dy
+
+
+def start_mean_degree(sc) -> float:
+    """Mean number of disk-graph neighbours (``comm_radius``) at the scenario's start positions."""
+    from .consensus import disk_graph
+    from .scenarios import start_positions
+
+    return float(disk_graph(start_positions(sc), sc.comm_radius).sum(axis=1).mean())
+
+
+def density_comm_radius(sc, target_degree: float) -> float:
+    """The ``comm_radius`` whose mean start degree in ``sc`` is nearest ``target_degree``.
+
+    The mean degree ``2 K(r) / n_r`` (``K(r)`` pairs within ``r``) is a step function of the
+    radius; the radius returned lies in the middle of the gap between the sorted pair distances
+    where the nearest step is reached, so float rounding cannot move a pair across it.
+    """
+    n = sc.n_robots
+    d2 = np.sort(_start_distances2(sc))
+    d = np.sqrt(d2)
+    # cuts between distances that differ by more than rounding: below cut k lie k + 1 pairs
+    cut = np.flatnonzero(np.diff(d) > 1e-9 * np.maximum(d[1:], 1e-300))
+    if len(cut) == 0:  # all pairs at one distance: everyone is linked or no one is
+        return float(2.0 * d[-1] if target_degree >= (n - 1) / 2 else 0.5 * d[0])
+    degree = np.r_[0.0, 2.0 * (cut + 1) / n, n - 1.0]  # at radii below d[0], in each gap, above all
+    radius = np.r_[0.5 * d[0], 0.5 * (d[cut] + d[cut + 1]), 2.0 * d[-1]]
+    return float(radius[np.argmin(np.abs(degree - target_degree))])
+
+
+def swarm_scenario(n_robots: int, same_density: bool = True, reference=None, samples: int = 100,
+                   overrides: dict | None = None, base: str = "swarm100_spread"):
+    """``base`` (with ``overrides``) grown to ``n_robots``, for the swarm scaling rows.
+
+    Each robot's sensor is drawn, as the preset's are (``scenarios._swarm``, generator seed 100),
+    uniformly from the preset's distinct ``(sensor_radius, max_accuracy)`` pairs; a swarm of the
+    preset's size is the preset itself. With ``same_density`` the ``comm_radius`` is chosen so
+    that the mean number of disk-graph neighbours at the start is the nearest to that of the
+    ``reference`` scenario (default: the preset); otherwise the preset's radius is kept.
+    """
+    from .scenarios import get
+
+    kw = dict(overrides or {})
+    kw.update(n_state_samples=samples, n_obs_samples=samples)
+    sc = get(base, **kw)
+    reference = sc if reference is None else reference
+    if n_robots != sc.n_robots:
+        pairs = sorted(set(zip(sc.sensor_radii, sc.max_accuracy)))
+        pick = np.random.default_rng(100).integers(0, len(pairs), size=n_robots)
+        sc = sc.replace(n_robots=n_robots, sensor_radii=tuple(pairs[k][0] for k in pick),
+                        max_accuracy=tuple(pairs[k][1] for k in pick))
+    if same_density and n_robots != reference.n_robots:
+        sc = sc.replace(comm_radius=density_comm_radius(sc, start_mean_degree(reference)))
+    return sc
+
+
+def _split(stats, total: float) -> dict:
+    """Seconds per part of :data:`SPLIT_PARTS` from ``pstats`` data, and ``other``."""
+    cum: dict = {}
+    for (filename, _, func), (_, _, _, ct, _) in stats.stats.items():
+        key = (os.path.basename(filename), func)
+        cum[key] = cum.get(key, 0.0) + ct
+    out = {part: sum(cum.get(f, 0.0) for f in funcs) for part, funcs in SPLIT_PARTS.items()}
+    out["other"] = total - sum(out.values())
+    return out
+
+
+def swarm_scaling_bench(sizes, samples: int = 100, steps: int = 5, same_density: bool = True,
+                        warmup: int = 3, seed: int = 0, profile_steps: int = 2,
+                        overrides: dict | None = None, policy_factory=None) -> list[dict]:
+    """Whole ``InfoGatherEnv.step`` of ``swarm100_spread``-like swarms of several sizes.
+
+    Every size's env is built from :func:`swarm_scenario` (the first size is the reference of
+    the density and of the ratios), reset with ``seed`` and stepped ``warmup`` times under the
+    policy; then ``steps`` timed rounds step every env once in turn (interleaved, so a change of
+    the machine's load reaches all sizes alike). A step is the policy's actions plus
+    ``env.step``, timed as the thread's CPU time with single-threaded BLAS; the median is
+    reported. ``profile_steps`` further steps under cProfile (thread CPU time) give the split
+    into :data:`SPLIT_PARTS` (cProfile's overhead inflates Python-heavy parts).
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Swarm sizes ``n_r`` (each >= 2); ``sizes[0]`` is the reference.
+    samples : int
+        ``n_x = n_y``.
+    steps : int
+        Timed steps per size.
+    same_density : bool
+        Scale ``comm_radius`` to the reference's mean start degree, or keep the preset's.
+    policy_factory : callable
+        ``(env, seed=None) -> policy`` (the command line passes the gradient controller).
+
+    Returns
+    -------
+    list of dict
+        One per size: ``n_robots``, ``same_density``, ``comm_radius``, ``start_degree`` (mean
+        disk-graph degree at the start), ``timed_degree`` and ``components`` (of the disk graph
+        at the last timed step), ``consensus_form`` (``"sparse"``/``"dense"``: which form of
+        ``consensus`` ran), ``nx``, ``step_s`` (median seconds), ``ratio`` (``step_s`` over the
+        reference's), ``split_s`` (seconds per part, per step) and ``profile_s`` (profiled
+        seconds per step).
+    """
+    import cProfile
+    import pstats
+
+    from scipy.sparse.csgraph import connected_components
+
+    from .env import InfoGatherEnv
+
+    if policy_factory is None:
+        raise ValueError("policy_factory: needed to step the envs, e.g. baselines.POLICIES['gradient']")
+    sizes = [int(n) for n in sizes]
+    if not sizes or min(sizes) < 2:
+        raise ValueError(f"sizes: need swarm sizes >= 2, got {sizes}")
+    if steps < 1:
+        raise ValueError(f"steps: must be >= 1, got {steps}")
+    reference = swarm_scenario(sizes[0], False, samples=samples, overrides=overrides)
+    runs = []
+    for n in sizes:
+        sc = swarm_scenario(n, same_density, reference, samples, overrides)
+        env = InfoGatherEnv(scenario=sc, max_cycles=10**9)
+        policy = policy_factory(env, seed=seed)
+        obs, _ = env.reset(seed=seed)
+        for _ in range(warmup):
+            obs, *_ = env.step(policy.actions(obs))
+        runs.append({"sc": sc, "env": env, "policy": policy, "obs": obs, "times": []})
+
+    def step(run):
+        run["obs"], *_ = run["env"].step(run["policy"].actions(run["obs"]))
+
+    for _ in range(steps):
+        for run in runs:
+            with single_threaded():
+                t0 = time.thread_time()
+                step(run)
+                run["times"].append(time.thread_time() - t0)
+    rows = []
+    for run in runs:
+        sc, env = run["sc"], run["env"]
+        live = np.flatnonzero(env.active)
+        adj = env.adjacency[np.ix_(live, live)]
+        timed_degree = float(adj.sum(axis=1).mean()) if len(live) else 0.0
+        components = connected_components(adj, directed=False)[0] if len(live) else 0
+        profile = cProfile.Profile(time.thread_time)
+        with single_threaded():
+            profile.enable()
+            for _ in range(profile_steps):
+                step(run)
+            profile.disable()
+        stats = pstats.Stats(profile)
+        per_step = max(1, profile_steps)
+        split = {k: v / per_step for k, v in _split(stats, stats.total_tt).items()}
+        called = {func for (_, _, func) in stats.stats}
+        forms = [f for f, fn in (("sparse", "_sparse_consensus"), ("dense", "consensus_weights"))
+                 if fn in called]
+        rows.append({
+            "n_robots": sc.n_robots,
+            "same_density": bool(same_density),
+            "comm_radius": sc.comm_radius,
+            "start_degree": start_mean_degree(sc),
+            "timed_degree": timed_degree,
+            "components": int(components),
+            "consensus_form": "+".join(forms) or "none",
+            "nx": sc.n_state_samples,
+            "step_s": float(np.median(run["times"])),
+            "split_s": split,
+            "profile_s": stats.total_tt / per_step,
+        })
+    for r in rows:
+        r["ratio"] = r["step_s"] / rows[0]["step_s"]
+    return rows
+
+
+def format_swarm_table(rows: list[dict]) -> str:
+    """The rows of :func:`swarm_scaling_bench` (one or more variants) as a plain-text table."""
+    parts = list(SPLIT_PARTS) + ["other"]
+    header = (f"{'swarm':<14}{'n_r':>6}{'comm m':>8}{'deg0':>7}{'deg':>7}{'comps':>6}{'form':>7}"
+              f"{'step ms':>10}{'x ref':>7}  " + " ".join(f"{p[:9]:>9}" for p in parts))
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        variant = "same density" if r["same_density"] else "same radius"
+        prof = r["profile_s"] or 1.0
+        lines.append(
+            f"{variant:<14}{r['n_robots']:>6}{r['comm_radius']:>8.4f}{r['start_degree']:>7.2f}"
+            f"{r['timed_degree']:>7.2f}{r['components']:>6}{r['consensus_form']:>7}"
+            f"{1e3 * r['step_s']:>10.1f}{r['ratio']:>7.2f}  "
+            + " ".join(f"{100 * r['split_s'][p] / prof:>8.0f}%" for p in parts)
+        )
+    lines.append("step: gradient actions + env.step, median CPU time of one thread; x ref: over the "
+                 "first size; deg0/deg: mean disk-graph degree at the start / at the last timed "
+                 "step; split: share of the profiled step (cProfile)")
+    with contextlib.suppress(OSError, AttributeError):
+        lines.append("load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    return "\n".join(lines)
+
+
+def _parse_sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--swarm-scaling: expected comma-separated integers, got {text!r}") from None
+    if not sizes or min(sizes) < 2:
+        raise ValueError(f"--swarm-scaling: expected swarm sizes >= 2, got {text!r}")
+    return sizes

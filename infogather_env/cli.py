@@ -158,6 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--vector-scenario", default="indoor@100", metavar="NAME[@N]",
                        help="the scenario of the --num-envs rows")
     bench.add_argument("--vector-steps", type=int, default=10, help="timed steps per --num-envs row")
+    bench.add_argument("--swarm-scaling", default=None, metavar="N,N,...",
+                       help="also time whole steps of swarm100_spread grown to these sizes, e.g. "
+                       "100,1000 (same density and same comm radius, vs the first size)")
+    bench.add_argument("--swarm-steps", type=int, default=5, help="timed steps per --swarm-scaling size")
     bench.add_argument("--peers", action="store_true",
                        help="also time peer environments (PettingZoo, MPE2, VMAS: the [bench] extra)")
     bench.add_argument("--peers-seconds", type=float, default=None,

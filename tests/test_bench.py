@@ -125,3 +125,117 @@ def test_bench_peers_rows_are_printed(capsys, monkeypatch):
 def test_bench_refuses_bad_vector_arguments(argv, capsys):
     assert cli.main(["bench", *argv]) == 2
     assert "error" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- swarm scaling rows
+def test_swarm_scenario_grows_the_preset_with_its_sensor_types():
+    from infogather_env import scenarios
+
+    preset = scenarios.get("swarm100_spread")
+    same = bench.swarm_scenario(100, samples=preset.n_state_samples)
+    assert same == preset  # the preset's size is the preset itself
+    sc = bench.swarm_scenario(1000, same_density=False, samples=30)
+    assert sc.n_robots == len(sc.sensor_radii) == len(sc.max_accuracy) == 1000
+    assert (sc.n_state_samples, sc.n_obs_samples, sc.start) == (30, 30, "spread")
+    assert sc.comm_radius == preset.comm_radius
+    types = set(zip(preset.sensor_radii, preset.max_accuracy))
+    assert set(zip(sc.sensor_radii, sc.max_accuracy)) == types  # all five, nothing else
+    # drawn uniformly, not tiled: each of the 5 types has 200 expected robots, sd sqrt(1000 .2 .8)
+    # = 12.6; 5 sd either side holds every count with probability > 1 - 5 * 6e-7
+    counts = np.unique(sc.sensor_radii, return_counts=True)[1]
+    assert np.all(np.abs(counts - 200) < 5 * 12.6)
+    assert sc.sensor_radii[100:200] != sc.sensor_radii[:100]  # not the preset's 100 repeated
+
+
+def test_same_density_swarm_keeps_the_mean_start_degree():
+    """Robots spread evenly on a line, ``k`` neighbours within the radius on each side: the
+    mean degree is ``2k - k(k+1)/n_r``, so the reachable values are less than 2 apart and the
+    nearest is within 1 of any target (here 24.18 at 100 robots; k = 12 gives 23.84 at 1000,
+    while the guessed radius 1.5 / 10 gives k = 13 and 25.82)."""
+    ref = bench.swarm_scenario(100, same_density=False, samples=10)
+    target = bench.start_mean_degree(ref)
+    assert target == pytest.approx(2 * 13 - 13 * 14 / 100)  # k = floor(1.5 / 0.11) = 13
+    for n in (300, 1000):
+        sc = bench.swarm_scenario(n, same_density=True, reference=ref, samples=10)
+        assert sc.n_robots == n
+        degree = bench.start_mean_degree(sc)
+        assert abs(degree - target) <= 1.0, (n, sc.comm_radius, degree)
+        # the radius sits in a gap between distances: a little more or less changes nothing
+        for r in (sc.comm_radius * (1 - 1e-6), sc.comm_radius * (1 + 1e-6)):
+            assert bench.start_mean_degree(sc.replace(comm_radius=r)) == degree
+    wide = bench.swarm_scenario(1000, same_density=False, samples=10)
+    assert bench.start_mean_degree(wide) > 9 * target  # same radius: the degree grows ~10x
+
+
+def test_density_radius_is_the_nearest_step_of_the_degree():
+    from infogather_env import scenarios
+
+    # five robots at 0, 1, 3, 6, 10 on a line: pair distances 1 2 3 3 4 5 6 7 9 10, so 3 pairs
+    # (degree 1.2) cannot be had: 1.25 is nearest 4 pairs (1.6), not 2 (0.8)
+    sc = scenarios.get("swarm100_spread", n_robots=5,
+                       start=[(0.0, 0.0), (1.0, 0.0), (3.0, 0.0), (6.0, 0.0), (10.0, 0.0)])
+    for target, pairs in ((0.0, 0), (0.3, 1), (1.25, 4), (1.7, 4), (1.9, 5), (2.35, 6), (4.0, 10),
+                          (9.0, 10)):
+        r = bench.density_comm_radius(sc, target)
+        assert bench.start_mean_degree(sc.replace(comm_radius=r)) == 2 * pairs / 5, target
+
+
+def test_swarm_scaling_rows_have_their_fields():
+    calls = []
+    factory = BaselinePolicy("gradient")
+    rows = bench.swarm_scaling_bench([20, 40], samples=8, steps=2, same_density=True, warmup=1,
+                                     profile_steps=1,
+                                     policy_factory=lambda env, seed=None: calls.append(env)
+                                     or factory(env, seed))
+    assert len(calls) == 2 and [env.scenario.n_robots for env in calls] == [20, 40]
+    assert [r["n_robots"] for r in rows] == [20, 40]
+    ref = bench.start_mean_degree(calls[0].scenario)
+    for r, env in zip(rows, calls):
+        assert r["same_density"] is True and r["nx"] == 8
+        assert r["comm_radius"] == env.scenario.comm_radius
+        assert r["start_degree"] == bench.start_mean_degree(env.scenario)
+        assert abs(r["start_degree"] - ref) <= 1.0
+        assert r["consensus_form"] == "dense"  # below consensus.AUTO_SPARSE_MIN robots
+        assert r["components"] >= 1 and r["timed_degree"] >= 0
+        assert np.isfinite(r["step_s"]) and r["step_s"] > 0
+        assert set(r["split_s"]) == {*bench.SPLIT_PARTS, "other"}
+        assert sum(r["split_s"].values()) == pytest.approx(r["profile_s"])
+        assert r["split_s"]["consensus"] > 0 and r["split_s"]["prepare"] > 0
+    assert rows[0]["ratio"] == 1.0
+    assert rows[1]["ratio"] == pytest.approx(rows[1]["step_s"] / rows[0]["step_s"])
+    assert rows[0]["comm_radius"] == 1.5 and rows[1]["comm_radius"] < 1.5
+    table = bench.format_swarm_table(rows)
+    assert "same density" in table and "x ref" in table and "consensus" in table
+
+
+def test_swarm_scaling_uses_the_sparse_consensus_from_its_threshold(monkeypatch):
+    from infogather_env import consensus
+
+    monkeypatch.setattr(consensus, "AUTO_SPARSE_MIN", 30)
+    rows = bench.swarm_scaling_bench([20, 40], samples=6, steps=1, same_density=False, warmup=0,
+                                     profile_steps=1, policy_factory=BaselinePolicy("gradient"))
+    assert [r["consensus_form"] for r in rows] == ["dense", "sparse"]
+    assert [r["comm_radius"] for r in rows] == [1.5, 1.5]
+
+
+def test_bench_swarm_scaling_prints_both_variants(capsys):
+    rc = cli.main(["bench", "--swarm-scaling", "20,30", "--samples", "6", "--swarm-steps", "1"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    rows = [ln.split() for ln in out.splitlines() if ln.startswith(("same density", "same radius"))]
+    assert [(r[0], r[1], r[2]) for r in rows] == [("same", "density", "20"), ("same", "density", "30"),
+                                                  ("same", "radius", "20"), ("same", "radius", "30")]
+    assert "floor ms" not in out  # no single-env table unless asked for
+
+
+@pytest.mark.parametrize("argv, word", [(["--swarm-scaling", "1,100"], "--swarm-scaling"),
+                                        (["--swarm-scaling", "100,x"], "--swarm-scaling"),
+                                        (["--swarm-scaling", ","], "--swarm-scaling"),
+                                        (["--swarm-scaling", "10,20", "--swarm-steps", "0"],
+                                         "--swarm-steps")])
+def test_bench_refuses_bad_swarm_scaling_arguments(argv, word, capsys):
+    assert cli.main(["bench", *argv]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("infogather bench: error: ")
+    assert word in err and "same density" not in captured.out  # nothing ran
