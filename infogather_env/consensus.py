@@ -121,8 +121,11 @@ def disk_graph(
         adj.sum_duplicates()
         adj.data[:] = 1
         return adj
-    diff = positions[:, None, :] - positions[None, :, :]
-    d2 = (diff * diff).sum(axis=-1)
+    # per axis: the (n, n, 2) difference array and its sum over a length-2 axis cost 3x more
+    dx = positions[:, None, 0] - positions[None, :, 0]
+    d2 = np.multiply(dx, dx, out=dx)
+    dy = positions[:, None, 1] - positions[None, :, 1]
+    d2 += np.multiply(dy, dy, out=dy)
     adj = d2 <= radius * radius
     np.fill_diagonal(adj, False)
     adj &= keep[:, None] & keep[None, :]

@@ -674,6 +674,34 @@ def _rows(arr: np.ndarray, idx: np.ndarray, sl: slice) -> np.ndarray:
 
 
 def _terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q_k=None):
+    """:func:`_padded_terms` for each group of robots with the same footprint size ``K``.
+
+    One batch pads every robot's footprint to the batch's largest ``K`` (``V**K`` codes), so a
+    few robots with many cells in reach would make every robot pay for them, and the largest
+    footprint of a swarm grows with its size. Same arguments and results as
+    :func:`_padded_terms`.
+    """
+    mask = q != 1.0 / n_values
+    if q_k is not None:
+        mask = mask | (q_k != 1.0 / n_values)
+    count = mask.sum(axis=1)
+    sizes = np.unique(count)
+    if len(sizes) <= 1:
+        return _padded_terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q_k)
+    n = len(q)
+    utility, oracle = np.empty(n), np.empty(n, dtype=bool)
+    grad = np.empty((n, 2)) if gradient else None
+    for k in sizes:
+        g = np.flatnonzero(count == k)
+        u, du, o = _padded_terms(b_unscaled, row_scale[g], idx[g], states[g], obs[g], q[g], dq[g],
+                                 n_values, gradient, None if q_k is None else q_k[g])
+        utility[g], oracle[g] = u, o
+        if gradient:
+            grad[g] = du
+    return utility, grad, oracle
+
+
+def _padded_terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q_k=None):
     """``U`` (eq. 11) and ``dU/dc`` (eq. 12) for robots ``idx`` of ``B'`` at ``q`` (``q_k``: at ``c_k``).
 
     Parameters
