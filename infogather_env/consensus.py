@@ -552,10 +552,14 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
     slot = np.flatnonzero(real)
     idx = flat[real]
     sub = op[idx][:, idx].tocoo()  # block diagonal: one block per component
+
+    def dense_a():  # the blocks of A as (n_blocks, s, s): also A e, the first round's product
+        blk = np.zeros((nb * s, s))
+        blk[slot[sub.row], slot[sub.col] % s] = sub.data
+        return blk.reshape(nb, s, s)
+
     if sub.nnz * 16 >= nb * s * s:  # dense blocks: batched BLAS beats CSR from ~6 % fill on
-        a_blk = np.zeros((nb * s, s))
-        a_blk[slot[sub.row], slot[sub.col] % s] = sub.data
-        a_blk = a_blk.reshape(nb, s, s)
+        a_blk = dense_a()
 
         def times_a(x):
             return np.matmul(a_blk, x)
@@ -577,8 +581,8 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
     e = e.reshape(nb, s, s)
     p = e.copy()
     for k in range(len(coef)):
-        # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v
-        ap = times_a(p)
+        # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v; psi starts at e, so A psi is A at first
+        ap = dense_a() if k == 0 else times_a(p)
         ap *= cc[k]
         p *= cb[k]
         p += ap
