@@ -338,6 +338,9 @@ _SPAN_LIMIT = {np.dtype(np.float64): 600.0, np.dtype(np.float32): 80.0}
 _OWN_SPAN_LIMIT = dict(_SPAN_LIMIT)  # the same bound for a robot's own likelihood (eq. 22)
 _MAX_TABLE_CODES = 128  # V**K up to which the code tables replace the dense P̌ at c_k
 _MAX_GROUP_CODES = 64  # V**K up to which evaluate sums B's columns by observation code
+#: robots in one batch from which ``_terms`` splits it by footprint size (a 1000-robot swarm's
+#: step: ~0.5x the time of the padded batch; a 100-robot one: ~1.4x, the split's fixed cost)
+_GROUP_MIN_ROBOTS = 256
 
 
 def _compute_dtype(dtype) -> np.dtype:
@@ -678,17 +681,20 @@ def _terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q
 
     One batch pads every robot's footprint to the batch's largest ``K`` (``V**K`` codes), so a
     few robots with many cells in reach would make every robot pay for them, and the largest
-    footprint of a swarm grows with its size. Same arguments and results as
-    :func:`_padded_terms`.
+    footprint of a swarm grows with its size. A group costs a copy of its rows of ``B'`` and a
+    few dozen array calls, so groups are formed only in batches of at least
+    ``_GROUP_MIN_ROBOTS`` robots and when they at least halve the codes, ``sum_i V**K_i <= n
+    V**K_max / 2``. Same arguments and results as :func:`_padded_terms`.
     """
     mask = q != 1.0 / n_values
     if q_k is not None:
         mask = mask | (q_k != 1.0 / n_values)
     count = mask.sum(axis=1)
     sizes = np.unique(count)
-    if len(sizes) <= 1:
+    codes = float(n_values) ** count
+    n = len(count)
+    if n < _GROUP_MIN_ROBOTS or len(sizes) <= 1 or 2.0 * codes.sum() > n * codes.max():
         return _padded_terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q_k)
-    n = len(q)
     utility, oracle = np.empty(n), np.empty(n, dtype=bool)
     grad = np.empty((n, 2)) if gradient else None
     for k in sizes:

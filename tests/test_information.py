@@ -248,8 +248,14 @@ def assert_rounding(a, b):
 
 @pytest.mark.parametrize("V", [2, 3])
 @pytest.mark.parametrize("route", ["tables", "dense", "big"])
-def test_batched_prepare_and_evaluate_equal_the_per_robot_oracle(V, route, monkeypatch):
+@pytest.mark.parametrize("split", [False, True])
+def test_batched_prepare_and_evaluate_equal_the_per_robot_oracle(V, route, split, monkeypatch):
     part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(V, big=route == "big")
+    batches = []
+    real_terms = information._padded_terms
+    monkeypatch.setattr(information, "_padded_terms", lambda *a: batches.append(1) or real_terms(*a))
+    if split:  # the batch split by footprint size, as in large swarms
+        monkeypatch.setattr(information, "_GROUP_MIN_ROBOTS", 0)
     counts = (sens.accuracy(pos) != 1.0 / V).sum(axis=1)
     assert counts[0] == 0 and counts[1] == 1 and counts[2] > 1  # 0, 1 and many cells
     k = max(n_footprint(sens, pos, V), n_footprint(sens, moved, V))
@@ -264,6 +270,7 @@ def test_batched_prepare_and_evaluate_equal_the_per_robot_oracle(V, route, monke
         assert V ** k <= information._MAX_TABLE_CODES
         assert V == 3 or 2 ** int(union) <= information._MAX_GROUP_CODES
     field, u_k, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, V)
+    assert len(batches) == (len(np.unique(counts)) if split else 1)  # one per footprint size
     ref, u_ref, g_ref = information.prepare(states, lw, y, lb, beta, pos, sens, V, fast=False)
     assert_rounding(u_k, u_ref)
     assert_rounding(g_k, g_ref)
