@@ -78,6 +78,9 @@ _CHUNK_BYTES = 64 * 2**20
 #: components up to this size take ``log pi = psi @ log pi0`` as one CSR product (BLAS gains
 #: little on tiny blocks and the padded gather would cost more than the product)
 _SMALL_BLOCK = 32
+#: fill of the padded blocks of ``psi`` from which their dense batched product gives ``log pi``
+#: (below it the CSR product over the nonzeros: BLAS runs ~4x more multiply-adds a second)
+_DENSE_PRODUCT_FILL = 0.25
 
 
 def disk_graph(
@@ -505,6 +508,7 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
     first = np.r_[0, np.flatnonzero(np.diff(comp_sorted)) + 1]  # start of each component in order
     comp_of_block = comp_sorted[first]
     lpi = np.empty(l0.shape)  # C order: the contiguous fast path writes through reshaped views
+    done = np.zeros(nr, dtype=bool)  # rows of lpi written by a batched dense product
     psi_rows, psi_cols, psi_vals = [], [], []
     for k in np.unique(klass):
         blocks = np.flatnonzero(klass[comp_of_block] == k)  # components of this size class
@@ -519,7 +523,9 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
         if s > DENSE_BLOCK_MAX:
             r, c, v = _csr_weights(op, coef, robots[valid])
         else:
-            r, c, v = _block_weights(op, coef, robots, valid, l0, lpi if s > _SMALL_BLOCK else None)
+            r, c, v, wrote = _block_weights(op, coef, robots, valid, l0,
+                                            lpi if s > _SMALL_BLOCK else None)
+            done[robots[valid]] = wrote
         psi_rows.append(r)
         psi_cols.append(c)
         psi_vals.append(v)
@@ -528,7 +534,7 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
         shape=(nr, nr),
     )
     # the rows not already written by a batched dense product: one CSR product
-    rest = np.flatnonzero((size[label] <= _SMALL_BLOCK) | (size[label] > DENSE_BLOCK_MAX))
+    rest = np.flatnonzero(~done)
     if len(rest) == nr:
         lpi[:] = psi @ l0
     elif len(rest):
@@ -543,8 +549,9 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
     kept as ``P[c, r, t] = psi[robots[c, r], robots[c, t]]``; a neighbour of a robot is in its
     component, so ``A psi`` only needs the adjacency restricted to the padded slots: dense blocks
     ``(n_blocks, s, s)`` in a batched product when they are not too sparse, else one CSR matrix.
-    Writes ``lpi[robots]`` (unless ``lpi`` is None) and returns ``psi``'s nonzeros as
-    ``(rows, cols, values)``.
+    Writes ``lpi[robots]`` (unless ``lpi`` is None or the blocks of ``psi`` are sparser than
+    ``_DENSE_PRODUCT_FILL``) and returns ``psi``'s nonzeros as ``(rows, cols, values)`` and
+    whether it wrote ``lpi``.
     """
     nb, s = robots.shape
     flat = robots.ravel()
@@ -587,10 +594,13 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
         p *= cb[k]
         p += ap
         p += ca[k] * e
-    # log pi = psi @ log pi0, one batched product per chunk of components
+    nz = p != 0
+    # log pi = psi @ log pi0, one batched product per chunk of components, unless the padded
+    # blocks are so sparse that the CSR product over psi's nonzeros is faster
     nf = l0.shape[1]
     lo = int(robots[0, 0])
-    if lpi is None:
+    wrote = lpi is not None and np.count_nonzero(nz) > _DENSE_PRODUCT_FILL * nz.size
+    if not wrote:
         pass
     elif valid.all() and np.array_equal(robots.ravel(), np.arange(lo, lo + nb * s)):
         # contiguous equal components (e.g. connected worlds flattened in order): views, no copies
@@ -604,10 +614,9 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
             lb[rv] = l0[rb[rv]]
             out = np.matmul(p[c0 : c0 + step], lb)
             lpi[rb[rv]] = out[rv]
-    nz = p != 0
     rows = np.broadcast_to(robots[:, :, None], p.shape)[nz]
     cols = np.broadcast_to(robots[:, None, :], p.shape)[nz]
-    return rows, cols, p[nz]
+    return rows, cols, p[nz], wrote
 
 
 def _csr_weights(op, coef, members):
