@@ -78,6 +78,9 @@ _CHUNK_BYTES = 64 * 2**20
 #: components up to this size take ``log pi = psi @ log pi0`` as one CSR product (BLAS gains
 #: little on tiny blocks and the padded gather would cost more than the product)
 _SMALL_BLOCK = 32
+#: fill of the padded blocks of ``psi`` from which their dense batched product gives ``log pi``
+#: (below it the CSR product over the nonzeros: BLAS runs ~4x more multiply-adds a second)
+_DENSE_PRODUCT_FILL = 0.25
 
 
 def disk_graph(
@@ -121,8 +124,11 @@ def disk_graph(
         adj.sum_duplicates()
         adj.data[:] = 1
         return adj
-    diff = positions[:, None, :] - positions[None, :, :]
-    d2 = (diff * diff).sum(axis=-1)
+    # per axis: the (n, n, 2) difference array and its sum over a length-2 axis cost 3x more
+    dx = positions[:, None, 0] - positions[None, :, 0]
+    d2 = np.multiply(dx, dx, out=dx)
+    dy = positions[:, None, 1] - positions[None, :, 1]
+    d2 += np.multiply(dy, dy, out=dy)
     adj = d2 <= radius * radius
     np.fill_diagonal(adj, False)
     adj &= keep[:, None] & keep[None, :]
@@ -502,6 +508,7 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
     first = np.r_[0, np.flatnonzero(np.diff(comp_sorted)) + 1]  # start of each component in order
     comp_of_block = comp_sorted[first]
     lpi = np.empty(l0.shape)  # C order: the contiguous fast path writes through reshaped views
+    done = np.zeros(nr, dtype=bool)  # rows of lpi written by a batched dense product
     psi_rows, psi_cols, psi_vals = [], [], []
     for k in np.unique(klass):
         blocks = np.flatnonzero(klass[comp_of_block] == k)  # components of this size class
@@ -516,7 +523,9 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
         if s > DENSE_BLOCK_MAX:
             r, c, v = _csr_weights(op, coef, robots[valid])
         else:
-            r, c, v = _block_weights(op, coef, robots, valid, l0, lpi if s > _SMALL_BLOCK else None)
+            r, c, v, wrote = _block_weights(op, coef, robots, valid, l0,
+                                            lpi if s > _SMALL_BLOCK else None)
+            done[robots[valid]] = wrote
         psi_rows.append(r)
         psi_cols.append(c)
         psi_vals.append(v)
@@ -525,7 +534,7 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
         shape=(nr, nr),
     )
     # the rows not already written by a batched dense product: one CSR product
-    rest = np.flatnonzero((size[label] <= _SMALL_BLOCK) | (size[label] > DENSE_BLOCK_MAX))
+    rest = np.flatnonzero(~done)
     if len(rest) == nr:
         lpi[:] = psi @ l0
     elif len(rest):
@@ -540,8 +549,9 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
     kept as ``P[c, r, t] = psi[robots[c, r], robots[c, t]]``; a neighbour of a robot is in its
     component, so ``A psi`` only needs the adjacency restricted to the padded slots: dense blocks
     ``(n_blocks, s, s)`` in a batched product when they are not too sparse, else one CSR matrix.
-    Writes ``lpi[robots]`` (unless ``lpi`` is None) and returns ``psi``'s nonzeros as
-    ``(rows, cols, values)``.
+    Writes ``lpi[robots]`` (unless ``lpi`` is None or the blocks of ``psi`` are sparser than
+    ``_DENSE_PRODUCT_FILL``) and returns ``psi``'s nonzeros as ``(rows, cols, values)`` and
+    whether it wrote ``lpi``.
     """
     nb, s = robots.shape
     flat = robots.ravel()
@@ -549,10 +559,14 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
     slot = np.flatnonzero(real)
     idx = flat[real]
     sub = op[idx][:, idx].tocoo()  # block diagonal: one block per component
+
+    def dense_a():  # the blocks of A as (n_blocks, s, s): also A e, the first round's product
+        blk = np.zeros((nb * s, s))
+        blk[slot[sub.row], slot[sub.col] % s] = sub.data
+        return blk.reshape(nb, s, s)
+
     if sub.nnz * 16 >= nb * s * s:  # dense blocks: batched BLAS beats CSR from ~6 % fill on
-        a_blk = np.zeros((nb * s, s))
-        a_blk[slot[sub.row], slot[sub.col] % s] = sub.data
-        a_blk = a_blk.reshape(nb, s, s)
+        a_blk = dense_a()
 
         def times_a(x):
             return np.matmul(a_blk, x)
@@ -574,16 +588,19 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
     e = e.reshape(nb, s, s)
     p = e.copy()
     for k in range(len(coef)):
-        # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v
-        ap = times_a(p)
+        # eq. (17): psi <- a psi0 + b psi + c sum_N psi_v; psi starts at e, so A psi is A at first
+        ap = dense_a() if k == 0 else times_a(p)
         ap *= cc[k]
         p *= cb[k]
         p += ap
         p += ca[k] * e
-    # log pi = psi @ log pi0, one batched product per chunk of components
+    nz = p != 0
+    # log pi = psi @ log pi0, one batched product per chunk of components, unless the padded
+    # blocks are so sparse that the CSR product over psi's nonzeros is faster
     nf = l0.shape[1]
     lo = int(robots[0, 0])
-    if lpi is None:
+    wrote = lpi is not None and np.count_nonzero(nz) > _DENSE_PRODUCT_FILL * nz.size
+    if not wrote:
         pass
     elif valid.all() and np.array_equal(robots.ravel(), np.arange(lo, lo + nb * s)):
         # contiguous equal components (e.g. connected worlds flattened in order): views, no copies
@@ -597,10 +614,9 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
             lb[rv] = l0[rb[rv]]
             out = np.matmul(p[c0 : c0 + step], lb)
             lpi[rb[rv]] = out[rv]
-    nz = p != 0
     rows = np.broadcast_to(robots[:, :, None], p.shape)[nz]
     cols = np.broadcast_to(robots[:, None, :], p.shape)[nz]
-    return rows, cols, p[nz]
+    return rows, cols, p[nz], wrote
 
 
 def _csr_weights(op, coef, members):
