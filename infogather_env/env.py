@@ -533,6 +533,11 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         if not isinstance(actions, dict):
             raise ValueError("actions: must be a dict {agent: action}")
         u = np.zeros((self.scenario.n_robots, 2))
+        fast = _stack_plain_actions(actions, self._index)
+        if fast is not None:  # every action a finite real (2,) ndarray: no per-agent checks
+            rows, values = fast
+            u[rows] = np.clip(values, -1.0, 1.0)
+            return u
         for agent, act in actions.items():
             if not isinstance(agent, str) or agent not in self._index:
                 raise ValueError(f"actions: unknown agent {agent!r}")
@@ -573,8 +578,8 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         terminations = {a: bool(terminated[self._index[a]]) for a in live}
         truncated = bool(out.truncated[0])
         truncations = {a: truncated for a in live}
-        observations = {a: o for a, o in self._observations().items() if a in live}
-        infos = {a: i for a, i in self._infos().items() if a in live}
+        # self.agents is still the live agents: observations and infos are theirs
+        observations, infos = self._observations(), self._infos()
         self.agents = [a for a in live if not terminations[a] and not truncated]
         if self.render_mode == "human":
             self.render()
@@ -705,6 +710,27 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _stack_plain_actions(actions: dict, index: dict):
+    """``(rows, (n, 2) float64)`` when every action is a finite real ``(2,)`` ndarray, else None.
+
+    The fast path of the action check: plain (unmasked) numpy arrays of integers or floats of
+    the right shape, for known agents, all finite. Anything else goes through
+    :func:`check_action` one agent at a time, which names what is wrong.
+    """
+    values = list(actions.values())
+    if not values or not all(type(v) is np.ndarray and v.shape == (2,) and v.dtype.kind in "iuf"
+                             for v in values):
+        return None
+    try:
+        rows = [index[a] for a in actions]
+    except (KeyError, TypeError):
+        return None
+    stacked = np.array(values, dtype=np.float64)
+    if not np.isfinite(stacked).all():
+        return None
+    return np.asarray(rows, dtype=np.intp), stacked
 
 
 def check_action(action, name: str = "action") -> np.ndarray:

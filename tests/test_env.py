@@ -198,6 +198,21 @@ def test_bad_action_raises_before_any_change(make_env, actions, words):
     assert_same_step(env.step(valid), twin.step(valid))
 
 
+def test_array_actions_take_the_same_step_as_any_other_form():
+    """Plain ndarrays (the stacked fast path) and lists / tuples / scalars-in-lists (checked
+    one agent at a time) give the same step, in any key order, missing agents standing still."""
+    env, twin = InfoGatherEnv(start=SPREAD_INDOOR), InfoGatherEnv(start=SPREAD_INDOOR)
+    env.reset(seed=4)
+    twin.reset(seed=4)
+    rng = np.random.default_rng(1)
+    for t in range(4):
+        u = rng.uniform(-1.5, 1.5, (5, 2)).astype(np.float32 if t % 2 else np.float64)
+        order = rng.permutation(5)[: 5 - t % 2]  # some steps leave one robot out
+        arrays = {f"robot_{i}": u[i] for i in order}
+        lists = {f"robot_{i}": (float(u[i, 0]), [u[i, 1]][0]) for i in sorted(order)}
+        assert_same_step(env.step(arrays), twin.step(lists))
+
+
 def test_out_of_range_actions_are_clipped(make_env):
     env, twin = make_env(start=SPREAD_INDOOR), make_env(start=SPREAD_INDOOR)
     env.reset(seed=0)
