@@ -10,38 +10,29 @@ batching, world streams and masks have an independent reference. Not shipped wit
 
 from __future__ import annotations
 
-import copy
 from typing import Any
 
 import gymnasium
 import numpy as np
-from gymnasium.utils import EzPickle, seeding
+from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from infogather_env import belief, consensus, estimators, information, sensors
 from infogather_env._blas import single_threaded
-from infogather_env.env import (
-    REWARDS,
-    _check_memory,
-    _warn_degenerate,
-    check_action,
-    check_seed,
-    observation_bounds,
-    observation_layout,
-    state_bounds,
-)
+from infogather_env.env import InfoGatherEnv, check_action, check_seed
 from infogather_env.exact import FactoredFilter
 from infogather_env.physics import RobotPhysics
-from infogather_env.scenarios import Scenario, get, start_positions
+from infogather_env.scenarios import Scenario, start_positions
 from infogather_env.world import evolve_truth, sample_truth
 
 __all__ = ["ReferenceEnv"]
 
 
-class ReferenceEnv(ParallelEnv, EzPickle):
+class ReferenceEnv(ParallelEnv):
     """The single environment's timeline written out robot set by robot set (the oracle).
 
-    Same constructor, spaces, outputs and draws as ``InfoGatherEnv``; see the module docstring.
+    Same constructor, spaces, outputs and draws as ``InfoGatherEnv`` (its utility API,
+    rendering and ``deepcopy`` are left out: the oracle is the timeline); see the module docstring.
     """
 
     metadata = {
@@ -62,79 +53,23 @@ class ReferenceEnv(ParallelEnv, EzPickle):
         failures: dict[str, int] | None = None,
         **scenario_overrides: Any,
     ):
-        EzPickle.__init__(
-            self,
-            scenario=scenario,
-            max_cycles=max_cycles,
-            render_mode=render_mode,
-            reward=reward,
-            team_reward=team_reward,
-            centralized_reference=centralized_reference,
-            failures=failures,
-            **scenario_overrides,
+        # InfoGatherEnv checks the options and builds the spaces; the oracle takes them over
+        checked = InfoGatherEnv(
+            scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
+            team_reward=team_reward, centralized_reference=centralized_reference,
+            failures=failures, **scenario_overrides,
         )
-        if not isinstance(scenario, (str, Scenario)):
-            raise ValueError("scenario: must be a preset's name or a Scenario")
-        self.scenario: Scenario = get(scenario, **scenario_overrides)
-        if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
-            raise ValueError(f"max_cycles: must be an integer >= 1, got {max_cycles!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode: must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
-            )
-        if reward not in REWARDS:
-            raise ValueError(f"reward: must be one of {REWARDS}, got {reward!r}")
-        for name, val in (("team_reward", team_reward), ("centralized_reference", centralized_reference)):
-            if not isinstance(val, (bool, np.bool_)):
-                raise ValueError(f"{name}: must be True or False, got {val!r}")
-        self.max_cycles = int(max_cycles)
-        self.render_mode = render_mode
-        self.reward_mode = reward
-        self.team_reward = bool(team_reward)
-        self.centralized_reference = bool(centralized_reference)
-
+        for name in ("scenario", "max_cycles", "render_mode", "reward_mode", "team_reward",
+                     "centralized_reference", "possible_agents", "_index", "failures", "layout",
+                     "observation_spaces", "action_spaces", "state_space", "_utility_max"):
+            setattr(self, name, getattr(checked, name))
         sc = self.scenario
-        self.possible_agents = [f"robot_{i}" for i in range(sc.n_robots)]
-        self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        self.failures = self._check_failures(failures)
-        _check_memory(sc)
-        _warn_degenerate(sc)
         self.agents: list[str] = []
-
         self.sensors = sensors.SensorArray(
             sc.partition.centers, sc.sensor_radii, sc.max_accuracy, sc.min_accuracy, sc.sensor_profile
         )
-        self.layout = observation_layout(sc.n_cells, sc.n_values)
-        self._build_spaces()
-        self._renderer = None
         self._initialized = False
         self.np_random, self._np_random_seed = seeding.np_random(None)
-
-    # ------------------------------------------------------------------ spaces
-    def _check_failures(self, failures) -> dict[int, int]:
-        if failures is None:
-            return {}
-        if not isinstance(failures, dict):
-            raise ValueError("failures: must be a dict {agent: step}")
-        out = {}
-        for agent, step in failures.items():
-            if agent not in self._index:
-                raise ValueError(f"failures: unknown agent {agent!r}")
-            if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 1:
-                raise ValueError(f"failures: step for {agent!r} must be an integer >= 1, got {step!r}")
-            out[self._index[agent]] = int(step)
-        return out
-
-    def _build_spaces(self) -> None:
-        sc = self.scenario
-        low, high = observation_bounds(sc)
-        obs_space = gymnasium.spaces.Box(low.astype(np.float32), high.astype(np.float32))
-        act_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        self.observation_spaces = {a: obs_space for a in self.possible_agents}
-        self.action_spaces = {a: act_space for a in self.possible_agents}
-        s_low, s_high = state_bounds(sc)
-        self.state_space = gymnasium.spaces.Box(s_low.astype(np.float32), s_high.astype(np.float32))
-        self._utility_max = high[self.layout["utility"]][0]
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         """The (shared) observation space."""
@@ -208,21 +143,6 @@ class ReferenceEnv(ParallelEnv, EzPickle):
             u[self._index[agent]] = check_action(act, f"actions[{agent!r}]")
         return u
 
-    def __deepcopy__(self, memo):
-        """The whole episode (the pymunk space included); the copy has no window of its own.
-
-        pymunk restores a copied space's cached contacts, but not bit for bit like the live
-        space, so the original's space is replaced by a second copy of the same snapshot:
-        both envs then continue identically under the same actions.
-        """
-        new = object.__new__(type(self))
-        memo[id(self)] = new
-        for key, value in self.__dict__.items():
-            new.__dict__[key] = None if key == "_renderer" else copy.deepcopy(value, memo)
-        if getattr(self, "physics", None) is not None:
-            self.physics = copy.deepcopy(self.physics)
-        return new
-
     def step(self, actions: dict):
         """Move, observe, observed consensus, SIR, next sampled consensus (Algorithm 1).
 
@@ -282,8 +202,6 @@ class ReferenceEnv(ParallelEnv, EzPickle):
         observations = {a: o for a, o in self._observations().items() if a in live}
         infos = {a: i for a, i in self._infos().items() if a in live}
         self.agents = [a for a in live if not terminations[a] and not truncated]
-        if self.render_mode == "human":
-            self.render()
         return observations, rewards, terminations, truncations, infos
 
     def _observed_update(self) -> None:
@@ -414,78 +332,3 @@ class ReferenceEnv(ParallelEnv, EzPickle):
         out = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts]).astype(np.float32)
         assert out.shape == self.state_space.shape, (out.shape, sc)
         return out
-
-    # ------------------------------------------------------------------ utility API
-    def _robot(self, agent: str) -> int:
-        if agent not in self._index:
-            raise ValueError(f"agent: unknown agent {agent!r}")
-        i = self._index[agent]
-        if not self._initialized:
-            raise RuntimeError("call reset() first")
-        if not self.active[i]:
-            raise ValueError(f"agent: {agent!r} has failed")
-        if not self.released[i]:
-            raise ValueError(f"agent: {agent!r} has not been released yet")
-        return i
-
-    def _position(self, i: int, position) -> np.ndarray:
-        if position is None:
-            return self.positions[i][None].copy()
-        try:
-            p = np.asarray(position, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"position: must be a finite (x, y), got {position!r}") from None
-        if p.shape != (2,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"position: must be a finite (x, y), got {position!r}")
-        return p[None]
-
-    def utility(self, agent: str, position=None) -> float:
-        """Robot ``agent``'s ``U[i]`` (eq. 11) in bits at ``position`` (default: where it is).
-
-        The step's samples, weights and ``p̌[i]`` are held fixed; only robot i's data is used.
-        """
-        i = self._robot(agent)
-        u, _ = information.evaluate(
-            self.field, self._position(i, position), [self._field_index[i]], gradient=False
-        )
-        return float(u[0] * information.LOG2E)
-
-    def utility_gradient(self, agent: str, position=None) -> np.ndarray:
-        """``dU[i]/dc[i]`` (eq. 12) in bits per metre at ``position`` (default: where it is)."""
-        i = self._robot(agent)
-        _, g = information.evaluate(self.field, self._position(i, position), [self._field_index[i]])
-        return g[0] * information.LOG2E
-
-    # ------------------------------------------------------------------ rendering
-    def render(self):
-        """Draw the scene (Fig. 10 style): ``rgb_array`` returns an (H, W, 3) uint8 array."""
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() called without a render_mode; nothing drawn")
-            return None
-        if not self._initialized:
-            raise RuntimeError("call reset() before render()")
-        from .render import Renderer
-
-        sc = self.scenario
-        if self._renderer is None:
-            self._renderer = Renderer(
-                sc.partition.polygons, sc.bounds, render_mode=self.render_mode,
-                fps=self.metadata["render_fps"], n_values=sc.n_values,
-            )
-        marg = self.marginals[:, :, 1:] @ np.arange(1, sc.n_values) / (sc.n_values - 1)
-        return self._renderer.draw(
-            truth=self.truth,
-            positions=self.positions,
-            marginals=marg,
-            sensor_radii=self.sensors.radii,
-            adjacency=self.adjacency,
-            active=self.active,
-            step=self.num_steps,
-            entropy_bits=float(self.entropy[self.active].mean()) if self.active.any() else 0.0,
-        )
-
-    def close(self) -> None:
-        """Close the renderer's window, if any."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
