@@ -27,3 +27,17 @@ def test_fig13_at_scale_writes_one_summary_per_release(tmp_path, capsys):
         ]
         assert all(abs(float(r["mean_entropy_bits"]) - 10.0) < 1e-9 for r in rows if r["step"] == "0")
     assert "swarm100_staggered: mean entropy" in capsys.readouterr().out
+
+
+def test_ppo_1e7_trains_and_writes_a_data_only_policy(tmp_path, capsys):
+    import json
+
+    from baselines import ppo
+
+    load("ppo_1e7").main(["--timesteps", "640", "--num-envs", "2", "--out", str(tmp_path)])
+    stats = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    # 2 worlds x 5 robots x n_steps 32 = 320 agent-steps per rollout: two rollouts
+    assert stats["total_timesteps"] == 640 and stats["n_envs"] == 2
+    assert stats["overrides"]["reward"] == "'entropy_drop'"
+    policy = ppo.load_policy(tmp_path / "policy.npz")
+    assert policy.scenario.dtype == "float32" and policy.scenario.n_state_samples == 100

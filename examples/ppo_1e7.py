@@ -1,0 +1,38 @@
+"""PPO for 10^7 agent-steps on indoor (n_x = n_y = 100) through the vector engine (docs/TRAINING.md).
+
+64 worlds x 5 robots = 320 SB3 slots, one shared policy, the ``entropy_drop`` reward, float32
+beliefs for training (the evaluation runs the default float64), a rollout of 32 x 320 = 10,240
+agent-steps cut into minibatches of 1024, a checkpoint every 10^6 agent-steps.
+
+    python examples/ppo_1e7.py --out runs/ppo_1e7                      # ~1.8 h on one busy core
+    infogather eval runs/ppo_1e7/policy.npz --against gradient,lawnmower,random,static \
+        --episodes 20 --seed 1000 --set n_state_samples=100 --set n_obs_samples=100
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from baselines import ppo
+
+
+def main(argv=None) -> None:
+    """Train (see the module docstring) and print the run's ``train_stats``."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--timesteps", type=int, default=10_000_000)
+    ap.add_argument("--num-envs", type=int, default=64)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="runs/ppo_1e7")
+    args = ap.parse_args(argv)
+    model = ppo.train(
+        "indoor", total_timesteps=args.timesteps, seed=args.seed, out=args.out,
+        num_envs=args.num_envs, checkpoint_every=1_000_000, max_cycles=100,
+        ppo_kwargs={"n_steps": 32, "batch_size": 1024, "n_epochs": 10, "gamma": 0.99},
+        n_state_samples=100, n_obs_samples=100, reward="entropy_drop", dtype="float32",
+    )
+    print(json.dumps(model.train_stats))
+
+
+if __name__ == "__main__":
+    main()
