@@ -406,10 +406,11 @@ def _print_scenario_table(rows: list[dict]) -> None:
 #: the step's parts in the ``--swarm-scaling`` split: name -> ((module file, function), ...);
 #: each function's cumulative CPU time under cProfile, summed (none calls another)
 SPLIT_PARTS = {
-    "consensus": (("consensus.py", "belief_consensus"), ("consensus.py", "disk_graph")),
+    "consensus": (("consensus.py", "belief_consensus"), ("consensus.py", "world_consensus"),
+                  ("engine.py", "_disk_graphs")),
     "prepare": (("information.py", "prepare"),),
     "reward": (("information.py", "evaluate"),),
-    "samples": (("belief.py", "draw_observation_samples"), ("sensors.py", "sample_observations"),
+    "samples": (("belief.py", "draw_indices"), ("sensors.py", "sample_observations"),
                 ("sensors.py", "observation_log_likelihood")),
     "sir": (("belief.py", "sir_update"),),
     "physics": (("physics.py", "step"),),
@@ -577,7 +578,9 @@ def swarm_scaling_bench(sizes, samples: int = 100, steps: int = 5, same_density:
         per_step = max(1, profile_steps)
         split = {k: v / per_step for k, v in _split(stats, stats.total_tt).items()}
         called = {func for (_, _, func) in stats.stats}
-        forms = [f for f, fn in (("sparse", "_sparse_consensus"), ("dense", "consensus_weights"))
+        # the engine's dense form is world_consensus (batched over worlds), its sparse one
+        # belief_consensus's per-component path
+        forms = [f for f, fn in (("sparse", "_sparse_consensus"), ("dense", "world_consensus"))
                  if fn in called]
         rows.append({
             "n_robots": sc.n_robots,

@@ -200,7 +200,7 @@ def test_swarm_scaling_rows_have_their_fields():
         assert np.isfinite(r["step_s"]) and r["step_s"] > 0
         assert set(r["split_s"]) == {*bench.SPLIT_PARTS, "other"}
         assert sum(r["split_s"].values()) == pytest.approx(r["profile_s"])
-        assert r["split_s"]["consensus"] > 0 and r["split_s"]["prepare"] > 0
+        assert r["split_s"]["consensus"] > 0 and r["split_s"]["prepare"] > 0 and r["split_s"]["samples"] > 0
     assert rows[0]["ratio"] == 1.0
     assert rows[1]["ratio"] == pytest.approx(rows[1]["step_s"] / rows[0]["step_s"])
     assert rows[0]["comm_radius"] == 1.5 and rows[1]["comm_radius"] < 1.5
