@@ -309,14 +309,15 @@ def format_vector_table(scenario: str, rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def _parse_num_envs(text: str) -> list[int]:
+def _parse_int_list(text: str, flag: str, minimum: int, what: str) -> list[int]:
+    """``"1,16,64"`` -> ``[1, 16, 64]``, each ``>= minimum``; else a ValueError naming ``flag``."""
     try:
-        counts = [int(x) for x in text.split(",") if x.strip()]
+        values = [int(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise ValueError(f"--num-envs: expected comma-separated integers, got {text!r}") from None
-    if not counts or min(counts) < 1:
-        raise ValueError(f"--num-envs: expected integers >= 1, got {text!r}")
-    return counts
+        raise ValueError(f"{flag}: expected comma-separated integers, got {text!r}") from None
+    if not values or min(values) < minimum:
+        raise ValueError(f"{flag}: expected {what} >= {minimum}, got {text!r}")
+    return values
 
 
 def bench_command(args, policy_factory) -> int:
@@ -335,7 +336,7 @@ def bench_command(args, policy_factory) -> int:
     parsed = scenario_specs(args)
     if args.repeats < 1:
         raise ValueError(f"--repeats: must be >= 1, got {args.repeats}")
-    counts = _parse_num_envs(num_envs) if num_envs else []
+    counts = _parse_int_list(num_envs, "--num-envs", 1, "integers") if num_envs else []
     vector_steps = getattr(args, "vector_steps", 10)
     if vector_steps < 1:
         raise ValueError(f"--vector-steps: must be >= 1, got {vector_steps}")
@@ -347,7 +348,7 @@ def bench_command(args, policy_factory) -> int:
     if args.peers_seconds is not None and not args.peers_seconds > 0:
         raise ValueError(f"--peers-seconds: must be > 0, got {args.peers_seconds}")
     swarm = getattr(args, "swarm_scaling", None)
-    sizes = _parse_sizes(swarm) if swarm else []
+    sizes = _parse_int_list(swarm, "--swarm-scaling", 2, "swarm sizes") if swarm else []
     swarm_steps = getattr(args, "swarm_steps", 5)
     if swarm_steps < 1:
         raise ValueError(f"--swarm-steps: must be >= 1, got {swarm_steps}")
@@ -621,13 +622,3 @@ def format_swarm_table(rows: list[dict]) -> str:
     with contextlib.suppress(OSError, AttributeError):
         lines.append("load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     return "\n".join(lines)
-
-
-def _parse_sizes(text: str) -> list[int]:
-    try:
-        sizes = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise ValueError(f"--swarm-scaling: expected comma-separated integers, got {text!r}") from None
-    if not sizes or min(sizes) < 2:
-        raise ValueError(f"--swarm-scaling: expected swarm sizes >= 2, got {text!r}")
-    return sizes
