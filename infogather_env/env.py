@@ -293,6 +293,11 @@ def check_seed(seed) -> int | None:
     return int(seed)
 
 
+def _world_view(name: str, doc: str | None = None) -> property:
+    """A read-only property: ``EngineState.<name>`` of the env's one world (``[0]``)."""
+    return property(lambda self: self._world(name), doc=doc)
+
+
 class InfoGatherEnv(ParallelEnv, EzPickle):
     """Distributed information gathering (Julian et al. 2012) as a ParallelEnv.
 
@@ -463,20 +468,20 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             raise AttributeError(f"{name}: call reset() first")
         return getattr(self._state, name)[0]
 
-    positions = property(lambda self: self._world("positions"), doc="``(n_robots, 2)`` float64")
-    states = property(lambda self: self._world("states"), doc="``(n_robots, n_x, n_w)`` int8")
-    log_weights = property(lambda self: self._world("log_weights"), doc="``(n_robots, n_x)``")
-    truth = property(lambda self: self._world("truth"), doc="``(n_cells,)`` int8")
-    marginals = property(lambda self: self._world("marginals"), doc="``(n_robots, n_w, V)``")
-    entropy = property(lambda self: self._world("entropy"), doc="``(n_robots,)`` bits")
-    adjacency = property(lambda self: self._world("adjacency"), doc="``(n_robots, n_robots)`` int8")
-    beta = property(lambda self: self._world("beta"), doc="``(n_robots,)``")
-    utility_k = property(lambda self: self._world("utility_k"), doc="``U[i](c_k)``, bits")
-    gradient_k = property(lambda self: self._world("gradient_k"), doc="``(n_robots, 2)`` bits / m")
-    utility_bits = property(lambda self: self._world("utility_bits"), doc="the utility reward")
-    active = property(lambda self: self._world("active"), doc="``(n_robots,)`` bool")
-    released = property(lambda self: self._world("released"), doc="``(n_robots,)`` bool")
-    _field_index = property(lambda self: self._world("field_index"))
+    positions = _world_view("positions", "``(n_robots, 2)`` float64")
+    states = _world_view("states", "``(n_robots, n_x, n_w)`` int8")
+    log_weights = _world_view("log_weights", "``(n_robots, n_x)``")
+    truth = _world_view("truth", "``(n_cells,)`` int8")
+    marginals = _world_view("marginals", "``(n_robots, n_w, V)``")
+    entropy = _world_view("entropy", "``(n_robots,)`` bits")
+    adjacency = _world_view("adjacency", "``(n_robots, n_robots)`` int8")
+    beta = _world_view("beta", "``(n_robots,)``")
+    utility_k = _world_view("utility_k", "``U[i](c_k)``, bits")
+    gradient_k = _world_view("gradient_k", "``(n_robots, 2)`` bits / m")
+    utility_bits = _world_view("utility_bits", "the utility reward")
+    active = _world_view("active", "``(n_robots,)`` bool")
+    released = _world_view("released", "``(n_robots,)`` bool")
+    _field_index = _world_view("field_index")
 
     @property
     def num_steps(self) -> int:
