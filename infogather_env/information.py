@@ -686,14 +686,16 @@ def _terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q
     ``_GROUP_MIN_ROBOTS`` robots and when they at least halve the codes, ``sum_i V**K_i <= n
     V**K_max / 2``. Same arguments and results as :func:`_padded_terms`.
     """
+    n = len(q)
+    if n < _GROUP_MIN_ROBOTS:  # the common case: no footprint counts needed
+        return _padded_terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q_k)
     mask = q != 1.0 / n_values
     if q_k is not None:
         mask = mask | (q_k != 1.0 / n_values)
     count = mask.sum(axis=1)
     sizes = np.unique(count)
     codes = float(n_values) ** count
-    n = len(count)
-    if n < _GROUP_MIN_ROBOTS or len(sizes) <= 1 or 2.0 * codes.sum() > n * codes.max():
+    if len(sizes) <= 1 or 2.0 * codes.sum() > n * codes.max():
         return _padded_terms(b_unscaled, row_scale, idx, states, obs, q, dq, n_values, gradient, q_k)
     utility, oracle = np.empty(n), np.empty(n, dtype=bool)
     grad = np.empty((n, 2)) if gradient else None
