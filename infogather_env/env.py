@@ -293,6 +293,13 @@ def check_seed(seed) -> int | None:
     return int(seed)
 
 
+def _check_max_cycles(value) -> int:
+    """``value`` as an int if it is an integer >= 1 (not a bool), else ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"max_cycles: must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
 def _world_view(name: str, doc: str | None = None) -> property:
     """A read-only property: ``EngineState.<name>`` of the env's one world (``[0]``)."""
     return property(lambda self: self._world(name), doc=doc)
@@ -366,8 +373,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         if not isinstance(scenario, (str, Scenario)):
             raise ValueError("scenario: must be a preset's name or a Scenario")
         self.scenario: Scenario = get(scenario, **scenario_overrides)
-        if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
-            raise ValueError(f"max_cycles: must be an integer >= 1, got {max_cycles!r}")
+        self._max_cycles = _check_max_cycles(max_cycles)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
@@ -377,7 +383,6 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         for name, val in (("team_reward", team_reward), ("centralized_reference", centralized_reference)):
             if not isinstance(val, (bool, np.bool_)):
                 raise ValueError(f"{name}: must be True or False, got {val!r}")
-        self._max_cycles = int(max_cycles)
         self.render_mode = render_mode
         self.reward_mode = reward
         self.team_reward = bool(team_reward)
@@ -446,9 +451,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
 
     @max_cycles.setter
     def max_cycles(self, value: int) -> None:
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"max_cycles: must be an integer >= 1, got {value!r}")
-        self._max_cycles = int(value)
+        self._max_cycles = _check_max_cycles(value)
         self._config = dataclasses.replace(self._config, max_cycles=int(value))
 
     # ------------------------------------------------------------------ the world's arrays

@@ -836,3 +836,17 @@ def test_every_robot_failing_ends_the_episode_cleanly():
     assert all(term.values()) and env.agents == []
     assert all(np.isfinite(r) for r in rew.values())
     assert env.state().shape == env.state_space.shape
+
+
+def test_max_cycles_can_be_set_between_episodes_and_is_checked():
+    """PettingZoo's test utilities set env.max_cycles: the engine's truncation follows it."""
+    env = InfoGatherEnv(max_cycles=50, n_state_samples=20, n_obs_samples=20)
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="max_cycles"):
+            env.max_cycles = bad
+        assert env.max_cycles == 50
+    env.max_cycles = 3
+    env.reset(seed=0)
+    for _ in range(3):
+        *_, truncations, _ = env.step({a: np.zeros(2) for a in env.agents})
+    assert all(truncations.values()) and env.agents == []
