@@ -28,6 +28,14 @@ the slot simply continues with the new episode's first observation, so SB3's nex
 that slot (and ``VecMonitor``'s length ``l``) includes the zero steps; its return does not
 change (they add 0).
 
+Centralized critic (``critic_state=True``): every slot's observation is the robot's own
+observation followed by its world's global state, ``[obs, state()]``
+``(obs_dim + state_dim,) float32`` (``terminal_observation``: the ended episode's last
+observation and ``final_state``); ``actor_dim = obs_dim`` marks where the actor's part ends.
+:class:`baselines.central_critic.CentralCriticPolicy` reads only that part for its actions and
+the whole vector for its value (MAPPO's centralized critic). A failed robot's zero slot is zero
+in both parts.
+
 Every done slot's info has ``final_entropy_bits``: that robot's belief entropy (bits) after
 its episode's last step (the vector env's ``entropy_bits``), read by ``VecMonitor``'s
 ``info_keywords`` and the training curve.
@@ -46,6 +54,7 @@ from __future__ import annotations
 
 import functools
 
+import gymnasium
 import numpy as np
 
 from infogather_env import infogather_v0
@@ -73,6 +82,8 @@ def engine_vec_env_class():
         bootstrap_truncation : bool
             Mark ``TimeLimit.truncated`` on slots truncated at ``max_cycles``.
         render_mode : str, optional
+        critic_state : bool
+            Append the world's ``state()`` to every slot's observation (module docstring).
         **options
             Env options (``reward``, ``team_reward``, ``failures``, ``centralized_reference``)
             and Scenario fields, as ``infogather_v0.vector_env`` takes them.
@@ -80,7 +91,7 @@ def engine_vec_env_class():
 
         def __init__(self, scenario="indoor", num_envs: int = 1, max_cycles: int = 100,
                      seed: int | None = None, bootstrap_truncation: bool = True,
-                     render_mode: str | None = None, **options):
+                     render_mode: str | None = None, critic_state: bool = False, **options):
             if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
                                      or seed < 0):
                 raise ValueError(f"seed: must be a non-negative integer or None, got {seed!r}")
@@ -92,7 +103,17 @@ def engine_vec_env_class():
             self.n_worlds = self.vector_env.num_envs
             self.n_robots = len(self.vector_env.possible_agents)
             self.bootstrap_truncation = bool(bootstrap_truncation)
-            super().__init__(self.n_worlds * self.n_robots, self.vector_env.single_observation_space,
+            if not isinstance(critic_state, (bool, np.bool_)):
+                raise ValueError(f"critic_state: must be True or False, got {critic_state!r}")
+            self.critic_state = bool(critic_state)
+            space = self.vector_env.single_observation_space
+            self.actor_dim = space.shape[0]
+            if self.critic_state:
+                st = self.vector_env.single_state_space
+                space = gymnasium.spaces.Box(np.concatenate([space.low, st.low]),
+                                             np.concatenate([space.high, st.high]),
+                                             dtype=np.float32)
+            super().__init__(self.n_worlds * self.n_robots, space,
                              self.vector_env.single_action_space)
             self._next_seed = None if seed is None else int(seed)
             self._actions = None
@@ -112,7 +133,17 @@ def engine_vec_env_class():
             self._next_seed = None
             self._dead[:] = False
             self.reset_infos = [{} for _ in range(self.num_envs)]
-            return obs.reshape(self.num_envs, -1)
+            return self._slots(obs, self.vector_env.state() if self.critic_state else None)
+
+        def _slots(self, obs: np.ndarray, state: np.ndarray | None) -> np.ndarray:
+            """``(W, n_r, obs_dim)`` (+ ``(W, state_dim)``) -> the ``(W * n_r, ...)`` slot rows."""
+            if state is None:
+                return obs.reshape(self.num_envs, -1)
+            rows = np.empty((self.n_worlds, self.n_robots, self.observation_space.shape[0]),
+                            dtype=np.float32)
+            rows[..., :self.actor_dim] = obs
+            rows[..., self.actor_dim:] = state[:, None, :]
+            return rows.reshape(self.num_envs, -1)
 
         def step_async(self, actions: np.ndarray) -> None:
             """Keep ``actions`` ``(num_envs, 2)`` (slot order) for the next ``step_wait``."""
@@ -132,15 +163,22 @@ def engine_vec_env_class():
             done = (terms | truncs) & ~self._dead
             failed_now = done & ~ended[:, None]  # robots failing mid-episode
             self._dead = terms & ~ended[:, None]  # masked from the next step until the reset
+            state = self.vector_env.state() if self.critic_state else None
             terminal = obs.copy() if not ended.any() else np.where(
                 ended[:, None, None], infos["final_observation"], obs)
+            terminal = self._slots(terminal, state if state is None or not ended.any() else
+                                   np.where(ended[:, None], infos["final_state"], state))
             entropy = infos["entropy_bits"] if not ended.any() else np.where(
                 ended[:, None], infos["final_info"]["entropy_bits"], infos["entropy_bits"])
-            obs[failed_now] = 0.0  # a failed robot's slot starts its zeros at once
+            obs = self._slots(obs, state)
+            # a failed robot's slot starts its zeros at once (the vector env masks it from the
+            # next step on, and the state part with it)
+            obs[failed_now.reshape(-1)] = 0.0
+            if self.critic_state:
+                obs[self._dead.reshape(-1)] = 0.0
             flat_done = done.reshape(-1)
             infos_out = [{} for _ in range(self.num_envs)]
             truncated = (truncs & ~terms).reshape(-1)
-            terminal = terminal.reshape(self.num_envs, -1)
             entropy = entropy.reshape(-1)
             for j in np.flatnonzero(flat_done):
                 info = infos_out[j]
@@ -148,7 +186,7 @@ def engine_vec_env_class():
                 info["final_entropy_bits"] = float(entropy[j])
                 if self.bootstrap_truncation and truncated[j]:
                     info["TimeLimit.truncated"] = True
-            return (obs.reshape(self.num_envs, -1), rewards.reshape(-1).astype(np.float32),
+            return (obs, rewards.reshape(-1).astype(np.float32),
                     flat_done, infos_out)
 
         # ------------------------------------------------------------ the rest of VecEnv
@@ -161,7 +199,8 @@ def engine_vec_env_class():
 
         def get_attr(self, attr_name, indices=None):
             """The vector env's attribute, once per slot in ``indices``."""
-            target = self if attr_name in ("scenario", "n_worlds", "n_robots") else self.vector_env
+            own = ("scenario", "n_worlds", "n_robots", "critic_state", "actor_dim")
+            target = self if attr_name in own else self.vector_env
             return [getattr(target, attr_name)] * len(list(self._get_indices(indices)))
 
         def set_attr(self, attr_name, value, indices=None) -> None:

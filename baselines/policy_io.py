@@ -104,8 +104,16 @@ class SharedPPOPolicy(_SharedPolicy):
         self.epsilon = epsilon
 
     def predict(self, obs: np.ndarray) -> np.ndarray:
-        """``(n, obs_size)`` raw observations -> ``(n, 2) float32`` deterministic actions."""
+        """``(n, obs_size)`` raw observations -> ``(n, 2) float32`` deterministic actions.
+
+        A centralized-critic model (``baselines.central_critic``) takes ``[obs, state()]``; its
+        actor reads only ``obs``, so the state part is filled with zeros.
+        """
         obs = np.asarray(obs, dtype=np.float32)
+        width = self.model.observation_space.shape[0]
+        actor_dim = getattr(self.model.policy, "actor_dim", width)
+        if obs.ndim == 2 and obs.shape[1] == actor_dim < width:
+            obs = np.concatenate([obs, np.zeros((len(obs), width - actor_dim), np.float32)], axis=1)
         if self.obs_rms is not None:
             obs = _normalize(obs, self.obs_rms.mean, self.obs_rms.var, self.epsilon, self.clip_obs)
         act, _ = self.model.predict(obs, deterministic=True)
@@ -243,7 +251,8 @@ def export_policy(model, path: str | Path, scenario: Scenario, env_options: dict
     Parameters
     ----------
     model : stable_baselines3.PPO
-        With SB3's ``MlpPolicy``.
+        With SB3's ``MlpPolicy`` or :class:`baselines.central_critic.CentralCriticPolicy`
+        (its actor only).
     path : str or Path
         The file (``.npz`` is appended when missing), or a folder (``folder/policy.npz``).
     scenario : Scenario
@@ -277,8 +286,10 @@ def export_policy(model, path: str | Path, scenario: Scenario, env_options: dict
     arrays["action_weight"], arrays["action_bias"] = layers[-1]
     normalize = vecnormalize is not None and bool(getattr(vecnormalize, "norm_obs", False))
     if normalize:
-        arrays["obs_mean"] = np.asarray(vecnormalize.obs_rms.mean, dtype=np.float64)
-        arrays["obs_var"] = np.asarray(vecnormalize.obs_rms.var, dtype=np.float64)
+        # a centralized critic's observations are [obs, state()]: the actor's statistics are
+        # the first obs_size entries (baselines.central_critic)
+        arrays["obs_mean"] = np.asarray(vecnormalize.obs_rms.mean, dtype=np.float64)[:obs_size]
+        arrays["obs_var"] = np.asarray(vecnormalize.obs_rms.var, dtype=np.float64)[:obs_size]
     options = {k: v for k, v in (env_options or {}).items() if k in ENV_OPTIONS}
     meta = {
         "format": FORMAT,

@@ -146,6 +146,7 @@ def train(
     n_cpus: int = 0,
     ppo_kwargs: dict | None = None,
     normalize: bool = True,
+    centralized_critic: bool = False,
     torch_threads: int | None = 1,
     progress_bar: bool = False,
     verbose: int = 0,
@@ -188,6 +189,10 @@ def train(
         Replace entries of :data:`PPO_DEFAULTS` (or add any ``PPO`` argument).
     normalize : bool
         Wrap in ``VecNormalize`` (observations and rewards).
+    centralized_critic : bool
+        MAPPO-style: the value function also sees the world's ``state()``, the actor only the
+        robot's own observation (:mod:`baselines.central_critic`; ``backend="engine"`` only).
+        ``policy.npz`` holds the actor, which acts on the plain env.
     torch_threads : int, optional
         Torch threads while training (restored afterwards); ``None`` leaves torch's setting.
     progress_bar : bool
@@ -219,6 +224,11 @@ def train(
     if backend == "engine" and int(n_cpus) > 1:
         raise ValueError("n_cpus: worker processes are SuperSuit's (backend='supersuit'); the "
                          f"engine steps every world in this process, got n_cpus={n_cpus!r}")
+    if not isinstance(centralized_critic, bool):
+        raise ValueError(f"centralized_critic: must be True or False, got {centralized_critic!r}")
+    if centralized_critic and backend != "engine":
+        raise ValueError("centralized_critic: needs backend='engine' (the engine appends each "
+                         f"world's state() to the observations), got backend={backend!r}")
     checkpoint_every = check_checkpoint_every(checkpoint_every)
     out = Path(out) if out is not None else None
     if tensorboard and out is None:
@@ -231,7 +241,8 @@ def train(
     if backend == "engine":
         # truncation counts as terminal (module docstring): no TimeLimit bootstrap
         vec = make_engine_vec_env(scenario, num_envs=int(n_envs), seed=None,
-                                  max_cycles=max_cycles, bootstrap_truncation=False, **overrides)
+                                  max_cycles=max_cycles, bootstrap_truncation=False,
+                                  critic_state=centralized_critic, **overrides)
     else:
         vec = make_vec_env(scenario, n_envs=int(n_envs), seed=None, max_cycles=max_cycles,
                            n_cpus=int(n_cpus), **overrides)
@@ -242,8 +253,15 @@ def train(
     num_envs = vec.num_envs
     # batch_size must not exceed a rollout
     hp["batch_size"] = min(hp["batch_size"], hp["n_steps"] * num_envs)
+    policy = "MlpPolicy"
+    if centralized_critic:
+        from .central_critic import CentralCriticPolicy
+
+        policy = CentralCriticPolicy
+        actor_dim = vec.get_attr("actor_dim", [0])[0]
+        hp["policy_kwargs"] = {**hp.get("policy_kwargs", {}), "actor_dim": actor_dim}
     model = sb3.PPO(
-        "MlpPolicy", vec, seed=int(seed), verbose=verbose, device="cpu",
+        policy, vec, seed=int(seed), verbose=verbose, device="cpu",
         tensorboard_log=str(out) if tensorboard else None, **hp,
     )
     rollout_size = hp["n_steps"] * num_envs  # SB3 learns in whole rollouts
@@ -267,6 +285,7 @@ def train(
         "seed": int(seed),
         "n_envs": int(n_envs),
         "backend": backend,
+        "centralized_critic": centralized_critic,
         "max_cycles": int(max_cycles),
         "overrides": {k: repr(v) for k, v in overrides.items()},
         "wall_time_s": wall,

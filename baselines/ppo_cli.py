@@ -22,8 +22,9 @@ def _overrides(args) -> dict:
 def train_command(args) -> int:
     """``infogather train SCENARIO --timesteps N --out DIR [...]``.
 
-    Reads ``args.reward``, ``args.checkpoint_every`` and ``args.num_envs`` (worlds of the vector
-    engine; ``args.envs`` when it is None) too when the parser defines them.
+    Reads ``args.reward``, ``args.checkpoint_every``, ``args.num_envs`` (worlds of the vector
+    engine; ``args.envs`` when it is None), ``args.team_reward`` and ``args.centralized_critic``
+    too when the parser defines them.
     """
     # refuse bad arguments before anything is built or trained
     checkpoint_every = check_checkpoint_every(getattr(args, "checkpoint_every", None))
@@ -31,6 +32,8 @@ def train_command(args) -> int:
     reward = getattr(args, "reward", None)
     if reward:
         overrides["reward"] = reward
+    if getattr(args, "team_reward", False):
+        overrides["team_reward"] = True
     num_envs = getattr(args, "num_envs", None)
     num_envs = args.envs if num_envs is None else num_envs
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -42,7 +45,7 @@ def train_command(args) -> int:
         args.scenario, total_timesteps=args.timesteps, seed=args.seed, out=out,
         num_envs=num_envs, max_cycles=args.max_cycles, tensorboard=args.tensorboard,
         checkpoint_every=checkpoint_every, progress_bar=True,
-        **overrides,
+        centralized_critic=bool(getattr(args, "centralized_critic", False)), **overrides,
     )
     st = model.train_stats
     rows = model.learning_curve

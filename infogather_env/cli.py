@@ -135,6 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--reward", choices=("utility", "entropy_drop"), default="utility")
     train.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS",
                        help="save a checkpoint every STEPS agent-steps (a positive integer)")
+    train.add_argument("--team-reward", action="store_true",
+                       help="every robot gets the team's mean reward (env option team_reward)")
+    train.add_argument("--centralized-critic", action="store_true",
+                       help="MAPPO-style value function on the world's state() (engine only)")
 
     ev = sub.add_parser("eval", help="evaluate a saved model against baselines")
     _add_common(ev, scenario=False)

@@ -30,8 +30,10 @@ its real last observation and reward, with termination ``True``, as in the singl
 Autoreset (stable-baselines3's same-step convention): a world whose episode ended in this
 step (truncated at ``max_cycles``, or every robot failed) is reset in the same call; the returned
 observation and infos are the new episode's first, and the ended episode's last are kept in
-``infos["final_observation"]`` ``(num_envs, n_robots, obs_dim)`` and ``infos["final_info"]`` (a
-dict of arrays like ``infos``), valid where ``infos["_final"]`` ``(num_envs,)`` is ``True``.
+``infos["final_observation"]`` ``(num_envs, n_robots, obs_dim)``, ``infos["final_info"]`` (a
+dict of arrays like ``infos``) and ``infos["final_state"]`` ``(num_envs, state_dim)`` (the ended
+episode's last ``state()``, for centralized critics), valid where ``infos["_final"]``
+``(num_envs,)`` is ``True``.
 
 Spaces: ``single_observation_space`` and ``single_action_space`` are one agent's (the single
 env's); ``observation_space`` ``(num_envs, n_robots, obs_dim)`` and ``action_space``
@@ -184,8 +186,8 @@ class InfoGatherVectorEnv:
         obs : (num_envs, n_robots, obs_dim) float32
         rewards : (num_envs, n_robots) float64
         terminations, truncations : (num_envs, n_robots) bool
-        infos : dict of arrays (module docstring), with ``final_observation``, ``final_info``
-            and ``_final`` for the worlds that were reset.
+        infos : dict of arrays (module docstring), with ``final_observation``, ``final_info``,
+            ``final_state`` and ``_final`` for the worlds that were reset.
         """
         if self._state is None:
             raise RuntimeError("step() called before reset()")
@@ -211,6 +213,7 @@ class InfoGatherVectorEnv:
                 key: np.where(ended.reshape(-1, *([1] * (val.ndim - 1))), val, np.zeros_like(val))
                 for key, val in infos.items() if key != "_final"
             }
+            infos["final_state"] = np.where(ended[:, None], self.state(), 0.0).astype(np.float32)
             seeds = None
             if self._next_seed is not None:
                 seeds = self._next_seed[ended]
