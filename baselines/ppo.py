@@ -37,7 +37,7 @@ evaluation and sharing, :mod:`baselines.policy_io`), ``model.zip`` and ``vecnorm
 someone else), ``learning_curve.csv`` (a row per finished episode: ``timesteps, episode,
 mean_reward, final_entropy_bits``), ``learning_curve.png``, ``checkpoints/``
 (``checkpoint_every``), TensorBoard event files (``tensorboard=True``), ``train.json``
-(arguments, wall time, fps).
+(arguments, PPO hyperparameters, wall time, fps).
 
 The module is split by job: :mod:`baselines.engine_vec_env` (the engine as an SB3 vector env),
 :mod:`baselines.vec_env` (the seeded SuperSuit/SB3 vector env),
@@ -286,6 +286,8 @@ def train(
         "n_envs": int(n_envs),
         "backend": backend,
         "centralized_critic": centralized_critic,
+        "hyperparameters": {k: v if isinstance(v, (bool, int, float, str)) else repr(v)
+                            for k, v in hp.items()},
         "max_cycles": int(max_cycles),
         "overrides": {k: repr(v) for k, v in overrides.items()},
         "wall_time_s": wall,

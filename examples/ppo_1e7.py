@@ -27,6 +27,7 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="runs/ppo_1e7")
     ap.add_argument("--checkpoint-every", type=int, default=1_000_000)
+    ap.add_argument("--gamma", type=float, default=0.99)
     ap.add_argument("--team-reward", action="store_true", help="every robot gets the team's mean")
     ap.add_argument("--centralized-critic", action="store_true",
                     help="value function on [obs, state()] (baselines.central_critic)")
@@ -35,7 +36,7 @@ def main(argv=None) -> None:
         "indoor", total_timesteps=args.timesteps, seed=args.seed, out=args.out,
         num_envs=args.num_envs, checkpoint_every=args.checkpoint_every, max_cycles=100,
         centralized_critic=args.centralized_critic, team_reward=args.team_reward,
-        ppo_kwargs={"n_steps": 32, "batch_size": 1024, "n_epochs": 10, "gamma": 0.99},
+        ppo_kwargs={"n_steps": 32, "batch_size": 1024, "n_epochs": 10, "gamma": args.gamma},
         n_state_samples=100, n_obs_samples=100, reward="entropy_drop", dtype="float32",
     )
     print(json.dumps(model.train_stats))

@@ -41,3 +41,15 @@ def test_ppo_1e7_trains_and_writes_a_data_only_policy(tmp_path, capsys):
     assert stats["overrides"]["reward"] == "'entropy_drop'"
     policy = ppo.load_policy(tmp_path / "policy.npz")
     assert policy.scenario.dtype == "float32" and policy.scenario.n_state_samples == 100
+
+
+def test_ppo_1e7_with_a_centralized_critic_and_the_team_reward(tmp_path, capsys):
+    import json
+
+    load("ppo_1e7").main(["--timesteps", "320", "--num-envs", "1", "--out", str(tmp_path),
+                          "--team-reward", "--centralized-critic", "--checkpoint-every", "320",
+                          "--gamma", "0.999"])
+    stats = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert stats["centralized_critic"] is True and stats["overrides"]["team_reward"] == "True"
+    assert (tmp_path / "checkpoints" / "model_320_steps.zip").exists()
+    assert json.loads((tmp_path / "train.json").read_text())["hyperparameters"]["gamma"] == 0.999
