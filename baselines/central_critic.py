@@ -27,17 +27,16 @@ it only for that option.
 from __future__ import annotations
 
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 __all__ = ["CentralCriticPolicy", "SplitMlpExtractor"]
 
 
 def _mlp(n_in: int, widths, activation_fn) -> tuple[nn.Sequential, int]:
-    layers: list[nn.Module] = []
-    for width in widths:
-        layers += [nn.Linear(n_in, int(width)), activation_fn()]
-        n_in = int(width)
-    return nn.Sequential(*layers), n_in
+    """SB3's ``create_mlp`` hidden layers (no output layer) and their output width."""
+    widths = [int(w) for w in widths]
+    return nn.Sequential(*create_mlp(n_in, -1, widths, activation_fn)), (widths or [n_in])[-1]
 
 
 class SplitMlpExtractor(nn.Module):

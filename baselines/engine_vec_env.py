@@ -161,21 +161,20 @@ def engine_vec_env_class():
             ended = infos["_final"]
             # a slot is done on the step its episode ends: its world ended, or it failed now
             done = (terms | truncs) & ~self._dead
-            failed_now = done & ~ended[:, None]  # robots failing mid-episode
             self._dead = terms & ~ended[:, None]  # masked from the next step until the reset
             state = self.vector_env.state() if self.critic_state else None
             terminal = obs.copy() if not ended.any() else np.where(
                 ended[:, None, None], infos["final_observation"], obs)
-            terminal = self._slots(terminal, state if state is None or not ended.any() else
-                                   np.where(ended[:, None], infos["final_state"], state))
+            terminal_state = state
+            if state is not None and ended.any():
+                terminal_state = np.where(ended[:, None], infos["final_state"], state)
+            terminal = self._slots(terminal, terminal_state)
             entropy = infos["entropy_bits"] if not ended.any() else np.where(
                 ended[:, None], infos["final_info"]["entropy_bits"], infos["entropy_bits"])
             obs = self._slots(obs, state)
-            # a failed robot's slot starts its zeros at once (the vector env masks it from the
-            # next step on, and the state part with it)
-            obs[failed_now.reshape(-1)] = 0.0
-            if self.critic_state:
-                obs[self._dead.reshape(-1)] = 0.0
+            # a dead robot's slot is zeros, from the step it fails on (the vector env masks only
+            # its own observation, and from the next step)
+            obs[self._dead.reshape(-1)] = 0.0
             flat_done = done.reshape(-1)
             infos_out = [{} for _ in range(self.num_envs)]
             truncated = (truncs & ~terms).reshape(-1)
