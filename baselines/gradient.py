@@ -42,6 +42,11 @@ class GradientPolicy:
         if not observations:
             return {}
         agents = list(observations)
-        grads = np.stack([observations[a][self._grad] for a in agents]).astype(np.float64) * LN2
-        act = np.clip(self.gain * grads / self.max_speed, -1.0, 1.0).astype(np.float32)
+        act = self.actions_batch(np.stack([observations[a] for a in agents]))
         return {a: act[k] for k, a in enumerate(agents)}
+
+    def actions_batch(self, observations: np.ndarray) -> np.ndarray:
+        """``(..., obs_dim)`` observations (e.g. ``(W, n_r, obs_dim)``) -> ``(..., 2) float32`` actions."""
+        # eq. (13): u = gamma dU/dc, the gradient carried in bits per metre
+        grads = np.asarray(observations)[..., self._grad].astype(np.float64) * LN2
+        return np.clip(self.gain * grads / self.max_speed, -1.0, 1.0).astype(np.float32)

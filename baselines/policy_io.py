@@ -77,6 +77,11 @@ class _SharedPolicy:
         act = self.predict(np.stack([observations[a] for a in agents]))
         return {a: act[k] for k, a in enumerate(agents)}
 
+    def actions_batch(self, observations: np.ndarray) -> np.ndarray:
+        """``(..., obs_size)`` observations (e.g. ``(W, n_r, obs_size)``) -> ``(..., 2) float32``."""
+        obs = np.asarray(observations)
+        return self.predict(obs.reshape(-1, obs.shape[-1])).reshape(*obs.shape[:-1], 2)
+
 
 def _normalize(obs: np.ndarray, mean, var, epsilon: float, clip: float) -> np.ndarray:
     """``VecNormalize.normalize_obs``: ``clip((obs - mean) / sqrt(var + epsilon))``, as float32."""

@@ -26,6 +26,11 @@ class RandomPolicy:
         act = self.rng.uniform(-1.0, 1.0, size=(len(agents), 2)).astype(np.float32)
         return {a: act[k] for k, a in enumerate(agents)}
 
+    def actions_batch(self, observations: np.ndarray) -> np.ndarray:
+        """Uniform actions ``(..., 2) float32`` for ``(..., obs_dim)`` observations, one stream."""
+        lead = np.shape(observations)[:-1]
+        return self.rng.uniform(-1.0, 1.0, size=(*lead, 2)).astype(np.float32)
+
 
 class StaticPolicy:
     """Every robot stays where it started (``seed`` is unused)."""
@@ -39,6 +44,10 @@ class StaticPolicy:
     def actions(self, observations: dict) -> dict:
         """Zero velocity for every agent."""
         return {a: np.zeros(2, dtype=np.float32) for a in observations}
+
+    def actions_batch(self, observations: np.ndarray) -> np.ndarray:
+        """Zeros ``(..., 2) float32`` for ``(..., obs_dim)`` observations."""
+        return np.zeros((*np.shape(observations)[:-1], 2), dtype=np.float32)
 
 
 class LawnmowerPolicy:
@@ -87,6 +96,15 @@ class LawnmowerPolicy:
     def reset(self) -> None:
         """Start every robot at its first waypoint."""
         self.target = np.zeros(len(self.n_wp), dtype=np.int64)
+        self._batch_target = None
+
+    def _advance(self, target: np.ndarray, robot: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """Actions toward each robot's waypoint; ``target`` (its waypoint index) advanced in place."""
+        goal = self.waypoints[robot, target]
+        reached = np.linalg.norm(goal - pos, axis=-1) <= 0.5 * self.max_step
+        target[:] = np.where(reached, (target + 1) % self.n_wp[robot], target)
+        delta = self.waypoints[robot, target] - pos
+        return np.clip(delta / max(self.max_step, 1e-12), -1.0, 1.0).astype(np.float32)
 
     def actions(self, observations: dict) -> dict:
         """Head for the current waypoint at full speed; advance when it is reached."""
@@ -95,10 +113,21 @@ class LawnmowerPolicy:
             return {}
         idx = np.array([self._index[a] for a in agents])
         pos = np.stack([observations[a][self._pos] for a in agents]).astype(np.float64)
-        goal = self.waypoints[idx, self.target[idx]]
-        reached = np.linalg.norm(goal - pos, axis=1) <= 0.5 * self.max_step
-        self.target[idx] = np.where(reached, (self.target[idx] + 1) % self.n_wp[idx], self.target[idx])
-        goal = self.waypoints[idx, self.target[idx]]
-        delta = goal - pos
-        act = np.clip(delta / max(self.max_step, 1e-12), -1.0, 1.0).astype(np.float32)
+        target = self.target[idx]
+        act = self._advance(target, idx, pos)
+        self.target[idx] = target
         return {a: act[k] for k, a in enumerate(agents)}
+
+    def actions_batch(self, observations: np.ndarray) -> np.ndarray:
+        """``(W, n_r, obs_dim)`` -> ``(W, n_r, 2) float32``: every world's robots sweep their bands.
+
+        Each world keeps its own waypoint indices (from the first call after :meth:`reset`), so
+        world ``w`` follows the sweep that :meth:`actions` gives a single env.
+        """
+        obs = np.asarray(observations)
+        w, n = obs.shape[0], obs.shape[1]
+        if self._batch_target is None or self._batch_target.shape != (w, n):
+            self._batch_target = np.zeros((w, n), dtype=np.int64)
+        robot = np.broadcast_to(np.arange(n), (w, n))
+        pos = obs[..., self._pos].astype(np.float64)
+        return self._advance(self._batch_target, robot, pos)
