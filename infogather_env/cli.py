@@ -174,6 +174,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--samples", type=int, default=None, help="override n_x = n_y")
     bench.add_argument("--env-steps", action=argparse.BooleanOptionalAction, default=True,
                        help="also time a full env step under GradientPolicy")
+
+    from .benchmark.command import add_parser as add_benchmark_parser
+
+    add_benchmark_parser(sub)
     return parser
 
 
@@ -215,6 +219,10 @@ def main(argv: list[str] | None = None) -> int:
             if argv is None:  # the console script owns the process
                 _interrupt_on_sigterm()
             return sweep_command(args, factory)
+        if args.command == "benchmark":
+            from .benchmark.command import benchmark_command
+
+            return benchmark_command(args)
         if args.command == "bench":
             from .bench import bench_command
 

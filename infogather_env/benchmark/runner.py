@@ -1,0 +1,223 @@
+"""Score a policy on the task suite, every task's episodes as one batch of worlds.
+
+Episode ``e`` of a task is world ``e`` of ``vector_env(episodes, ...)`` reset with the task's
+first seed, so it equals ``parallel_env(...)`` reset with ``first_seed + e`` (the vector env's
+seeding guarantee). The policy acts on the batched observations through ``actions_batch``
+(the baselines and saved policies have it); a policy with only ``actions(dict)`` gets one
+instance per world, fed that world's observations.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import __version__, registry
+from ..infogather_v0 import vector_env
+from .metrics import EpisodeBatch, curve_band, episode_metrics, paired, summarize
+from .tasks import TASKS, Task, get_task
+
+__all__ = ["FORMAT", "BatchView", "rollout", "run", "run_many", "policy_label"]
+
+FORMAT = "infogather-benchmark"
+_REFERENCE_POLICY = "gradient"
+
+
+class BatchView:
+    """What a policy factory reads of an env, for a batch of worlds of one scenario.
+
+    ``unwrapped`` is the view itself; ``scenario``, ``possible_agents``,
+    ``observation_space(agent)`` and ``action_space(agent)`` are the single env's.
+    """
+
+    def __init__(self, venv):
+        self.scenario = venv.scenario
+        self.possible_agents = list(venv.possible_agents)
+        self.num_envs = venv.num_envs
+        self._obs_space = venv.single_observation_space
+        self._act_space = venv.single_action_space
+
+    @property
+    def unwrapped(self):
+        """The view itself (policies read ``env.unwrapped.scenario``)."""
+        return self
+
+    def observation_space(self, agent):
+        """One agent's observation space."""
+        return self._obs_space
+
+    def action_space(self, agent):
+        """One agent's action space."""
+        return self._act_space
+
+
+class _PerWorld:
+    """A dict-only policy run once per world: ``actions_batch`` over ``W`` instances."""
+
+    def __init__(self, factory, view, seed):
+        self.agents = view.possible_agents
+        self.policies = [factory(view, seed=None if seed is None else seed + k)
+                         for k in range(view.num_envs)]
+
+    def actions_batch(self, obs: np.ndarray) -> np.ndarray:
+        out = np.zeros((*obs.shape[:2], 2), dtype=np.float32)
+        for k, pol in enumerate(self.policies):  # user policies without a batched form
+            act = pol.actions({a: obs[k, i] for i, a in enumerate(self.agents)})
+            for i, a in enumerate(self.agents):
+                out[k, i] = act[a]
+        return out
+
+
+def _batched(factory, view, seed):
+    policy = factory(view, seed=seed)
+    return policy if hasattr(policy, "actions_batch") else _PerWorld(factory, view, seed)
+
+
+def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | None = None,
+            progress=None) -> EpisodeBatch:
+    """Run ``episodes`` episodes of ``task`` as one batch of worlds.
+
+    Parameters
+    ----------
+    task : Task
+    factory : callable
+        ``factory(env, seed=None) -> policy`` (:func:`infogather_env.registry.policy_factory`).
+    episodes, first_seed : int, optional
+        Default: the task's held-out seeds.
+    progress : callable, optional
+        Called after every step.
+    """
+    e = task.episodes if episodes is None else int(episodes)
+    s0 = task.first_seed if first_seed is None else int(first_seed)
+    venv = vector_env(e, **task.env_options())
+    policy = _batched(factory, BatchView(venv), s0)
+    obs, infos = venv.reset(seed=s0)
+    t = task.steps
+    team = np.empty((e, t + 1))
+    central = np.empty((e, t + 1)) if task.centralized else None
+    distance = np.zeros((e, venv.scenario.n_robots))
+
+    def record(k, info):
+        alive = info["active"]
+        team[:, k] = np.where(alive, info["entropy_bits"], 0.0).sum(axis=1) / np.maximum(alive.sum(axis=1), 1)
+        if central is not None:
+            central[:, k] = info["centralized_entropy_bits"][:, 0]
+
+    record(0, infos)
+    pos, alive = infos["position"], infos["active"]
+    for k in range(1, t + 1):
+        obs, _, _, _, infos = venv.step(policy.actions_batch(obs))
+        info = infos
+        if infos["_final"].any():  # the worlds that ended report their last step in final_info
+            ended = infos["_final"]
+            info = {key: np.where(ended.reshape(-1, *([1] * (v.ndim - 1))), infos["final_info"][key], v)
+                    for key, v in infos.items() if key in infos["final_info"]}
+        moved = alive & info["active"]
+        distance += np.where(moved, np.linalg.norm(info["position"] - pos, axis=2), 0.0)
+        pos, alive = info["position"], info["active"]
+        record(k, info)
+        if progress is not None:
+            progress()
+    venv.close()
+    return EpisodeBatch(team, central, distance.mean(axis=1), list(range(s0, s0 + e)))
+
+
+def policy_label(spec) -> str:
+    """A short name for a policy spec (its name, file name or ``module:factory``)."""
+    if isinstance(spec, str):
+        return spec
+    return getattr(spec, "name", None) or repr(spec)
+
+
+def _task_result(task: Task, batch: EpisodeBatch, reference: EpisodeBatch | None, wall: float) -> dict:
+    per_episode = episode_metrics(batch)
+    out = {
+        "version": task.version,
+        "digest": task.digest,
+        "description": task.description,
+        "definition": task.definition(),
+        "seeds": batch.seeds,
+        "metrics": summarize(per_episode),
+        "entropy_curve": curve_band(batch.team_entropy),
+        "wall_time_s": wall,
+    }
+    if reference is not None:
+        out["vs_gradient"] = paired(per_episode, episode_metrics(reference))
+        out["gradient_entropy_curve"] = curve_band(reference.team_entropy)
+    return out
+
+
+def _check_run_args(tasks, episodes, seed) -> list[str]:
+    keys = list(TASKS) if tasks is None else [get_task(k).key for k in tasks]
+    if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer))
+                                 or episodes < 1):
+        raise ValueError(f"episodes: must be an integer >= 1, got {episodes!r}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise ValueError(f"seed: must be an integer >= 0, got {seed!r}")
+    return keys
+
+
+def run(policy, tasks=None, episodes: int | None = None, seed: int | None = None,
+        progress: bool = False) -> dict:
+    """Score ``policy`` on ``tasks``, paired with the gradient controller on the same seeds.
+
+    Parameters
+    ----------
+    policy : str or callable
+        A registered policy's name (``"gradient"``, ``"lawnmower"``, ...), a saved policy's path
+        (``policy.npz``), ``"module:factory"``, or a factory ``(env, seed=None) -> policy``.
+    tasks : sequence of str, optional
+        Versioned task names (default: every task of :data:`TASKS`).
+    episodes : int, optional
+        Episodes per task (default: each task's own number of held-out seeds).
+    seed : int, optional
+        First seed (default: each task's held-out first seed). Results with other seeds or fewer
+        episodes are not comparable with the reference rows.
+    progress : bool
+        Show a progress bar (tqdm).
+
+    Returns
+    -------
+    dict
+        ``format``, ``package_version``, ``policy``, ``protocol`` (``"held-out"`` when the task
+        seeds were used), and ``tasks``: per versioned name the task's ``digest``,
+        ``definition``, ``seeds``, ``metrics`` (mean, 95 % interval and per-episode values of
+        every metric of :mod:`.metrics`), ``vs_gradient`` (paired 95 % intervals of policy minus
+        gradient), ``entropy_curve`` and ``gradient_entropy_curve`` (pointwise means and
+        intervals) and ``wall_time_s``.
+    """
+    return run_many([policy], tasks, episodes, seed, progress)[0]
+
+
+def run_many(policies, tasks=None, episodes: int | None = None, seed: int | None = None,
+             progress: bool = False) -> list[dict]:
+    """:func:`run` for several policies, the gradient controller's episodes run once per task."""
+    keys = _check_run_args(tasks, episodes, seed)
+    factories = [registry.policy_factory(p) for p in policies]  # refuse a bad spec before running
+    gradient = registry.policy_factory(_REFERENCE_POLICY)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        runs = len(policies) + 1
+        bar = tqdm(total=sum(TASKS[k].steps for k in keys) * runs, desc="benchmark", unit="step")
+    tick = bar.update if bar is not None else None
+    per_policy = [{} for _ in policies]
+    for key in keys:
+        task = TASKS[key]
+        start = time.perf_counter()
+        reference = rollout(task, gradient, episodes, seed, tick)
+        ref_wall = time.perf_counter() - start
+        for out, spec, factory in zip(per_policy, policies, factories):
+            if isinstance(spec, str) and spec == _REFERENCE_POLICY:
+                out[key] = _task_result(task, reference, reference, ref_wall)
+                continue
+            start = time.perf_counter()
+            batch = rollout(task, factory, episodes, seed, tick)
+            out[key] = _task_result(task, batch, reference, time.perf_counter() - start)
+    if bar is not None:
+        bar.close()
+    protocol = "held-out" if episodes is None and seed is None else "custom"
+    return [{"format": FORMAT, "package_version": __version__, "policy": policy_label(p),
+             "protocol": protocol, "tasks": res} for p, res in zip(policies, per_policy)]
