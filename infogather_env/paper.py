@@ -6,62 +6,28 @@ controller through :func:`infogather_env.sweep.run_sweep` -- so their runs are c
 directory, run in parallel (``jobs``) and are reproducible from their seeds -- and draw them with
 :mod:`infogather_env.plots`.
 
-:class:`BaselinePolicy` turns a name of the ``baselines.POLICIES`` registry into the policy
+:class:`BaselinePolicy` (:class:`infogather_env.registry.NamedPolicy`) turns a registered
+policy's name (the ``infogather.policies`` entry points that ``baselines`` fills) into the policy
 factory ``(env, seed=None) -> policy`` that the sweep, the runner and the benchmark take.
 """
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from baselines import POLICIES
-
 from .plots import plot_entropy, plot_snapshots, plot_sweep
+from .registry import NamedPolicy
 
 __all__ = ["BaselinePolicy", "fig10", "fig11", "fig13"]
 
 _ROUNDS_PAPER = (0, 1, 2, 5, 10, 20, 50)
 
 
-class BaselinePolicy:
-    """A policy factory ``(env, seed=None) -> policy`` for a baseline of ``baselines.POLICIES``.
-
-    Picklable (it holds only the name and parameters) and identified in a sweep's run keys by
-    ``policy_key``: the name and the parameters.
-
-    Parameters
-    ----------
-    name : str
-        ``"gradient"``, ``"random"``, ``"static"``, ``"lawnmower"``.
-    **params
-        Keyword arguments of the policy's constructor (e.g. ``gain`` of the gradient policy).
-    """
-
-    def __init__(self, name: str, **params):
-        if name not in POLICIES:
-            raise ValueError(f"policy: unknown baseline {name!r}; choose from {sorted(POLICIES)}")
-        self.name = name
-        self.params = dict(params)
-
-    @property
-    def policy_key(self) -> dict:
-        """What identifies the policy: ``{"baseline": name, "params": {...}}``."""
-        return {"baseline": self.name, "params": self.params}
-
-    def __call__(self, env, seed: int | None = None):
-        """The policy for ``env``; ``seed`` seeds the policies that draw random numbers."""
-        cls = POLICIES[self.name]
-        if "seed" in inspect.signature(cls).parameters:
-            return cls(env, seed=seed, **self.params)
-        return cls(env, **self.params)
-
-    def __repr__(self) -> str:
-        params = "".join(f", {k}={v!r}" for k, v in self.params.items())
-        return f"BaselinePolicy({self.name!r}{params})"
+#: a registered policy's name as a policy factory (the name the drivers and tests have used)
+BaselinePolicy = NamedPolicy
 
 
 def _work_dir(work, name: str) -> Path:
