@@ -315,12 +315,16 @@ def _write_curve(rows: list[dict], out: Path) -> None:
     plot_learning_curve(rows, out / "learning_curve.png")
 
 
-def _policy_factory(policy):
-    """``(name, make(env, episode_seed), uses_torch)`` for a baseline, a saved policy or a model."""
+def _policy_factory(policy, trust_pickle: bool = False):
+    """``(name, make(env, episode_seed), uses_torch)`` for a baseline, a saved policy or a model.
+
+    A saved or trained policy is bound to each env with ``check(env)`` before it acts, which
+    refuses another observation layout or width.
+    """
     if isinstance(policy, str) and policy in POLICIES:
         return policy, lambda env, s: make_policy(policy, env, seed=s), False
     if isinstance(policy, (str, Path)):
-        loaded = load_policy(policy)
+        loaded = load_policy(policy, trust_pickle=trust_pickle)
     elif isinstance(policy, (SharedPPOPolicy, DataOnlyPolicy)):
         loaded = policy
     elif hasattr(policy, "predict") and hasattr(policy, "policy"):
@@ -330,9 +334,7 @@ def _policy_factory(policy):
             f"policy: must be a baseline name {BASELINES}, a saved policy's path or a PPO "
             f"model, got {policy!r}"
         )
-    if isinstance(loaded, DataOnlyPolicy):
-        return "ppo", lambda env, s: loaded.check(env), False
-    return "ppo", lambda env, s: loaded, True
+    return "ppo", lambda env, s: loaded.check(env), not isinstance(loaded, DataOnlyPolicy)
 
 
 def evaluate(
@@ -341,6 +343,8 @@ def evaluate(
     episodes: int = 5,
     seed: int = 1000,
     max_cycles: int = 100,
+    *,
+    trust_pickle: bool = False,
     **overrides,
 ) -> dict:
     """Roll out a policy on ``episodes`` seeded episodes (seeds ``seed .. seed + episodes - 1``).
@@ -350,15 +354,20 @@ def evaluate(
     Parameters
     ----------
     policy : str, Path, DataOnlyPolicy, SharedPPOPolicy or stable_baselines3.PPO
-        A saved policy's path (``policy.npz``, read without pickle; ``model.zip``; or their
-        folder, whose ``policy.npz`` is preferred), a baseline's name (``"gradient"``,
-        ``"random"``, ``"static"``, ``"lawnmower"``), or a policy in memory.
+        A saved policy's path (``policy.npz``, read without pickle; SB3's ``model.zip``, with
+        ``trust_pickle=True`` only; or their folder, whose ``policy.npz`` is preferred:
+        :func:`baselines.policy_io.load_policy`), a baseline's name (``"gradient"``,
+        ``"random"``, ``"static"``, ``"lawnmower"``), or a policy in memory. A saved or
+        trained policy is refused (``ValueError``) by an env of another observation layout.
     scenario : str or Scenario
     episodes : int
     seed : int
         Episode ``e`` resets with ``seed + e`` (``RandomPolicy`` is seeded the same way), the
         same for every policy.
     max_cycles : int
+    trust_pickle : bool
+        Allow loading SB3's ``model.zip`` and ``vecnormalize.pkl``, which unpickles (runs code
+        from the files): only for files you made yourself.
     **overrides
         Env options and Scenario fields.
 
@@ -373,7 +382,7 @@ def evaluate(
     """
     if isinstance(episodes, bool) or int(episodes) < 1:
         raise ValueError(f"episodes: must be a positive integer, got {episodes!r}")
-    name, make, uses_torch = _policy_factory(policy)
+    name, make, uses_torch = _policy_factory(policy, trust_pickle)
     threads = callbacks.torch_threads(1) if uses_torch else contextlib.nullcontext()
     with threads:
         return rollout.evaluate(make, scenario=scenario, episodes=int(episodes), seed=int(seed),

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from infogather_env.runner import prepare_out
+
 from . import ppo
 from .callbacks import check_checkpoint_every
 from .ppo_plots import format_table, plot_entropy_curves, write_curves_csv, write_results_csv
@@ -39,6 +41,7 @@ def train_command(args) -> int:
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"--num-envs: must be a positive integer, got {num_envs!r}")
     out = Path(args.out)
+    prepare_out(out)  # a file, or a folder that cannot be written: refused before training
     print(f"training PPO (shared policy) on {args.scenario}: {args.timesteps} agent-steps, "
           f"{num_envs} worlds, seed {args.seed} -> {out}")
     model = ppo.train(
@@ -64,8 +67,9 @@ def eval_command(args) -> int:
     """``infogather eval DIR/policy.npz --against gradient,random,lawnmower [...]``.
 
     ``DIR/policy.npz`` (or ``DIR``, whose ``policy.npz`` is preferred) is read without pickle;
-    SB3's ``model.zip`` is accepted too, for your own runs. Reads ``args.reward`` too when
-    the parser defines it.
+    SB3's ``model.zip`` is accepted too, for your own runs, with ``--trust-pickle`` only
+    (``args.trust_pickle``). The policy is loaded, and ``--out`` made, before any episode runs.
+    Reads ``args.reward`` too when the parser defines it.
     """
     overrides = _overrides(args)
     if getattr(args, "reward", None):
@@ -77,15 +81,17 @@ def eval_command(args) -> int:
     model = args.model
     is_baseline = model in ppo.BASELINES
     label = model if is_baseline else "ppo"
+    if not is_baseline:  # the one loader: refuses a pickled file without --trust-pickle
+        model = ppo.load_policy(model, trust_pickle=bool(getattr(args, "trust_pickle", False)))
     policies = {label: model, **{a: a for a in against if a != label}}
     if args.out is not None:
         out = Path(args.out)
     elif not is_baseline:
-        p = Path(model)
+        p = Path(args.model)
         out = p if p.is_dir() else p.parent
     else:
         out = Path("runs/eval")
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_out(out)
     kw = dict(scenario=args.scenario, episodes=args.episodes, seed=args.seed,
               max_cycles=args.max_cycles, **overrides)
     results = {}

@@ -21,18 +21,26 @@ class CheckpointPolicy:
     """A policy factory ``(env, seed=None) -> policy`` for a trained model saved on disk.
 
     Identified in a sweep's run keys by the SHA-256 of the files it is loaded from: a
-    directory's regular files, or a model file and the ``vecnormalize.pkl`` beside it.
+    directory's regular files, or a model file and the ``vecnormalize.pkl`` beside it. The key
+    does not depend on ``trust_pickle``, which changes what may be read, not what a run does.
 
     Parameters
     ----------
     path : str or Path
-        A training run's directory or its ``model.zip``.
+        A training run's directory (its ``policy.npz``, else its ``model.zip``), its
+        ``policy.npz``, or its ``model.zip``.
+    trust_pickle : bool
+        Allow SB3's ``model.zip`` and ``vecnormalize.pkl``, whose loading unpickles (runs code
+        from the files): ``--trust-pickle``.
     """
 
-    def __init__(self, path):
+    def __init__(self, path, trust_pickle: bool = False):
         self.path = Path(path)
         if not self.path.exists():
             raise ValueError(f"policy: no saved model at {str(self.path)!r}")
+        if not isinstance(trust_pickle, bool):
+            raise ValueError(f"trust_pickle: must be True or False, got {trust_pickle!r}")
+        self.trust_pickle = trust_pickle
         self._key = None
 
     def _files(self) -> list[Path]:
@@ -55,17 +63,24 @@ class CheckpointPolicy:
         return self._key
 
     def __call__(self, env, seed: int | None = None):
-        """Load the model (deterministic: ``seed`` is unused)."""
-        from baselines.ppo import load_policy
+        """Load the policy and bind it to ``env`` (deterministic: ``seed`` is unused).
 
-        return load_policy(self.path)
+        ``baselines.policy_io.load_policy``, then ``check(env)``: an env whose observation
+        layout or width is not the policy's is refused (``ValueError``) before the first action.
+        """
+        from baselines.policy_io import load_policy
+
+        return load_policy(self.path, trust_pickle=self.trust_pickle).check(env)
 
     def __repr__(self) -> str:
         return f"CheckpointPolicy({str(self.path)!r})"
 
 
-def policy_factory(spec: str):
-    """The policy factory for ``--policy NAME|PATH``: a baseline's name, else a saved model."""
+def policy_factory(spec: str, trust_pickle: bool = False):
+    """The policy factory for ``--policy NAME|PATH``: a baseline's name, else a saved model.
+
+    ``trust_pickle`` (``--trust-pickle``) is passed to :class:`CheckpointPolicy`.
+    """
     from baselines import POLICIES
 
     from .paper import BaselinePolicy
@@ -75,7 +90,35 @@ def policy_factory(spec: str):
     if not Path(spec).exists():
         raise ValueError(f"--policy: {spec!r} is neither a baseline ({', '.join(sorted(POLICIES))}) "
                          "nor a saved model's path")
-    return CheckpointPolicy(spec)
+    return CheckpointPolicy(spec, trust_pickle=trust_pickle)
+
+
+def _policy_of(args):
+    """``--policy``'s factory for ``run`` and ``sweep``; a saved policy is loaded and checked early.
+
+    A pickled file without ``--trust-pickle`` is refused before it is read, and the policy is
+    bound once to an env of the command's scenario (after ``--set``), so that another
+    observation layout is refused before anything runs (a sweep's grid points that change the
+    layout are refused when their first run starts).
+    """
+    factory = policy_factory(args.policy, trust_pickle=args.trust_pickle)
+    if isinstance(factory, CheckpointPolicy):
+        from .env import InfoGatherEnv
+        from .scenarios import parse_overrides
+
+        env = InfoGatherEnv(scenario=args.scenario, max_cycles=1,
+                            **parse_overrides(args.overrides))
+        try:
+            factory(env)
+        finally:
+            env.close()
+    return factory
+
+
+def _add_trust_pickle(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trust-pickle", action="store_true",
+                   help="allow loading SB3's model.zip / vecnormalize.pkl, which unpickles (runs "
+                   "code from the file): only for files you made yourself; policy.npz never needs it")
 
 
 def _add_common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
@@ -104,6 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-gif", action="store_true", help="skip the animation")
     run.add_argument("--centralized", action=argparse.BooleanOptionalAction, default=True,
                      help="track the exact centralized reference (default on)")
+    _add_trust_pickle(run)
 
     sweep = sub.add_parser("sweep", help="Monte Carlo runs over a grid of Scenario fields")
     _add_common(sweep)
@@ -121,6 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--centralized", action=argparse.BooleanOptionalAction, default=False,
                        help="also track and store the exact centralized reference")
     sweep.add_argument("--out", default="runs/sweep")
+    _add_trust_pickle(sweep)
 
     train = sub.add_parser("train", help="train PPO with one shared policy (SB3, engine or SuperSuit)")
     _add_common(train)
@@ -143,7 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("eval", help="evaluate a saved model against baselines")
     _add_common(ev, scenario=False)
     ev.add_argument("model", help="a trained policy (DIR/policy.npz, read without pickle; or "
-                    "its folder; or SB3's model.zip, for your own runs only), or a baseline name")
+                    "its folder; or SB3's model.zip, with --trust-pickle, for your own runs "
+                    "only), or a baseline name")
     ev.add_argument("--scenario", default="indoor")
     ev.add_argument("--against", default="gradient,random,lawnmower")
     ev.add_argument("--episodes", type=int, default=5)
@@ -151,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--max-cycles", type=int, default=100)
     ev.add_argument("--out", default=None, help="directory for the table and the plot")
     ev.add_argument("--reward", choices=("utility", "entropy_drop"), default="utility")
+    _add_trust_pickle(ev)
 
     bench = sub.add_parser("bench", help="time the inference step and the env step vs the floor")
     _add_common(bench, scenario=False)
@@ -207,11 +254,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "run":
             from .runner import run_command
 
-            return run_command(args, policy_factory(args.policy))
+            return run_command(args, _policy_of(args))
         if args.command == "sweep":
             from .sweep import sweep_command
 
-            factory = policy_factory(args.policy)
+            factory = _policy_of(args)
             if argv is None:  # the console script owns the process
                 _interrupt_on_sigterm()
             return sweep_command(args, factory)

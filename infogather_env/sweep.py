@@ -523,6 +523,29 @@ def _summary_csv(rows: list[dict]) -> str:
     return buf.getvalue()
 
 
+def _recorded_cells(path: Path) -> list[dict]:
+    """``config.json``'s ``cells``: each a dict with ``point`` (dict), ``seeds`` and ``files``.
+
+    ``ValueError`` naming the file and the field for a record that is not JSON or lacks one.
+    """
+    try:
+        config = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ValueError(f"sweep: {str(path)!r} is not a readable JSON record ({err})") from None
+    cells = config.get("cells") if isinstance(config, dict) else None
+    if not isinstance(cells, list):
+        raise ValueError(f"sweep: {str(path)!r}, cells: must be a list, got {cells!r}")
+    kinds = {"point": dict, "seeds": list, "files": list}
+    for i, cell in enumerate(cells):
+        bad = [k for k, kind in kinds.items()
+               if not isinstance(cell, dict) or not isinstance(cell.get(k), kind)]
+        if bad or len(cell["seeds"]) != len(cell["files"]):
+            field = bad[0] if bad else "files"
+            raise ValueError(f"sweep: {str(path)!r}, cells[{i}].{field}: needs point (an "
+                             f"object), seeds and files (lists of one length), got {cell!r}")
+    return cells
+
+
 def load_runs(out, rounds: Sequence | None = None, seeds: Sequence[int] | None = None):
     """The runs of the sweep recorded in ``out/config.json``, as EpisodeLogs.
 
@@ -544,9 +567,8 @@ def load_runs(out, rounds: Sequence | None = None, seeds: Sequence[int] | None =
     from .rollout import EpisodeLog
 
     out = Path(out)
-    config = json.loads((out / "config.json").read_text())
     logs = {}
-    for cell in config["cells"]:
+    for cell in _recorded_cells(out / "config.json"):
         values = tuple(_plain(v) for v in cell["point"].values())
         key = values[0] if len(values) == 1 else values
         if rounds is not None and key not in list(rounds):

@@ -68,7 +68,7 @@ def test_train_writes_the_data_only_policy_and_it_records_the_scenario(trained):
     assert (policy.clip_obs, policy.epsilon) == (vn.clip_obs, vn.epsilon)
     # a folder means its data-only policy
     assert isinstance(ppo.load_policy(out), DataOnlyPolicy)
-    assert isinstance(ppo.load_policy(out / "model.zip"), SharedPPOPolicy)
+    assert isinstance(ppo.load_policy(out / "model.zip", trust_pickle=True), SharedPPOPolicy)
 
 
 @pytest.mark.parametrize("name", scenarios.names())
@@ -80,7 +80,7 @@ def test_scenario_json_round_trip(name):
 
 def test_data_only_policy_acts_and_evaluates_as_the_sb3_model(trained, monkeypatch):
     out, model = trained
-    sb3 = ppo.load_policy(out / "model.zip")
+    sb3 = ppo.load_policy(out / "model.zip", trust_pickle=True)
     obs = _observations()
     ref = sb3.predict(obs)
     # the numbers must not all sit at the clip, or the comparison would be empty
@@ -93,7 +93,7 @@ def test_data_only_policy_acts_and_evaluates_as_the_sb3_model(trained, monkeypat
     kw = dict(scenario="indoor", episodes=2, seed=30, **TINY)
     res_data = ppo.evaluate(out / "policy.npz", **kw)
     monkeypatch.undo()
-    res_sb3 = ppo.evaluate(out / "model.zip", **kw)
+    res_sb3 = ppo.evaluate(out / "model.zip", trust_pickle=True, **kw)
     res_mem = ppo.evaluate(model, **kw)
     # the actions differ by float rounding only (< 1e-5 above; ~1e-7 in practice), i.e. by at
     # most 1e-5 * max_speed * T_s = 2e-6 m a step, 1.6e-5 m over the 8 steps; |dU/dc| is at most
@@ -116,7 +116,7 @@ def test_loading_never_unpickles(trained, monkeypatch, capsys):
     assert "ppo" in capsys.readouterr().out
     # the SB3 files do need pickle: the guard is live
     with pytest.raises(AssertionError, match="pickle was called"):
-        ppo.load_policy(out / "model.zip")
+        ppo.load_policy(out / "model.zip", trust_pickle=True)
 
 
 def _rewrite(src, dst, meta_change=None, arrays_change=None):
