@@ -177,6 +177,8 @@ def engine_vec_env_class():
             obs[self._dead.reshape(-1)] = 0.0
             flat_done = done.reshape(-1)
             infos_out = [{} for _ in range(self.num_envs)]
+            # a robot that fails on the truncation step is terminated (its failure is real):
+            # SB3 must not bootstrap it, so only slots truncated and not terminated are marked
             truncated = (truncs & ~terms).reshape(-1)
             entropy = entropy.reshape(-1)
             for j in np.flatnonzero(flat_done):

@@ -143,10 +143,11 @@ def test_training_writes_an_actor_that_acts_as_the_model_on_the_plain_env(traine
     want = np.clip(want, -1, 1)
     assert np.mean(np.abs(want) < 1) > 0.5  # not all at the clip
     np.testing.assert_allclose(data.predict(o), want, rtol=0, atol=1e-5)
-    for loaded in (ppo.load_policy(out / "model.zip"), ppo.SharedPPOPolicy.from_model(model)):
+    for loaded in (ppo.load_policy(out / "model.zip", trust_pickle=True),
+                   ppo.SharedPPOPolicy.from_model(model)):
         np.testing.assert_allclose(loaded.predict(o), want, rtol=0, atol=1e-5)
     res = ppo.evaluate(out / "policy.npz", episodes=1, seed=40, **kw)
-    res_zip = ppo.evaluate(out / "model.zip", episodes=1, seed=40, **kw)
+    res_zip = ppo.evaluate(out / "model.zip", episodes=1, seed=40, trust_pickle=True, **kw)
     np.testing.assert_allclose(res["entropy_curves"], res_zip["entropy_curves"], atol=1e-5)
 
 

@@ -232,3 +232,27 @@ def test_cli_train_num_envs(tmp_path):
     assert (out / "policy.npz").exists()
     assert main(["train", "indoor", "--num-envs", "0", "--out", str(tmp_path / "x")]) == 2
     assert not (tmp_path / "x").exists()
+
+
+def test_a_robot_failing_on_the_truncation_step_is_terminated_not_truncated():
+    """SB3 bootstraps a slot marked ``TimeLimit.truncated``: a real failure must not be one."""
+    from baselines.vec_env import make_vec_env
+
+    kw = dict(TINY, failures={"robot_1": TINY["max_cycles"]})
+    vec = engine_vec_env_class()("indoor", num_envs=2, seed=3, **kw)
+    vec.reset()
+    for step in range(1, TINY["max_cycles"] + 1):
+        _, _, done, infos = vec.step(np.zeros((10, 2), np.float32))
+        assert done.all() == (step == TINY["max_cycles"])
+    for j, info in enumerate(infos):
+        failed = j % 5 == 1  # robot_1 of each world
+        assert info.get("TimeLimit.truncated", False) is not failed, (j, info)
+        assert info["terminal_observation"].any()
+    # SuperSuit's route never bootstraps: truncation counts as terminal (baselines.ppo)
+    ss = make_vec_env("indoor", n_envs=1, seed=3, **kw)
+    ss.reset()
+    for _ in range(TINY["max_cycles"] + 1):  # black death adds a step of zeros at the end
+        _, _, done, infos = ss.step(np.zeros((5, 2), np.float32))
+        assert not any("TimeLimit.truncated" in info for info in infos)
+    assert done.all()
+    ss.close()

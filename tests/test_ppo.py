@@ -67,7 +67,7 @@ def test_learning_curve_entropy_matches_the_env_infos():
 
 def test_saved_model_loads_and_acts_within_the_action_space(trained):
     out, _ = trained
-    policy = ppo.load_policy(out / "model.zip")
+    policy = ppo.load_policy(out / "model.zip", trust_pickle=True)
     assert policy.obs_rms is not None  # the VecNormalize statistics came along
     env = infogather_v0.parallel_env(scenario="indoor", **TINY)
     obs, _ = env.reset(seed=1)
@@ -202,7 +202,8 @@ def test_cli_train_refuses_a_non_positive_checkpoint_interval(tmp_path, capsys, 
 def test_evaluate_reports_and_uses_the_same_seeds_for_every_policy(trained):
     out, model = trained
     kw = dict(scenario="indoor", episodes=2, seed=50, **TINY)
-    res = {p: ppo.evaluate(p, **kw) for p in (str(out / "model.zip"), "random", "static")}
+    res = {p: ppo.evaluate(p, trust_pickle=True, **kw)
+           for p in (str(out / "model.zip"), "random", "static")}
     for r in res.values():
         for key in ("mean_reward", "std_reward", "mean_final_entropy_bits",
                     "std_final_entropy_bits", "episodes", "episode_rewards", "final_entropy_bits"):
