@@ -554,7 +554,7 @@ def _read_meta(path: Path, data: dict) -> dict:
     try:
         scenario_from_dict(meta["scenario"])
     except (ValueError, TypeError) as err:
-        raise _refuse(path, "scenario", str(err)) from None
+        raise _refuse(path, "scenario", str(err).removeprefix("policy: ")) from None
     return meta
 
 

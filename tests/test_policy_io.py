@@ -391,3 +391,12 @@ def test_normalisation_is_sb3s_vecnormalize_on_near_zero_variances(trained, tmp_
     # and the actions follow: SB3's network on SB3's normalised observations
     act, _ = model.predict(want, deterministic=True)
     np.testing.assert_allclose(policy.predict(obs), np.clip(act, -1, 1), rtol=0, atol=1e-5)
+
+
+def test_the_opt_in_must_be_a_bool(trained):
+    out, _ = trained
+    for bad in ("yes", 1, None):
+        with pytest.raises(ValueError, match="trust_pickle"):
+            ppo.load_policy(out / "model.zip", trust_pickle=bad)
+        with pytest.raises(ValueError, match="trust_pickle"):
+            CheckpointPolicy(out, trust_pickle=bad)
