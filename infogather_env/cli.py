@@ -140,7 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run one episode: entropy plot, GIF, CSV")
     _add_common(run)
     run.add_argument("--policy", default="gradient",
-                     help="gradient, random, static, lawnmower, or a saved model's path")
+                     help="gradient, random, static, lawnmower, or a saved policy's path "
+                     "(policy.npz or its folder; SB3's model.zip with --trust-pickle)")
     run.add_argument("--steps", type=int, default=100)
     run.add_argument("--seed", type=int, default=0)
     run.add_argument("--out", default="runs/run")
@@ -160,7 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--jobs", type=int, default=1)
     sweep.add_argument("--backend", choices=("local", "ray"), default="local")
     sweep.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
-    sweep.add_argument("--policy", default="gradient", help="a baseline's name or a saved model's path")
+    sweep.add_argument("--policy", default="gradient",
+                       help="a baseline's name or a saved policy's path (policy.npz or its folder; "
+                       "SB3's model.zip with --trust-pickle)")
     sweep.add_argument("--seed", type=int, default=0, help="first seed; run r uses seed + r")
     sweep.add_argument("--centralized", action=argparse.BooleanOptionalAction, default=False,
                        help="also track and store the exact centralized reference")

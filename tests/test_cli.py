@@ -282,3 +282,14 @@ def test_a_damaged_data_only_file_or_sweep_record_is_refused_by_name(capsys, tmp
     (tmp_path / "config.json").write_text('{"cells": [{"point": {}, "seeds": [0]}]}')
     with pytest.raises(ValueError, match=r"config.json.*cells\[0\]\.files"):
         sweep.load_runs(tmp_path)
+
+
+def test_the_console_script_refuses_a_poisoned_folder_too(tmp_path, poisoned):
+    run, marker = poisoned
+    for argv in (["eval", str(run), "--against", "static"],
+                 ["sweep", "indoor", "--policy", str(run), "--runs", "1", "--steps", "2",
+                  "--out", str(tmp_path / "out"), *TINY]):
+        r = subprocess.run([sys.executable, "-m", "infogather_env.cli", *argv], env=ENV,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 2 and "--trust-pickle" in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr and not marker.exists()
