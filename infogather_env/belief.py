@@ -4,28 +4,38 @@ Robot ``i`` holds ``n_state_samples`` joint state samples ``x[i, j]`` (one value
 normalized log weights. Every function works on all robots at once.
 
 Resampling: systematic, applied per robot when its effective sample size
-``1 / sum(w**2)`` falls below ``threshold * n_state_samples`` (``threshold = 1`` resamples every
-step, ``0`` never).
+``ESS = 1 / sum(w**2)`` is below ``threshold * n_state_samples`` (strictly). The ESS is computed
+from the weights scaled by the largest, ``(sum e)**2 / sum e**2`` with ``e = w / max w``, so equal
+weights give exactly ``n_state_samples`` for every ``n_state_samples``: ``threshold = 0`` never
+resamples, ``threshold = 1`` resamples every robot whose weights are not all equal (a set of equal
+weights, which resampling would return unchanged, is left as it is and draws nothing).
+
+The work is done by compiled kernels (``_belief_kernels``), one pass per robot; the functions here
+draw the random numbers from the generator first, in the order and shapes documented on each, and
+allocate the outputs.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
 
-from .sensors import sample_observations
+from . import _belief_kernels as _k
+from . import sensors
 
 __all__ = [
     "init_samples",
     "one_hot",
     "observed_log_likelihood",
     "draw_indices",
+    "observation_samples",
     "draw_observation_samples",
     "systematic_resample",
     "effective_sample_size",
     "propagate",
     "sir_update",
+    "observed_sir_update",
     "marginals",
+    "marginals_and_entropy",
     "entropy_bits",
 ]
 
@@ -92,17 +102,12 @@ def observed_log_likelihood(
     (n_robots, n_state_samples) float64
         ``log p[i]_j``, the input of ``sir_update``.
     """
-    # eq. (21): beta H log pi, with H reduced to [x_m = v] for v >= 1 (the v = 0 terms are
-    # sum_m log pi[m V] - sum_{v >= 1} [x_m = v] log pi[m V]): n_w (V - 1) products per sample
-    nr, nx, nw = states.shape
-    lp = log_pi.reshape(nr, nw, n_values)
-    diff = (lp[:, :, 1:] - lp[:, :, :1]).reshape(nr, -1, 1)  # (n_r, n_w (V - 1), 1)
-    if n_values == 2:
-        h = states.astype(np.float64)
-    else:
-        h = (states[..., None] == np.arange(1, n_values, dtype=states.dtype)).reshape(nr, nx, -1)
-        h = h.astype(np.float64)
-    return beta[:, None] * (np.matmul(h, diff)[:, :, 0] + lp[:, :, 0].sum(axis=1)[:, None])
+    states = np.ascontiguousarray(states, dtype=np.int8)
+    out = np.empty(states.shape[:2])
+    _k.observed_log_likelihood_kernel(
+        states, _f64(log_pi), _f64(beta), n_values, out
+    )
+    return out
 
 
 def draw_indices(
@@ -122,13 +127,75 @@ def draw_indices(
     Returns
     -------
     (n_robots, n) int64
+        Row ``i``, entry ``l``: the first ``j`` whose cumulative weight exceeds the uniform.
     """
-    nr, nx = log_weights.shape
-    cdf = np.cumsum(np.exp(log_weights), axis=1)
-    cdf /= cdf[:, -1:]
+    log_weights = _f64(log_weights)
+    nr = log_weights.shape[0]
     u = rng.random((1, n) if common else (nr, n))
-    u = np.broadcast_to(u, (nr, n))
-    return _batched_searchsorted(cdf, u)
+    index = np.empty((nr, n), dtype=np.int64)
+    _k.draw_kernel(log_weights, _uniform_rows(nr, common), u, index)
+    return index
+
+
+def observation_samples(
+    states: np.ndarray,
+    log_weights: np.ndarray,
+    q: np.ndarray,
+    n_values: int,
+    u_index: np.ndarray,
+    u_obs: np.ndarray,
+    shifts: np.ndarray,
+    source: np.ndarray | None = None,
+    u_row: np.ndarray | None = None,
+    log_belief: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Observation samples (Fig. 6) and their log belief (eq. 19), from drawn random numbers.
+
+    Robot ``i`` draws its ``l``-th state from robot ``source[i]``'s weighted set (inverse CDF at
+    ``u_index[u_row[i], l]``) and reads it through its own sensor (``u_obs``, ``shifts``, as
+    ``sensors.read``); one compiled pass per robot.
+
+    Parameters
+    ----------
+    states : (n_s, n_state_samples, n_cells) int8
+    log_weights : (n_s, n_state_samples) float64
+    q : (n, n_cells) float64
+        The observing robots' cell measurement probabilities.
+    u_index : (n_u, n_obs_samples) float64
+        Uniforms of the index draws.
+    u_obs, shifts : (n, n_obs_samples, n_cells)
+        From ``sensors.draw_reading_numbers``.
+    source : (n,) int, optional
+        Whose sample set robot ``i`` draws from (default ``i``; ``n_s = n``).
+    u_row : (n,) int, optional
+        Robot ``i``'s row of ``u_index`` (default ``i``; one shared row: common random numbers).
+    log_belief : bool
+        Also compute the log belief matrix.
+
+    Returns
+    -------
+    index : (n, n_obs_samples) int64
+        The drawn sample indices (into ``states[source[i]]``).
+    y : (n, n_obs_samples, n_cells) int8
+        The observation samples ``y[i, l]``.
+    log_belief : (n, n_cells * V, n_obs_samples) float64 or None
+        ``log pi_0`` of the sampled consensus (``sensors.observation_log_likelihood(y, q, V)``).
+    """
+    n, ny = len(q), u_index.shape[1]
+    nw = states.shape[2]
+    source = np.arange(n) if source is None else np.asarray(source, dtype=np.int64)
+    u_row = np.arange(n) if u_row is None else np.asarray(u_row, dtype=np.int64)
+    q = _f64(q)
+    log_hit, log_miss = sensors.log_likelihood_tables(q, n_values) if log_belief else (q, q)
+    index = np.empty((n, ny), dtype=np.int64)
+    y = np.empty((n, ny, nw), dtype=np.int8)
+    lb = np.empty((n, nw * n_values, ny)) if log_belief else sensors._unused()
+    sh = sensors._unused(np.int64) if n_values == 2 else shifts
+    _k.sample_kernel(
+        np.ascontiguousarray(states, dtype=np.int8), _f64(log_weights), source, u_row,
+        _f64(u_index), _f64(u_obs), sh, q, log_hit, log_miss, n_values, index, y, lb,
+    )
+    return index, y, (lb if log_belief else None)
 
 
 def draw_observation_samples(
@@ -143,7 +210,8 @@ def draw_observation_samples(
     """Observation samples ``y[i, l]`` (Fig. 6).
 
     Each robot draws ``n_obs_samples`` states from its weighted set, then one observation of each
-    through its own sensor model.
+    through its own sensor model: the index uniforms first, then the readings' random numbers
+    (:func:`observation_samples` with them).
 
     Parameters
     ----------
@@ -156,27 +224,25 @@ def draw_observation_samples(
     -------
     (n_robots, n_obs_samples, n_cells) int8
     """
-    idx = draw_indices(log_weights, n_obs_samples, rng, common)
-    drawn = np.take_along_axis(states, idx[:, :, None], axis=1)
-    return sample_observations(drawn, q, n_values, rng)
-
-
-def _batched_searchsorted(cdf: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """Row-wise ``searchsorted(cdf[i], u[i], side="right")`` in one call.
-
-    Each row of ``cdf`` (ending at exactly 1) is shifted by its row index so the rows form one
-    sorted array; ``u`` in [0, 1) is shifted the same way.
-    """
-    nrow, n = cdf.shape
-    offset = np.arange(nrow, dtype=np.float64)[:, None]
-    flat = (cdf + offset).ravel()
-    idx = np.searchsorted(flat, (u + offset).ravel(), side="right").reshape(u.shape)
-    return np.minimum(idx - np.arange(nrow)[:, None] * n, n - 1)
+    nr, nw = states.shape[0], states.shape[2]
+    u_index = rng.random((1, n_obs_samples) if common else (nr, n_obs_samples))
+    u_obs, shifts = sensors.draw_reading_numbers((nr, n_obs_samples, nw), n_values, rng)
+    return observation_samples(
+        states, log_weights, q, n_values, u_index, u_obs, shifts,
+        u_row=_uniform_rows(nr, common), log_belief=False,
+    )[1]
 
 
 def effective_sample_size(log_weights: np.ndarray) -> np.ndarray:
-    """``1 / sum_j w_j**2`` per robot: ``(n_robots,)``."""
-    return np.exp(-logsumexp(2.0 * log_weights, axis=1))
+    """``1 / sum_j w_j**2`` per robot: ``(n_robots,)``.
+
+    Computed as ``(sum_j e_j)**2 / sum_j e_j**2`` with ``e_j = w_j / max w``, so equal weights
+    give exactly ``n_state_samples`` whatever it is (the resampling rule in the module docstring).
+    """
+    log_weights = _f64(log_weights)
+    out = np.empty(log_weights.shape[0])
+    _k.ess_kernel(log_weights, out)
+    return out
 
 
 def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -191,11 +257,11 @@ def systematic_resample(weights: np.ndarray, rng: np.random.Generator) -> np.nda
     (n_rows, n) int64
         Offspring indices; the count of index ``j`` is ``floor(n w_j)`` or ``ceil(n w_j)``.
     """
-    nrow, n = weights.shape
-    cdf = np.cumsum(weights, axis=1)
-    cdf /= cdf[:, -1:]
-    u = (rng.random((nrow, 1)) + np.arange(n)) / n
-    return _batched_searchsorted(cdf, u)
+    weights = _f64(weights)
+    u = rng.random((weights.shape[0], 1))
+    index = np.empty(weights.shape, dtype=np.int64)
+    _k.systematic_kernel(weights, u, index)
+    return index
 
 
 def propagate(
@@ -206,13 +272,13 @@ def propagate(
     Each cell keeps its value with ``stay_probability``, else takes one of the other values
     uniformly (Sec. V-A, Tables II-III). Returns a fresh int8 array of the same shape.
     """
+    states = np.ascontiguousarray(states, dtype=np.int8)
     if stay_probability >= 1.0:
         return states.copy()
-    change = rng.random(states.shape) >= stay_probability
-    if n_values == 2:
-        return np.where(change, 1 - states, states).astype(np.int8)
-    shift = rng.integers(1, n_values, size=states.shape)
-    return np.where(change, (states + shift) % n_values, states).astype(np.int8)
+    uniforms, shifts = sensors.draw_reading_numbers(states.shape, n_values, rng)
+    out = np.empty_like(states)
+    _k.propagate_kernel(states, uniforms, shifts, float(stay_probability), n_values, out)
+    return out
 
 
 def sir_update(
@@ -233,29 +299,81 @@ def sir_update(
     log_p : (n_robots, n_state_samples)
         ``log p[i]_j``, the approximated joint measurement probabilities (eq. 21).
     threshold : float
-        Resample robots whose ESS is below ``threshold * n_state_samples``.
+        Resample robots whose ESS is below ``threshold * n_state_samples`` (module docstring).
 
     Returns
     -------
     states, log_weights : fresh arrays of the input shapes
     resampled : (n_robots,) bool
     """
-    # Algorithm 2 line 4 / eq. (14): w_{k+1} = w_k p_j / sum_j' w_k p_j'
-    lw = log_weights + log_p
-    lw = lw - logsumexp(lw, axis=1, keepdims=True)
-    # line 3: propagate every sample through the transition model
-    new_states = propagate(states, stay_probability, n_values, rng)
-    # line 7: systematic resampling when the effective sample size is low
-    nx = lw.shape[1]
-    resampled = effective_sample_size(lw) < threshold * nx
-    if resampled.any():
-        rows = np.flatnonzero(resampled)
+    new_states = np.array(states, dtype=np.int8, order="C")
+    new_lw = np.array(log_weights, dtype=np.float64, order="C")
+    resampled = _sir(
+        new_states, new_lw, np.arange(len(new_states)), np.zeros((0, 0)), np.zeros(0), _f64(log_p),
+        stay_probability, n_values, rng, threshold,
+    )
+    return new_states, new_lw, resampled
+
+
+def observed_sir_update(
+    states: np.ndarray,
+    log_weights: np.ndarray,
+    rows: np.ndarray,
+    log_pi: np.ndarray,
+    beta: np.ndarray,
+    stay_probability: float,
+    n_values: int,
+    rng,
+    threshold: float = 0.5,
+) -> np.ndarray:
+    """Eq. (21) and SIR (Algorithm 2) for robots ``rows``, in place, fused per robot.
+
+    ``observed_log_likelihood`` then ``sir_update`` (same draws, same results), written into
+    ``states[rows]`` and ``log_weights[rows]``.
+
+    Parameters
+    ----------
+    states : (n_s, n_state_samples, n_cells) int8, C-contiguous
+        Updated in place at ``rows``.
+    log_weights : (n_s, n_state_samples) float64, C-contiguous
+        Updated in place at ``rows``.
+    rows : (n,) int
+    log_pi : (n, n_cells * V) float64
+        The observed consensus's log belief vectors of robots ``rows``.
+    beta : (n,) float64
+    rng : numpy.random.Generator or engine.WorldStreams
+        Over the ``n`` robots.
+
+    Returns
+    -------
+    (n,) bool
+        The robots resampled.
+    """
+    return _sir(
+        states, log_weights, np.asarray(rows, dtype=np.int64), _f64(log_pi), _f64(beta),
+        np.zeros((0, 0)), stay_probability, n_values, rng, threshold,
+    )
+
+
+def _sir(states, log_weights, rows, log_pi, beta, log_p, stay, n_values, rng, threshold):
+    """The one SIR path: weights, ESS and prediction in one kernel, then the resampled rows'."""
+    n, nx, nw = len(rows), states.shape[1], states.shape[2]
+    if stay < 1.0:  # Algorithm 2, line 3: the prediction's random numbers
+        u_move, shifts = sensors.draw_reading_numbers((n, nx, nw), n_values, rng)
+    else:
+        u_move, shifts = sensors._unused(), sensors._unused(np.int64)
+    resampled = np.empty(n, dtype=bool)
+    _k.sir_kernel(
+        states, log_weights, rows, log_pi, beta, log_p, u_move, shifts, float(stay), n_values,
+        float(threshold), resampled,
+    )
+    if resampled.any():  # line 7: systematic resampling, drawn for the resampled rows only
+        picked = np.flatnonzero(resampled)
         # a row-aware stream (engine.WorldStreams) draws the resampled rows from their worlds
-        row_rng = rng.subset(rows) if hasattr(rng, "subset") else rng
-        idx = systematic_resample(np.exp(lw[rows]), row_rng)
-        new_states[rows] = np.take_along_axis(new_states[rows], idx[:, :, None], axis=1)
-        lw[rows] = -np.log(nx)
-    return new_states, lw, resampled
+        row_rng = rng.subset(picked) if hasattr(rng, "subset") else rng
+        u = row_rng.random((len(picked), 1))
+        _k.resample_kernel(states, log_weights, rows[picked], u, -np.log(nx))
+    return resampled
 
 
 def marginals(states: np.ndarray, log_weights: np.ndarray, n_values: int) -> np.ndarray:
@@ -271,12 +389,25 @@ def marginals(states: np.ndarray, log_weights: np.ndarray, n_values: int) -> np.
     (n_robots, n_cells, V) float64
         ``P[i](X[m] = v) = sum_j w[i, j] [x[i, j, m] == v]``.
     """
-    w = np.exp(log_weights)
-    nr, nx, nw = states.shape
-    out = np.empty((nr, nw, n_values))
-    for v in range(n_values):
-        out[:, :, v] = np.einsum("rj,rjm->rm", w, (states == v).astype(np.float64))
-    return out
+    return marginals_and_entropy(states, log_weights, n_values, entropy=False)[0]
+
+
+def marginals_and_entropy(
+    states: np.ndarray, log_weights: np.ndarray, n_values: int, entropy: bool = True
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`marginals` and their :func:`entropy_bits` in one compiled pass per robot.
+
+    Returns
+    -------
+    marginals : (n_robots, n_cells, V) float64
+    entropy : (n_robots,) float64 (bits) or None
+    """
+    states = np.ascontiguousarray(states, dtype=np.int8)
+    nr, _, nw = states.shape
+    marg = np.empty((nr, nw, n_values))
+    ent = np.empty(nr) if entropy else np.empty(0)
+    _k.marginals_kernel(states, _f64(log_weights), marg, ent)
+    return marg, (ent if entropy else None)
 
 
 def entropy_bits(marg: np.ndarray) -> np.ndarray:
@@ -290,6 +421,18 @@ def entropy_bits(marg: np.ndarray) -> np.ndarray:
     -------
     (...,) float64
     """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        h = -np.where(marg > 0, marg * np.log2(marg), 0.0)
-    return h.sum(axis=(-2, -1))
+    marg = _f64(marg)
+    flat = marg.reshape(-1, *marg.shape[-2:])
+    out = np.empty(len(flat))
+    _k.entropy_kernel(flat, out)
+    return out.reshape(marg.shape[:-2])
+
+
+def _f64(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _uniform_rows(n: int, common: bool) -> np.ndarray:
+    """Each robot's row of the index uniforms: all row 0 (common random numbers) or its own."""
+    return np.zeros(n, dtype=np.int64) if common else np.arange(n)

@@ -411,9 +411,8 @@ SPLIT_PARTS = {
                   ("engine.py", "_disk_graphs")),
     "prepare": (("information.py", "prepare"),),
     "reward": (("information.py", "evaluate"),),
-    "samples": (("belief.py", "draw_indices"), ("sensors.py", "sample_observations"),
-                ("sensors.py", "observation_log_likelihood")),
-    "sir": (("belief.py", "sir_update"),),
+    "samples": (("belief.py", "observation_samples"), ("sensors.py", "read")),
+    "sir": (("belief.py", "observed_sir_update"),),
     "physics": (("physics.py", "step"),),
 }
 

@@ -138,12 +138,17 @@ class WorldStreams:
         return size
 
     def random(self, size) -> np.ndarray:
-        """Uniforms in [0, 1): ``(n_rows, ...)`` float64."""
+        """Uniforms in [0, 1): ``(n_rows, ...)`` float64.
+
+        One ``Generator.random(out=...)`` per world, straight into place (with ``shared``, into
+        the world's first row, then copied to its other rows).
+        """
         size = self._size(size)
         out = np.empty(size)
-        for k, start, stop in self._blocks:  # each world's rows drawn straight into place
+        for k, start, stop in self._blocks:
             if self._shared:
-                out[start:stop] = self._rngs[k].random((1, *size[1:]))
+                self._rngs[k].random(out=out[start:start + 1])
+                out[start + 1:stop] = out[start]
             else:
                 self._rngs[k].random(out=out[start:stop])
         return out
@@ -417,11 +422,12 @@ def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -
     state.released = _released(config, state.num_steps)
     state.physics.reset_worlds(worlds, start_positions(sc))
     state.positions = state.physics.positions
-    state.marginals[worlds] = belief.marginals(
+    marg, ent = belief.marginals_and_entropy(
         state.states[worlds].reshape(-1, sc.n_state_samples, sc.n_cells),
         state.log_weights[worlds].reshape(-1, sc.n_state_samples), sc.n_values,
-    ).reshape(len(ks), sc.n_robots, sc.n_cells, sc.n_values)
-    state.entropy[worlds] = belief.entropy_bits(state.marginals[worlds])
+    )
+    state.marginals[worlds] = marg.reshape(len(ks), sc.n_robots, sc.n_cells, sc.n_values)
+    state.entropy[worlds] = ent.reshape(len(ks), sc.n_robots)
     _sampled_consensus(config, state, worlds)
     state.utility_bits[worlds] = state.utility_k[worlds]  # before any move, U at c_0
     return state
@@ -463,11 +469,12 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
     truth_rng = WorldStreams(state.rngs, np.arange(w))
     state.truth = evolve_truth(state.truth, sc.truth_flip_probability, sc.n_values, truth_rng)
     old_entropy = state.entropy
-    state.marginals = belief.marginals(
+    marg, ent = belief.marginals_and_entropy(
         state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells),
         state.log_weights.reshape(w * nr, sc.n_state_samples), sc.n_values,
-    ).reshape(w, nr, sc.n_cells, sc.n_values)
-    state.entropy = belief.entropy_bits(state.marginals)
+    )
+    state.marginals = marg.reshape(w, nr, sc.n_cells, sc.n_values)
+    state.entropy = ent.reshape(w, nr)
     state.num_steps = state.num_steps + 1
     state.released = _released(config, state.num_steps)
 
@@ -587,33 +594,34 @@ def _disk_graphs(positions: np.ndarray, active: np.ndarray, radius: float) -> np
 
 
 def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) -> None:
-    """Observe the ground truth, belief consensus (observed), SIR, centralized reference."""
+    """Observe the ground truth, belief consensus (observed), SIR, centralized reference.
+
+    The observation and its log likelihood (``sensors.read``), then eq. (21) and SIR fused per
+    robot in place on the state arrays (``belief.observed_sir_update``), all compiled.
+    """
     sc = config.scenario
     w, nr = config.n_worlds, sc.n_robots
     if len(flat) == 0:
         return
-    streams = WorldStreams(state.rngs, _row_worlds(flat, nr))
+    rows = _row_worlds(flat, nr)
+    streams = WorldStreams(state.rngs, rows)
     pos = state.positions.reshape(-1, 2)[flat]
     q = state.sensors.accuracy(pos, flat)
-    truth = state.truth[_row_worlds(flat, nr)]
-    y = sensors.sample_observations(truth, q, sc.n_values, streams)
+    truth = state.truth[rows]
+    uniforms, shifts = sensors.draw_reading_numbers(truth.shape, sc.n_values, streams)
+    y, l0 = sensors.read(truth, q, sc.n_values, uniforms, shifts)
     # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
     live = np.zeros(w * nr, dtype=bool)
     live[flat] = True
     adjacency = _disk_graphs(state.positions, live.reshape(w, nr), sc.comm_radius)
-    l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
     lpi, beta = _consensus(config, adjacency, l0, flat)
-    states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)
-    log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)
-    log_p = belief.observed_log_likelihood(states[flat], lpi, beta, sc.n_values)  # eq. (21)
-    # sequential importance resampling (Algorithm 2)
-    new_states, new_lw, _ = belief.sir_update(
-        states[flat], log_weights[flat], log_p, sc.stay_probability, sc.n_values, streams,
-        sc.resample_threshold,
+    # eq. (21) and sequential importance resampling (Algorithm 2), in place
+    belief.observed_sir_update(
+        state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells),
+        state.log_weights.reshape(w * nr, sc.n_state_samples), flat, lpi, beta,
+        sc.stay_probability, sc.n_values, streams, sc.resample_threshold,
     )
-    states[flat], log_weights[flat] = new_states, new_lw
     if state.reference is not None:
-        rows = _row_worlds(flat, nr)
         for k in np.unique(rows):  # optional analysis: one small exact filter per world
             state.reference[k].update(y[rows == k], q[rows == k])
             state.reference[k].predict()
@@ -650,14 +658,20 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
     states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)[flat]
     log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)[flat]
     if sc.sampled_estimator == "shared_draws":
-        drawn = _shared_state_draws(states, log_weights, adjacency, flat, sc.n_obs_samples, streams)
+        source, u_row, u_index = _shared_state_draws(adjacency, flat, sc.n_obs_samples, streams)
+    elif sc.common_random_numbers:  # one row of index uniforms per world (Fig. 6)
+        worlds_drawn, u_row = np.unique(rows, return_inverse=True)
+        u_index = WorldStreams(state.rngs, worlds_drawn).random((len(worlds_drawn), sc.n_obs_samples))
+        source = None
     else:
-        # Fig. 6, as belief.draw_observation_samples, with common random numbers per world
-        index_streams = streams.shared() if sc.common_random_numbers else streams
-        index = belief.draw_indices(log_weights, sc.n_obs_samples, index_streams)
-        drawn = np.take_along_axis(states, index[:, :, None], axis=1)
-    y = sensors.sample_observations(drawn, q, sc.n_values, streams)
-    l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
+        source, u_row, u_index = None, None, streams.random((len(flat), sc.n_obs_samples))
+    u_obs, shifts = sensors.draw_reading_numbers(
+        (len(flat), sc.n_obs_samples, sc.n_cells), sc.n_values, streams
+    )
+    # Fig. 6 and eq. (19): index draws, readings and l0 (n, n_w V, n_y) in one compiled pass
+    _, y, l0 = belief.observation_samples(
+        states, log_weights, q, sc.n_values, u_index, u_obs, shifts, source, u_row
+    )
     lpi, beta = _consensus(config, adjacency, l0, flat)
     everything = bool(worlds.all())
     field, utility, grad = information.prepare(
@@ -678,8 +692,8 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
     state.field, state.field_index = _merge_fields(state.field, keep, field, flat)
 
 
-def _shared_state_draws(states, log_weights, adjacency, flat, n_obs_samples, streams):
-    """``estimators.shared_state_draws`` in every world at once: ``(n, n_y, n_w)`` int8.
+def _shared_state_draws(adjacency, flat, n_obs_samples, streams):
+    """``estimators.shared_state_draws`` in every world at once, as inputs of the sampling kernel.
 
     Each connected component of each world's graph observes the ``n_y`` states drawn by its
     lowest-indexed robot; the leaders draw from their own world's generator, in index order,
@@ -687,14 +701,20 @@ def _shared_state_draws(states, log_weights, adjacency, flat, n_obs_samples, str
 
     Parameters
     ----------
-    states : (n, n_x, n_w) int8
-        Of the robots ``flat``.
-    log_weights : (n, n_x)
     adjacency : (W, n_r, n_r) 0/1, zero for robots not in ``flat``
     flat : (n,) int
         Flat (world-major) indices of the robots, ascending.
     streams : WorldStreams
         Over the rows ``flat``.
+
+    Returns
+    -------
+    source : (n,) int64
+        Each robot's leader (a row of ``flat``), whose sample set it draws from.
+    u_row : (n,) int64
+        Each robot's component: its row of ``u_index``.
+    u_index : (n_groups, n_y) float64
+        The leaders' index uniforms.
     """
     w, nr, _ = adjacency.shape
     n = len(flat)
@@ -707,9 +727,8 @@ def _shared_state_draws(states, log_weights, adjacency, flat, n_obs_samples, str
     # labels in order of each component's lowest row, as the single environment's: world-major
     _, label = connected_components(graph, directed=False)
     _, leader = np.unique(label, return_index=True)  # each component's lowest-indexed robot
-    idx = belief.draw_indices(log_weights[leader], n_obs_samples, streams.subset(leader))
-    drawn = np.take_along_axis(states[leader], idx[:, :, None], axis=1)
-    return drawn[label]
+    u_index = streams.subset(leader).random((len(leader), n_obs_samples))
+    return leader[label].astype(np.int64), label.astype(np.int64), u_index
 
 
 def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):

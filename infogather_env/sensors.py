@@ -37,12 +37,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _belief_kernels as _k
+
 __all__ = [
     "PROFILES",
     "accuracy",
     "accuracy_and_gradient",
     "log_likelihood_tables",
     "observation_log_likelihood",
+    "draw_reading_numbers",
+    "read",
     "sample_observations",
     "SensorArray",
 ]
@@ -154,19 +158,76 @@ def observation_log_likelihood(observations: np.ndarray, q: np.ndarray, n_values
     (n_robots, n_cells * V) or (n_robots, n_cells * V, n_samples) float64
         The observed belief vector or the sampled belief matrix ``log pi_0`` (Algorithm 3).
     """
-    log_hit, log_miss = log_likelihood_tables(q, n_values)
-    values = np.arange(n_values)
-    if observations.ndim == 2:
-        match = observations[:, :, None] == values  # (nr, nw, V)
-        table = np.where(match, log_hit[:, :, None], log_miss[:, :, None])
-        return table.reshape(len(q), -1)
-    # written in the output's (nr, nw, V, ny) order directly, one value at a time
-    nr, ny, nw = observations.shape
-    seen = observations.transpose(0, 2, 1)  # (nr, nw, ny)
-    table = np.empty((nr, nw, n_values, ny))
-    for v in values:
-        table[:, :, v] = np.where(seen == v, log_hit[:, :, None], log_miss[:, :, None])
-    return table.reshape(nr, -1, ny)
+    y = np.ascontiguousarray(observations, dtype=np.int8)
+    n, nw = y.shape[0], y.shape[-1]
+    y3 = y.reshape(n, -1, nw)
+    log_hit, log_miss = log_likelihood_tables(np.asarray(q, dtype=np.float64), n_values)
+    out = np.empty((n, nw * n_values, y3.shape[1]))
+    _k.log_belief_kernel(y3, log_hit, log_miss, n_values, out)
+    return out[:, :, 0] if y.ndim == 2 else out
+
+
+def draw_reading_numbers(shape: tuple, n_values: int, rng) -> tuple[np.ndarray, np.ndarray]:
+    """The random numbers of ``shape`` readings, in the order every reading draws them.
+
+    Returns
+    -------
+    uniforms : shape float64
+        A value is kept when its uniform is below ``q``.
+    shifts : shape int64 in 1..V-1, or ``(0, 0, 0)`` (not drawn) for ``V = 2``
+        A value not kept becomes ``value + shift (mod V)``.
+    """
+    uniforms = rng.random(shape)
+    if n_values == 2:
+        return uniforms, _unused(np.int64)
+    return uniforms, rng.integers(1, n_values, size=shape)
+
+
+def _unused(dtype=np.float64) -> np.ndarray:
+    """A kernel's placeholder for an optional 3-d array it skips: ``(0, 0, 0)``."""
+    return np.zeros((0, 0, 0), dtype=dtype)
+
+
+def read(
+    values: np.ndarray,
+    q: np.ndarray,
+    n_values: int,
+    uniforms: np.ndarray,
+    shifts: np.ndarray,
+    log_belief: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Readings of given cell values through the sensors, from drawn random numbers (Sec. V-A).
+
+    Parameters
+    ----------
+    values : (n_robots, n_cells) or (n_robots, k, n_cells) int8
+        The values observed: the ground truth per robot, or state samples.
+    q : (n_robots, n_cells) float64
+    uniforms, shifts
+        From :func:`draw_reading_numbers` for ``values.shape``.
+    log_belief : bool
+        Also return the readings' compressed log belief (:func:`observation_log_likelihood`).
+
+    Returns
+    -------
+    y : values' shape, int8
+        Each value kept when its uniform is below ``q``, else shifted by its shift (mod V).
+    log_belief : (n_robots, n_cells * V) or (n_robots, n_cells * V, k) float64, or None
+    """
+    x = np.ascontiguousarray(values, dtype=np.int8)
+    n, nw = x.shape[0], x.shape[-1]
+    x3 = x.reshape(n, -1, nw)
+    k = x3.shape[1]
+    q = np.asarray(q, dtype=np.float64)
+    log_hit, log_miss = log_likelihood_tables(q, n_values) if log_belief else (q, q)
+    y = np.empty(x3.shape, dtype=np.int8)
+    lb = np.empty((n, nw * n_values, k)) if log_belief else _unused()
+    sh = _unused(np.int64) if n_values == 2 else shifts.reshape(x3.shape)
+    _k.read_kernel(x3, uniforms.reshape(x3.shape), sh, q, log_hit, log_miss, n_values, y, lb)
+    y = y.reshape(x.shape)
+    if not log_belief:
+        return y, None
+    return y, (lb[:, :, 0] if x.ndim == 2 else lb)
 
 
 def sample_observations(
@@ -186,13 +247,8 @@ def sample_observations(
     (n_robots, ..., n_cells) int8
         Each value kept with probability ``q``, else one of the other ``V - 1`` uniformly.
     """
-    extra = states.ndim - 2
-    qb = q.reshape(q.shape[0], *([1] * extra), q.shape[1])
-    wrong = rng.random(states.shape) >= qb
-    if n_values == 2:
-        return np.where(wrong, 1 - states, states).astype(np.int8)
-    shift = rng.integers(1, n_values, size=states.shape)
-    return np.where(wrong, (states + shift) % n_values, states).astype(np.int8)
+    uniforms, shifts = draw_reading_numbers(states.shape, n_values, rng)
+    return read(states, q, n_values, uniforms, shifts, log_belief=False)[0]
 
 
 class SensorArray:

@@ -3,9 +3,11 @@
 ``InfoGatherEnv`` is the one-world case of the batched engine (``infogather_env/engine.py``).
 This module keeps the plain form the package had before that: one world, the kernels called on
 the participating robots' rows, every step of Algorithm 1 spelled out in order, a
-``RobotPhysics`` pymunk space. ``tests/test_reference.py`` and ``tests/test_vector_env.py`` check
-the engine against it step by step (observations, rewards, infos, ``state()``), so the engine's
-batching, world streams and masks have an independent reference. Not shipped with the package.
+``RobotPhysics`` pymunk space; the observations, eq. (21), SIR, marginals and entropy are the
+numpy oracles of ``tests/oracle_belief.py``, not the package's compiled kernels.
+``tests/test_reference.py`` and ``tests/test_vector_env.py`` check the engine against it step
+by step (observations, rewards, infos, ``state()``), so the engine's batching, world streams,
+masks and kernels have an independent reference. Not shipped with the package.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any
 
 import gymnasium
 import numpy as np
+import oracle_belief as oracle
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
@@ -111,8 +114,8 @@ class ReferenceEnv(ParallelEnv):
             start_positions(sc), sc.safety_radius, sc.bounds, substeps=sc.physics_substeps
         )
         self.positions = self.physics.positions
-        self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
-        self.entropy = belief.entropy_bits(self.marginals)
+        self.marginals = oracle.marginals(self.states, self.log_weights, sc.n_values)
+        self.entropy = oracle.entropy_bits(self.marginals)
         # eq. (11)'s B for every robot, reused step after step (a large array: no page faults)
         self._b_buffer = np.empty((sc.n_robots, sc.n_state_samples, sc.n_obs_samples), dtype=sc.dtype)
         self.reference = (
@@ -174,8 +177,8 @@ class ReferenceEnv(ParallelEnv):
         self._observed_update()
         self.truth = evolve_truth(self.truth, sc.truth_flip_probability, sc.n_values, rng)
         old_entropy = self.entropy
-        self.marginals = belief.marginals(self.states, self.log_weights, sc.n_values)
-        self.entropy = belief.entropy_bits(self.marginals)
+        self.marginals = oracle.marginals(self.states, self.log_weights, sc.n_values)
+        self.entropy = oracle.entropy_bits(self.marginals)
         self.num_steps += 1
         self._update_released()
 
@@ -211,14 +214,14 @@ class ReferenceEnv(ParallelEnv):
         idx = np.flatnonzero(self._participating)
         q = self.sensors.accuracy(self.positions[idx], idx)
         truth = np.broadcast_to(self.truth, (len(idx), sc.n_cells))
-        y = sensors.sample_observations(truth, q, sc.n_values, rng)
+        y = oracle.sample_observations(truth, q, sc.n_values, rng)
         # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
         adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
-        l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
+        l0 = oracle.observation_log_likelihood(y, q, sc.n_values)
         lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
-        log_p = belief.observed_log_likelihood(self.states[idx], lpi, beta, sc.n_values)  # eq. (21)
+        log_p = oracle.observed_log_likelihood(self.states[idx], lpi, beta, sc.n_values)  # eq. (21)
         # sequential importance resampling (Algorithm 2)
-        new_states, new_lw, _ = belief.sir_update(
+        new_states, new_lw, _ = oracle.sir_update(
             self.states[idx], self.log_weights[idx], log_p, sc.stay_probability, sc.n_values, rng,
             sc.resample_threshold,
         )
@@ -243,15 +246,15 @@ class ReferenceEnv(ParallelEnv):
             drawn = estimators.shared_state_draws(
                 self.states[idx], self.log_weights[idx], adj, sc.n_obs_samples, self.np_random
             )
-            y = sensors.sample_observations(drawn, q, sc.n_values, self.np_random)
+            y = oracle.sample_observations(drawn, q, sc.n_values, self.np_random)
         else:
-            y = belief.draw_observation_samples(
+            y = oracle.draw_observation_samples(
                 self.states[idx], self.log_weights[idx], q, sc.n_obs_samples, sc.n_values,
                 self.np_random, sc.common_random_numbers,
             )
         self.adjacency = np.zeros((sc.n_robots, sc.n_robots), dtype=np.int8)
         self.adjacency[np.ix_(idx, idx)] = adj
-        l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
+        l0 = oracle.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
         lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
         field, utility, grad = information.prepare(
             self.states[idx], self.log_weights[idx], y, lpi,
