@@ -7,8 +7,9 @@ Resampling: systematic, applied per robot when its effective sample size
 ``ESS = 1 / sum(w**2)`` is below ``threshold * n_state_samples`` (strictly). The ESS is computed
 from the weights scaled by the largest, ``(sum e)**2 / sum e**2`` with ``e = w / max w``, so equal
 weights give exactly ``n_state_samples`` for every ``n_state_samples``: ``threshold = 0`` never
-resamples, ``threshold = 1`` resamples every robot whose weights are not all equal (a set of equal
-weights, which resampling would return unchanged, is left as it is and draws nothing).
+resamples, ``threshold = 1`` resamples every robot whose weights differ (``ESS = n_x / (1 + cv**2)``
+with ``cv`` the weights' relative spread; a spread below about 1e-7 rounds to ``n_x``), and a set
+of equal weights, which resampling would return unchanged, is left as it is and draws nothing.
 
 The work is done by compiled kernels (``_belief_kernels``), one pass per robot; the functions here
 draw the random numbers from the generator first, in the order and shapes documented on each, and
