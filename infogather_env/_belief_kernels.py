@@ -25,13 +25,14 @@ _JIT = {"cache": True, "nogil": True}
 def keep_or_switch(x, u, shift, keep, n_values):
     """``x`` kept when ``u < keep``, else ``x + shift (mod V)``, ``shift`` in 1..V-1 (``1 - x`` for V = 2).
 
-    Both the sensor (Sec. V-A, ``keep = q``) and the transition model (``keep = stay``).
+    Both the sensor (Sec. V-A, ``keep = q``) and the transition model (``keep = stay``). Written
+    without branches (the comparison is a coin flip the processor cannot predict).
     """
-    if u < keep:
-        return x
+    switch = np.int64(u >= keep)
     if n_values == 2:
-        return 1 - x
-    return (x + shift) % n_values
+        return x ^ switch
+    r = x + switch * shift  # < 2 V
+    return r - n_values * np.int64(r >= n_values)
 
 
 @numba.njit(**_JIT)
@@ -47,16 +48,31 @@ def weights_cdf(log_weights, cdf):
 
 
 @numba.njit(**_JIT)
-def search_right(cdf, u):
-    """The first ``j`` with ``cdf[j] > u`` (``searchsorted(side="right")``), at most ``n_x - 1``."""
-    lo, hi = 0, cdf.shape[0]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if cdf[mid] <= u:
-            lo = mid + 1
-        else:
-            hi = mid
-    return min(lo, cdf.shape[0] - 1)
+def guide_table(cdf, guide):
+    """``guide[b]``: the first ``j`` with ``cdf[j] > b / n_b`` (at most ``n_x - 1``), ``n_b = len(guide)``."""
+    nx, nb = cdf.shape[0], guide.shape[0]
+    j = 0
+    for b in range(nb):
+        t = b / nb
+        while j < nx - 1 and cdf[j] <= t:
+            j += 1
+        guide[b] = j
+
+
+@numba.njit(**_JIT)
+def search_right(cdf, guide, u):
+    """The first ``j`` with ``cdf[j] > u`` (``searchsorted(side="right")``), at most ``n_x - 1``.
+
+    Starts at the guide table's entry for ``u`` and steps to the answer (a step or two on
+    average); the backward steps make it exact whatever the rounding of ``u * n_b``.
+    """
+    nx, nb = cdf.shape[0], guide.shape[0]
+    j = guide[min(np.int64(u * nb), nb - 1)]
+    while j > 0 and cdf[j - 1] > u:
+        j -= 1
+    while j < nx - 1 and cdf[j] <= u:
+        j += 1
+    return j
 
 
 @numba.njit(**_JIT)
@@ -69,12 +85,13 @@ def log_belief_row(y, log_hit, log_miss, n_values, out):
     k, nw = y.shape
     seen = np.empty(k, dtype=np.int64)
     for m in range(nw):
+        hit, miss = log_hit[m], log_miss[m]
         for ell in range(k):
             seen[ell] = y[ell, m]
         for v in range(n_values):
             row = m * n_values + v
             for ell in range(k):
-                out[row, ell] = log_hit[m] if seen[ell] == v else log_miss[m]
+                out[row, ell] = hit if seen[ell] == v else miss
 
 
 @numba.njit(**_JIT)
@@ -178,10 +195,12 @@ def sample_kernel(states, log_weights, source, u_row, u_index, u_obs, shifts, q,
     for i in numba.prange(n):
         s = source[i]
         cdf = np.empty(nx)
+        guide = np.empty(nx, dtype=np.int64)
         weights_cdf(log_weights[s], cdf)
+        guide_table(cdf, guide)
         r = u_row[i]
         for ell in range(ny):
-            j = search_right(cdf, u_index[r, ell])  # inverse CDF of the weights
+            j = search_right(cdf, guide, u_index[r, ell])  # inverse CDF of the weights
             index[i, ell] = j
             for m in range(nw):
                 sh = shifts[i, ell, m] if shifts.shape[0] else 0
@@ -196,9 +215,11 @@ def draw_kernel(log_weights, u_row, uniforms, index):
     n, nx = log_weights.shape
     for i in numba.prange(n):
         cdf = np.empty(nx)
+        guide = np.empty(nx, dtype=np.int64)
         weights_cdf(log_weights[i], cdf)
+        guide_table(cdf, guide)
         for ell in range(index.shape[1]):
-            index[i, ell] = search_right(cdf, uniforms[u_row[i], ell])
+            index[i, ell] = search_right(cdf, guide, uniforms[u_row[i], ell])
 
 
 @numba.njit(parallel=True, **_JIT)
