@@ -157,25 +157,6 @@ def entropy_row(marginals):
 
 # --------------------------------------------------------------------------- kernels
 @numba.njit(parallel=True, **_JIT)
-def read_kernel(values, uniforms, shifts, q, log_hit, log_miss, n_values, y, log_belief):
-    """Readings of given values through each robot's sensor, and their log belief (Sec. V-A).
-
-    values, uniforms, shifts : (n, k, n_w) int8, float64, int64 (``shifts``: ``(0, 0, 0)`` for V = 2)
-    q, log_hit, log_miss : (n, n_w) float64
-    y : (n, k, n_w) int8, written
-    log_belief : (n, n_w V, k) float64, written (skipped when ``(0, 0, 0)``)
-    """
-    n, k, nw = values.shape
-    for i in numba.prange(n):
-        for ell in range(k):
-            for m in range(nw):
-                s = shifts[i, ell, m] if shifts.shape[0] else 0
-                y[i, ell, m] = keep_or_switch(values[i, ell, m], uniforms[i, ell, m], s, q[i, m], n_values)
-        if log_belief.shape[0]:
-            log_belief_row(y[i], log_hit[i], log_miss[i], n_values, log_belief[i])
-
-
-@numba.njit(parallel=True, **_JIT)
 def sample_kernel(states, log_weights, source, u_row, u_index, u_obs, shifts, q, log_hit, log_miss,
                   n_values, index, y, log_belief):
     """Observation samples (Fig. 6) and the sampled log belief matrix (eq. 19, Remark 9) in one pass.
@@ -270,16 +251,21 @@ def resample_kernel(states, log_weights, rows, uniforms, log_uniform):
 
     uniforms : (n, 1) float64, one offset per row;  log_uniform : ``-log n_x``
     """
-    nx = states.shape[1]
+    nx, nw = states.shape[1], states.shape[2]
     for k in numba.prange(rows.shape[0]):
         i = rows[k]
-        weights = np.exp(log_weights[i])
+        weights = np.empty(nx)
+        old = np.empty((nx, nw), dtype=np.int8)
+        for j in range(nx):
+            weights[j] = np.exp(log_weights[i, j])
+            for m in range(nw):
+                old[j, m] = states[i, j, m]
         cdf = np.empty(nx)
         index = np.empty(nx, dtype=np.int64)
         systematic_row(weights, uniforms[k, 0], cdf, index)
-        old = states[i].copy()
         for ell in range(nx):
-            states[i, ell] = old[index[ell]]
+            for m in range(nw):
+                states[i, ell, m] = old[index[ell], m]
             log_weights[i, ell] = log_uniform
 
 
@@ -320,7 +306,9 @@ def marginals_kernel(states, log_weights, marginals, entropy):
     """
     n, nx, nw = states.shape
     for i in numba.prange(n):
-        marginals[i] = 0.0
+        for m in range(nw):
+            for v in range(marginals.shape[2]):
+                marginals[i, m, v] = 0.0
         for j in range(nx):
             w = np.exp(log_weights[i, j])
             for m in range(nw):

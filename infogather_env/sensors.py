@@ -198,6 +198,10 @@ def read(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Readings of given cell values through the sensors, from drawn random numbers (Sec. V-A).
 
+    Each row of ``values`` is read as a sample set holding that one state: the sampling kernel
+    of ``belief.observation_samples`` with every index draw certain, so real and sampled
+    observations go through the same compiled code.
+
     Parameters
     ----------
     values : (n_robots, n_cells) or (n_robots, k, n_cells) int8
@@ -206,28 +210,36 @@ def read(
     uniforms, shifts
         From :func:`draw_reading_numbers` for ``values.shape``.
     log_belief : bool
-        Also return the readings' compressed log belief (:func:`observation_log_likelihood`).
+        Also return the readings' compressed log belief (:func:`observation_log_likelihood`);
+        only for 2-d ``values``.
 
     Returns
     -------
     y : values' shape, int8
         Each value kept when its uniform is below ``q``, else shifted by its shift (mod V).
-    log_belief : (n_robots, n_cells * V) or (n_robots, n_cells * V, k) float64, or None
+    log_belief : (n_robots, n_cells * V) float64, or None
     """
     x = np.ascontiguousarray(values, dtype=np.int8)
     n, nw = x.shape[0], x.shape[-1]
-    x3 = x.reshape(n, -1, nw)
-    k = x3.shape[1]
-    q = np.asarray(q, dtype=np.float64)
-    log_hit, log_miss = log_likelihood_tables(q, n_values) if log_belief else (q, q)
-    y = np.empty(x3.shape, dtype=np.int8)
-    lb = np.empty((n, nw * n_values, k)) if log_belief else _unused()
-    sh = _unused(np.int64) if n_values == 2 else shifts.reshape(x3.shape)
-    _k.read_kernel(x3, uniforms.reshape(x3.shape), sh, q, log_hit, log_miss, n_values, y, lb)
-    y = y.reshape(x.shape)
-    if not log_belief:
-        return y, None
-    return y, (lb[:, :, 0] if x.ndim == 2 else lb)
+    k = x.size // max(n * nw, 1)
+    if log_belief and x.ndim != 2:
+        raise ValueError(f"values: log_belief needs (n_robots, n_cells) values, got {x.shape}")
+    rows = n * k  # one single-state set per reading
+    q_rows = np.asarray(q, dtype=np.float64)
+    if k != 1:
+        q_rows = np.repeat(q_rows, k, axis=0)
+    log_hit, log_miss = log_likelihood_tables(q_rows, n_values) if log_belief else (q_rows, q_rows)
+    y = np.empty((rows, 1, nw), dtype=np.int8)
+    lb = np.empty((rows, nw * n_values, 1)) if log_belief else _unused()
+    sh = _unused(np.int64) if n_values == 2 else shifts.reshape(rows, 1, nw)
+    index = np.empty((rows, 1), dtype=np.int64)
+    everyone = np.arange(rows)
+    _k.sample_kernel(
+        x.reshape(rows, 1, nw), np.zeros((rows, 1)), everyone, np.zeros(rows, dtype=np.int64),
+        np.zeros((1, 1)), uniforms.reshape(rows, 1, nw), sh, q_rows, log_hit, log_miss, n_values,
+        index, y, lb,
+    )
+    return y.reshape(x.shape), (lb[:, :, 0] if log_belief else None)
 
 
 def sample_observations(
