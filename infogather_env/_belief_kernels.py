@@ -6,7 +6,7 @@ or allocates an output. Each kernel loops over robots with ``numba.prange``: ite
 reads and writes robot ``k``'s rows only, with its own scratch, so the results do not depend on
 the number of threads. All kernels are compiled on first use (``cache=True``) for one set of
 argument types: ``int8`` values, ``int64`` indices and shifts, ``float64`` everything else; an
-unused optional array is passed with a zero leading dimension.
+unused optional array is passed as :func:`skipped` (a zero leading dimension).
 
 Shapes: ``n`` robots, ``n_x`` state samples, ``n_y`` observation samples (or ``k`` readings),
 ``n_w`` cells, ``V`` values per cell.
@@ -18,6 +18,11 @@ import numba
 import numpy as np
 
 _JIT = {"cache": True, "nogil": True}
+
+
+def skipped(dtype=np.float64) -> np.ndarray:
+    """The placeholder of an optional 3-d array a kernel skips: ``(0, 0, 0)``."""
+    return np.zeros((0, 0, 0), dtype=dtype)
 
 
 # --------------------------------------------------------------------------- per-row helpers

@@ -190,8 +190,8 @@ def observation_samples(
     log_hit, log_miss = sensors.log_likelihood_tables(q, n_values) if log_belief else (q, q)
     index = np.empty((n, ny), dtype=np.int64)
     y = np.empty((n, ny, nw), dtype=np.int8)
-    lb = np.empty((n, nw * n_values, ny)) if log_belief else sensors._unused()
-    sh = sensors._unused(np.int64) if n_values == 2 else shifts
+    lb = np.empty((n, nw * n_values, ny)) if log_belief else _k.skipped()
+    sh = _k.skipped(np.int64) if n_values == 2 else shifts
     _k.sample_kernel(
         np.ascontiguousarray(states, dtype=np.int8), _f64(log_weights), source, u_row,
         _f64(u_index), _f64(u_obs), sh, q, log_hit, log_miss, n_values, index, y, lb,
@@ -350,6 +350,10 @@ def observed_sir_update(
     (n,) bool
         The robots resampled.
     """
+    for name, arr, dtype in (("states", states, np.int8), ("log_weights", log_weights, np.float64)):
+        if arr.dtype != dtype or not arr.flags.c_contiguous or not arr.flags.writeable:
+            raise ValueError(f"{name}: must be a writeable C-contiguous {np.dtype(dtype)} array "
+                             "(it is updated in place)")
     return _sir(
         states, log_weights, np.asarray(rows, dtype=np.int64), _f64(log_pi), _f64(beta),
         np.zeros((0, 0)), stay_probability, n_values, rng, threshold,
@@ -362,7 +366,7 @@ def _sir(states, log_weights, rows, log_pi, beta, log_p, stay, n_values, rng, th
     if stay < 1.0:  # Algorithm 2, line 3: the prediction's random numbers
         u_move, shifts = sensors.draw_reading_numbers((n, nx, nw), n_values, rng)
     else:
-        u_move, shifts = sensors._unused(), sensors._unused(np.int64)
+        u_move, shifts = _k.skipped(), _k.skipped(np.int64)
     resampled = np.empty(n, dtype=bool)
     _k.sir_kernel(
         states, log_weights, rows, log_pi, beta, log_p, u_move, shifts, float(stay), n_values,

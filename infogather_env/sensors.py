@@ -179,13 +179,8 @@ def draw_reading_numbers(shape: tuple, n_values: int, rng) -> tuple[np.ndarray, 
     """
     uniforms = rng.random(shape)
     if n_values == 2:
-        return uniforms, _unused(np.int64)
+        return uniforms, _k.skipped(np.int64)
     return uniforms, rng.integers(1, n_values, size=shape)
-
-
-def _unused(dtype=np.float64) -> np.ndarray:
-    """A kernel's placeholder for an optional 3-d array it skips: ``(0, 0, 0)``."""
-    return np.zeros((0, 0, 0), dtype=dtype)
 
 
 def read(
@@ -230,8 +225,8 @@ def read(
         q_rows = np.repeat(q_rows, k, axis=0)
     log_hit, log_miss = log_likelihood_tables(q_rows, n_values) if log_belief else (q_rows, q_rows)
     y = np.empty((rows, 1, nw), dtype=np.int8)
-    lb = np.empty((rows, nw * n_values, 1)) if log_belief else _unused()
-    sh = _unused(np.int64) if n_values == 2 else shifts.reshape(rows, 1, nw)
+    lb = np.empty((rows, nw * n_values, 1)) if log_belief else _k.skipped()
+    sh = _k.skipped(np.int64) if n_values == 2 else shifts.reshape(rows, 1, nw)
     index = np.empty((rows, 1), dtype=np.int64)
     everyone = np.arange(rows)
     _k.sample_kernel(

@@ -184,6 +184,8 @@ def test_observed_sir_update_equals_the_oracle(n_values, stay, threshold):
     others = np.array([1, 4])
     np.testing.assert_array_equal(states[others], states0[others])
     np.testing.assert_array_equal(lw[others], lw0[others])
+    with pytest.raises(ValueError, match="states"):  # a copy would lose the update
+        belief.observed_sir_update(states[:, :, ::2], lw, rows, log_pi, beta, stay, n_values, rk)
     if threshold == 0.5:  # both branches exercised
         np.testing.assert_array_equal(resampled, [False, False, True, True])
     # eq. (21) alone, and the public sir_update on the same log p
