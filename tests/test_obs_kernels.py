@@ -146,6 +146,8 @@ def test_observation_of_the_truth_equals_the_oracle(n_values, profile):
     assert l0.shape == (6, 10 * n_values)
     np.testing.assert_allclose(l0, l0_ref, rtol=RTOL)
     np.testing.assert_allclose(sensors.observation_log_likelihood(y, q, n_values), l0_ref, rtol=RTOL)
+    with pytest.raises(ValueError, match="values"):  # the log belief of 3-d readings: not this way
+        sensors.read(rows[:, None], q, n_values, uniforms, shifts)
     # the public sampler and the sampled (3-d) layout
     ys = sensors.sample_observations(np.stack([rows, rows], 1), q, n_values, np.random.default_rng(4))
     ys_ref = oracle.sample_observations(np.stack([rows, rows], 1), q, n_values, np.random.default_rng(4))
@@ -269,7 +271,8 @@ for kw in ({"n_values": 3, "stay_probability": 0.9, "resample_threshold": 1.0},
         st = venv._state  # the engine state (EngineState)
         for arr in (out[0], st.states, st.log_weights, st.marginals, st.entropy):
             h.update(np.ascontiguousarray(arr).tobytes())
-print(h.hexdigest())
+import numba
+print(numba.get_num_threads(), h.hexdigest())
 """
 
 
@@ -282,6 +285,8 @@ def test_results_do_not_depend_on_the_thread_count():
         done = subprocess.run([sys.executable, "-c", _THREAD_SCRIPT], env=env, cwd=root,
                               capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-2000:]
-        digests.append(done.stdout.strip())
+        used, digest = done.stdout.split()
+        assert used == threads  # the kernels really ran on that many threads
+        digests.append(digest)
     assert digests[0] == digests[1]
     assert len(digests[0]) == len(hashlib.sha256().hexdigest())
