@@ -44,10 +44,19 @@ from .estimators import ESTIMATORS
 from .sensors import PROFILES
 from .world import Partition
 
-__all__ = ["Scenario", "get", "names", "NAMED_STARTS", "start_positions"]
+__all__ = ["Scenario", "UnknownOption", "get", "names", "NAMED_STARTS", "start_positions"]
 
 NAMED_STARTS = ("bottom_edge", "bottom_boundary", "point", "spread", "center")
 _PER_ROBOT = ("sensor_radii", "max_accuracy")
+
+
+class UnknownOption(TypeError, ValueError):
+    """A keyword argument that is neither an env option nor a Scenario field.
+
+    A ``TypeError`` with Python's wording ("... got an unexpected keyword argument 'x'"), as
+    callers that probe optional keywords expect (TorchRL's ``GymEnv`` retries without
+    ``frameskip``), and a ``ValueError`` like every other bad input of the package.
+    """
 
 
 @dataclass(frozen=True)
@@ -292,11 +301,17 @@ class Scenario:
 
         When ``n_robots`` changes without new per-robot tuples, the tuples repeat cyclically; a
         named ``start`` adapts to the new count (explicit positions must be given anew).
-        ``min_accuracy`` follows ``n_values`` (it is always ``1 / n_values``).
+        ``min_accuracy`` follows ``n_values`` (it is always ``1 / n_values``). A name that is
+        not a field raises :class:`UnknownOption` (a ``TypeError`` and a ``ValueError``).
         """
-        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        fields = [f.name for f in dataclasses.fields(self)]
+        unknown = [name for name in changes if name not in fields]  # in call order, as Python
         if unknown:
-            raise ValueError(f"unknown Scenario field(s): {sorted(unknown)}")
+            also = f"; also unknown: {', '.join(map(repr, unknown[1:]))}" if len(unknown) > 1 else ""
+            # Python's wording names the first only: a caller probing one keyword sees its own name
+            raise UnknownOption(
+                f"Scenario.replace() got an unexpected keyword argument {unknown[0]!r} (neither an env "
+                f"option nor a Scenario field{also}; the fields are {', '.join(fields)})")
         changes.setdefault("min_accuracy", None)
         if "n_robots" in changes:
             n = changes["n_robots"]

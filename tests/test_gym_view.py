@@ -165,3 +165,16 @@ def test_bad_actions_raise_value_error_before_any_change(bad, words):
         with pytest.raises(ValueError, match=words):
             env.step(bad)
     np.testing.assert_array_equal(env.par_env.state(), before)
+
+
+@pytest.mark.parametrize("factory", [
+    lambda **kw: gymnasium.make("infogather/Indoor-v0", **kw),
+    lambda **kw: gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **kw),
+    lambda **kw: infogather_v0.parallel_env(**kw),
+    lambda **kw: infogather_v0.env(**kw),
+    lambda **kw: infogather_v0.vector_env(2, **kw),
+])
+def test_unknown_keyword_raises_pythons_type_error_on_every_face(factory):
+    with pytest.raises(TypeError, match="got an unexpected keyword argument 'frameskip'") as excinfo:
+        factory(frameskip=4)
+    assert isinstance(excinfo.value, ValueError)

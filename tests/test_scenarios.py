@@ -445,3 +445,20 @@ def test_custom_partition_scenario():
     pts = start_positions(sc)
     lo, hi = np.asarray(sc.bounds)
     assert np.all(pts >= lo) and np.all(pts <= hi)
+
+
+def test_unknown_keyword_is_a_type_error_in_pythons_words():
+    """Callers that probe a keyword (TorchRL's GymEnv and ``frameskip``) catch Python's TypeError;
+    the package's own callers catch ValueError: the error is both."""
+    with pytest.raises(scenarios.UnknownOption) as excinfo:
+        scenarios.get("indoor", frameskip=4)
+    err = excinfo.value
+    assert isinstance(err, TypeError) and isinstance(err, ValueError)
+    assert str(err).startswith("Scenario.replace() got an unexpected keyword argument 'frameskip' (")
+    assert "n_consensus_rounds" in str(err)  # the fields are listed
+    # several: the first in call order is named in Python's words, the others after it
+    with pytest.raises(TypeError) as excinfo:
+        scenarios.get("indoor").replace(zeta=1, n_robots=3, alpha=2)
+    assert "unexpected keyword argument 'zeta'" in str(excinfo.value)
+    assert "unexpected keyword argument 'alpha'" not in str(excinfo.value)
+    assert "also unknown: 'alpha'" in str(excinfo.value)
