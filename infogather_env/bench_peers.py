@@ -6,18 +6,22 @@ one thread, so that infogather's agent-steps per second have a familiar scale be
 =================  ==========================================  ======  ======  ===========
 peer               environment                                 agents  worlds  actions
 =================  ==========================================  ======  ======  ===========
-``pursuit``        PettingZoo ``sisl.pursuit_v5`` (parallel)   8       1       Discrete(5)
-``simple_spread``  MPE2 ``simple_spread_v3`` (parallel, N=3)   3       1       Discrete(5)
+``pursuit``        PettingZoo ``sisl.pursuit_vN`` (parallel)   8       1       Discrete(5)
+``simple_spread``  MPE2 ``simple_spread_vN`` (parallel, N=3)   3       1       Discrete(5)
 ``transport``      VMAS ``transport``, CPU, batched            4       32      Box(2)
 =================  ==========================================  ======  ======  ===========
 
-All three use their default arguments. An **agent-step** is one agent acting once in one world:
-a parallel step of pursuit is 8 agent-steps, one batched step of VMAS transport over 32 worlds is
-32 x 4 = 128. Random actions are drawn inside the timed loop: ``action_space(agent).sample()``
-for the PettingZoo API, and for VMAS one ``torch.rand`` over ``(n_agents, num_envs, 2)`` scaled to
-the action box (as a batched policy would hand them over; VMAS's own ``get_random_actions``, a
-loop over agents and action components, would add about 40 % to the step). The resets when
-episodes end are timed too (simple_spread every 25 steps, pursuit every 500).
+``_vN`` is the newest version the installed package ships (the PettingZoo convention: a module per
+version, the old ones removed): ``pursuit_v6`` in PettingZoo 1.28, ``simple_spread_v4`` in MPE2
+1.2; the row's ``env`` names the one timed. All three use their default arguments.
+
+An **agent-step** is one agent acting once in one world: a parallel step of pursuit is 8
+agent-steps, one batched step of VMAS transport over 32 worlds is 32 x 4 = 128. Random actions
+are drawn inside the timed loop: ``action_space(agent).sample()`` for the PettingZoo API, and
+for VMAS one ``torch.rand`` over ``(n_agents, num_envs, 2)`` scaled to the action box (as a
+batched policy would hand them over; VMAS's own ``get_random_actions``, a loop over agents and
+action components, would add about 40 % to the step). The resets when episodes end are timed too
+(simple_spread every 25 steps, pursuit every 500).
 
 Method. After ``warmup_steps`` untimed steps, the loop runs until ``seconds`` of wall time have
 passed or ``max_steps`` steps are done, whichever comes first. The rate is agent-steps divided
@@ -40,6 +44,8 @@ import contextlib
 import importlib
 import math
 import os
+import pkgutil
+import re
 import time
 from collections.abc import Callable
 
@@ -47,6 +53,7 @@ from ._blas import single_threaded
 
 __all__ = [
     "PEERS",
+    "newest_module",
     "bench_pursuit",
     "bench_simple_spread",
     "bench_transport",
@@ -78,6 +85,36 @@ def _row(peer: str, env: str, **fields) -> dict:
 
 def _missing(peer: str, env: str, exc: ImportError, package: str) -> dict:
     return _row(peer, env, status=f"not installed ({package}: {exc})")
+
+
+def newest_module(package: str, stem: str) -> str:
+    """Name of the newest versioned module ``package.stem_vN`` (largest ``N``) that is installed.
+
+    Parameters
+    ----------
+    package : str
+        A package holding versioned environment modules, e.g. ``"pettingzoo.sisl"``.
+    stem : str
+        The environment's name without its version, e.g. ``"pursuit"``.
+
+    Raises
+    ------
+    ImportError
+        If ``package`` cannot be imported or holds no ``stem_v<N>`` module.
+    """
+    path = importlib.import_module(package).__path__  # lists the modules without importing them
+    pattern = re.compile(rf"{re.escape(stem)}_v(\d+)")
+    versions = [int(m.group(1)) for info in pkgutil.iter_modules(path)
+                if (m := pattern.fullmatch(info.name))]
+    if not versions:
+        raise ImportError(f"no module {package}.{stem}_v<N>")
+    return f"{package}.{stem}_v{max(versions)}"
+
+
+def _import_newest(package: str, stem: str):
+    """``(name, module)`` of :func:`newest_module` (``ImportError`` as it raises)."""
+    name = newest_module(package, stem)
+    return name, importlib.import_module(name)
 
 
 def _measure(step: Callable[[], int], seconds: float, max_steps: int | None, warmup_steps: int) -> dict:
@@ -134,7 +171,7 @@ def _parallel_row(peer: str, env_name: str, version: str, env, seconds, max_step
 
 def bench_pursuit(seconds: float = 2.0, max_steps: int | None = None, warmup_steps: int = 20,
                   seed: int = 0) -> dict:
-    """Agent-steps/s of PettingZoo pursuit (``sisl.pursuit_v5``, or v4 on older PettingZoo).
+    """Agent-steps/s of PettingZoo pursuit (the newest ``sisl.pursuit_vN``).
 
     Parameters
     ----------
@@ -153,16 +190,10 @@ def bench_pursuit(seconds: float = 2.0, max_steps: int | None = None, warmup_ste
         One row (see ``peer_rows``).
     """
     _check_budget(seconds, max_steps, warmup_steps)
-    candidates = ("pettingzoo.sisl.pursuit_v5", "pettingzoo.sisl.pursuit_v4")
-    module = None
-    for env_name in candidates:
-        try:
-            module = importlib.import_module(env_name)
-            break
-        except ImportError as exc:
-            error = exc
-    if module is None:
-        return _missing("pursuit", candidates[0], error, "pettingzoo")
+    try:
+        env_name, module = _import_newest("pettingzoo.sisl", "pursuit")
+    except ImportError as exc:
+        return _missing("pursuit", "pettingzoo.sisl.pursuit_vN", exc, "pettingzoo")
     import pettingzoo
 
     return _parallel_row("pursuit", env_name, f"pettingzoo {pettingzoo.__version__}",
@@ -171,17 +202,16 @@ def bench_pursuit(seconds: float = 2.0, max_steps: int | None = None, warmup_ste
 
 def bench_simple_spread(seconds: float = 2.0, max_steps: int | None = None, warmup_steps: int = 20,
                         seed: int = 0) -> dict:
-    """Agent-steps/s of MPE2 ``simple_spread_v3`` (parallel API, default N = 3, discrete actions).
+    """Agent-steps/s of MPE2's newest ``simple_spread_vN`` (parallel API, default N = 3, discrete actions).
 
     Parameters and return value as in ``bench_pursuit``.
     """
     _check_budget(seconds, max_steps, warmup_steps)
-    env_name = "mpe2.simple_spread_v3"
     try:
-        module = importlib.import_module(env_name)
+        env_name, module = _import_newest("mpe2", "simple_spread")
         mpe2 = importlib.import_module("mpe2")
     except ImportError as exc:
-        return _missing("simple_spread", env_name, exc, "mpe2")
+        return _missing("simple_spread", "mpe2.simple_spread_vN", exc, "mpe2")
     from importlib.metadata import PackageNotFoundError, version
 
     try:

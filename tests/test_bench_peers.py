@@ -1,3 +1,4 @@
+import importlib.metadata
 import math
 import subprocess
 import sys
@@ -25,18 +26,30 @@ def _check_ok_row(row, peer, n_agents, num_envs):
     assert row["wall_agent_steps_per_s"] == pytest.approx(row["agent_steps"] / row["wall_s"])
 
 
-def test_pursuit_rate():
-    pytest.importorskip("pettingzoo.sisl.pursuit_v5")
-    _check_ok_row(bench_peers.bench_pursuit(**TINY), "pursuit", n_agents=8, num_envs=1)
+def _require(distribution):
+    """Skip only when ``distribution`` is not installed: installed but not benchmarkable is a failure
+    (a peer renamed its module), which ``importorskip`` would hide."""
+    try:
+        importlib.metadata.version(distribution)
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip(f"{distribution} is not installed (the [bench] extra)")
+
+
+def test_pursuit_rate():  # PettingZoo is a core dependency: never skipped
+    row = bench_peers.bench_pursuit(**TINY)
+    _check_ok_row(row, "pursuit", n_agents=8, num_envs=1)
+    assert row["env"] == bench_peers.newest_module("pettingzoo.sisl", "pursuit")
 
 
 def test_simple_spread_rate():
-    pytest.importorskip("mpe2")
-    _check_ok_row(bench_peers.bench_simple_spread(**TINY), "simple_spread", n_agents=3, num_envs=1)
+    _require("mpe2")
+    row = bench_peers.bench_simple_spread(**TINY)
+    _check_ok_row(row, "simple_spread", n_agents=3, num_envs=1)
+    assert row["env"] == bench_peers.newest_module("mpe2", "simple_spread")
 
 
 def test_simple_spread_resets_between_episodes():
-    pytest.importorskip("mpe2")
+    _require("mpe2")
     # simple_spread ends every 25 cycles: 60 steps cross two resets and every step still counts 3
     row = bench_peers.bench_simple_spread(seconds=30.0, max_steps=60, warmup_steps=0)
     assert row["status"] == "ok"
@@ -44,16 +57,16 @@ def test_simple_spread_resets_between_episodes():
 
 
 def test_transport_rate_and_torch_threads_restored():
-    torch = pytest.importorskip("torch")
-    pytest.importorskip("vmas")
+    _require("vmas")
+    import torch
     before = torch.get_num_threads()
     _check_ok_row(bench_peers.bench_transport(**TINY, num_envs=32), "transport", n_agents=4, num_envs=32)
     assert torch.get_num_threads() == before
 
 
 @pytest.mark.parametrize("bench, modules", [
-    (bench_peers.bench_pursuit, ["pettingzoo.sisl.pursuit_v5", "pettingzoo.sisl.pursuit_v4"]),
-    (bench_peers.bench_simple_spread, ["mpe2", "mpe2.simple_spread_v3"]),
+    (bench_peers.bench_pursuit, ["pettingzoo.sisl"]),
+    (bench_peers.bench_simple_spread, ["mpe2"]),
     (bench_peers.bench_transport, ["vmas"]),
 ])
 def test_missing_peer_gives_a_row(monkeypatch, bench, modules):
@@ -65,8 +78,7 @@ def test_missing_peer_gives_a_row(monkeypatch, bench, modules):
 
 
 def test_peer_rows_one_per_peer_and_table(monkeypatch):
-    for name in ("pettingzoo.sisl.pursuit_v5", "pettingzoo.sisl.pursuit_v4", "mpe2",
-                 "mpe2.simple_spread_v3", "vmas"):
+    for name in ("pettingzoo.sisl", "mpe2", "vmas"):
         monkeypatch.setitem(sys.modules, name, None)
     rows = bench_peers.peer_rows(seconds=1.0)
     assert [r["peer"] for r in rows] == list(bench_peers.PEERS)
@@ -106,9 +118,24 @@ def test_import_is_light():
 
 
 def test_main_prints_table(monkeypatch, capsys):
-    for name in ("mpe2", "mpe2.simple_spread_v3", "vmas"):
+    for name in ("mpe2", "vmas"):
         monkeypatch.setitem(sys.modules, name, None)
-    pytest.importorskip("pettingzoo.sisl.pursuit_v5")
     assert bench_peers.main(["--seconds", "30", "--max-steps", "2", "--warmup-steps", "0"]) == 0
     out = capsys.readouterr().out
     assert "pursuit" in out and out.count("not installed") == 2
+
+
+def test_newest_module_takes_the_largest_version_number(tmp_path, monkeypatch):
+    pkg = tmp_path / "peerpkg"
+    pkg.mkdir()
+    for name in ("__init__", "spread_v2", "spread_v10", "spread_v9", "spread_vx", "spreads_v99",
+                 "other_v50"):
+        (pkg / f"{name}.py").write_text("")
+    (pkg / "spread_v11").mkdir()  # a package directory without __init__.py is no module
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert bench_peers.newest_module("peerpkg", "spread") == "peerpkg.spread_v10"  # 10 > 9 > 2
+    assert bench_peers.newest_module("peerpkg", "other") == "peerpkg.other_v50"
+    with pytest.raises(ImportError, match="peerpkg.missing_v<N>"):
+        bench_peers.newest_module("peerpkg", "missing")
+    with pytest.raises(ImportError):
+        bench_peers.newest_module("no_such_peer_package", "spread")
