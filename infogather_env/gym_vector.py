@@ -18,16 +18,23 @@ a dict of arrays with a leading ``N`` (and Gymnasium's ``_key`` masks): ``entrop
 ``(N, n_r)`` (NaN for failed robots), ``alive`` ``(N, n_r)`` bool and, with
 ``centralized_reference=True``, ``centralized_entropy_bits`` ``(N,)``.
 
-Autoreset: same-step (``metadata["autoreset_mode"]``): a world whose episode ended is reset in
-the same call; ``infos["final_obs"]`` (an object array, an observation where
-``infos["_final_obs"]``) and ``infos["final_info"]`` keep the ended episode's last.
+Autoreset (``autoreset_mode``, in ``metadata["autoreset_mode"]``): ``"same_step"`` (default): a
+world whose episode ended is reset in the same call; ``infos["final_obs"]`` (an object array, an
+observation where ``infos["_final_obs"]``) and ``infos["final_info"]`` keep the ended episode's
+last. ``"next_step"`` (``gymnasium.make_vec(id, num_envs=N, autoreset_mode="next_step")``, as
+Gymnasium's ``SyncVectorEnv``): the ended episode's last observation is returned as it is, and the
+world's next step ignores its action and returns the reset's observation with reward 0. Gymnasium's
+``VectorObservationWrapper`` family (``NormalizeObservation``, ``TransformObservation``, ...)
+accepts only next-step. ``make_vec``'s ``wrappers=`` and ``vector_kwargs=`` are refused by
+Gymnasium for any vector entry point: with ``vectorization_mode="sync"`` they work on a
+``SyncVectorEnv`` of single views, one world at a time.
 
 Seeding: ``reset(seed=s)`` seeds world ``k`` with ``s + k``: world ``k`` then follows
 ``gymnasium.make(id)`` reset with ``s + k``; its ``e``-th automatic reset is seeded with
 ``s + k + e * N`` (``vector_env.py``).
 
 TorchRL: ``torchrl.envs.GymWrapper(gymnasium.make_vec(id, num_envs=N))`` is a batched TorchRL
-env of batch size ``(N,)`` (it reads ``autoreset_mode`` and ``final_obs``).
+env of batch size ``(N,)`` (it reads ``autoreset_mode`` and ``final_obs``, and refuses next-step).
 """
 
 from __future__ import annotations
@@ -40,12 +47,14 @@ from gymnasium.vector.utils import batch_space
 
 from .gym_view import CentralizedGymEnv
 from .scenarios import Scenario
-from .vector_env import InfoGatherVectorEnv
+from .vector_env import InfoGatherVectorEnv, check_autoreset_mode
 
 __all__ = ["CentralizedVectorEnv"]
 
-# gymnasium >= 1.1 names the autoreset modes with an enum; 1.0 has only the string
-_AUTORESET = getattr(getattr(gymnasium.vector, "AutoresetMode", None), "SAME_STEP", "same_step")
+# gymnasium >= 1.1 names the autoreset modes with an enum; 1.0 has only the strings
+_ENUM = getattr(gymnasium.vector, "AutoresetMode", None)
+_MODES = {"same_step": getattr(_ENUM, "SAME_STEP", "same_step"),
+          "next_step": getattr(_ENUM, "NEXT_STEP", "next_step")}
 
 
 class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
@@ -59,25 +68,29 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
     render_mode : str or None
     aggregate : str
         ``"sum"`` or ``"mean"`` of the live robots' rewards.
+    autoreset_mode : str or gymnasium.vector.AutoresetMode
+        ``"same_step"`` (default) or ``"next_step"`` (module docstring).
     **kwargs
         The parallel env's options (``reward``, ``team_reward``, ``failures``,
         ``centralized_reference``) and Scenario fields.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4,
-                "autoreset_mode": _AUTORESET}
+                "autoreset_mode": _MODES["same_step"]}
 
     def __init__(self, num_envs: int = 1, scenario: str | Scenario = "indoor",
                  max_cycles: int = 200, render_mode: str | None = None, aggregate: str = "sum",
-                 **kwargs: Any):
+                 autoreset_mode: Any = _MODES["same_step"], **kwargs: Any):
+        mode = check_autoreset_mode(autoreset_mode)
         # the single view checks aggregate and builds the single spaces: one source of truth
         view = CentralizedGymEnv(scenario=scenario, max_cycles=max_cycles, aggregate=aggregate,
                                  **kwargs)
         self.vector_env = InfoGatherVectorEnv(num_envs, scenario=scenario, max_cycles=max_cycles,
-                                              render_mode=render_mode, **kwargs)
+                                              render_mode=render_mode, autoreset_mode=mode, **kwargs)
         self.num_envs = self.vector_env.num_envs
         self.render_mode = render_mode
-        self.autoreset_mode = _AUTORESET  # as gymnasium's SyncVectorEnv (TorchRL reads it)
+        self.autoreset_mode = _MODES[mode]  # as gymnasium's SyncVectorEnv (TorchRL reads it)
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         self.aggregate = aggregate
         self.n_robots = len(self.vector_env.possible_agents)
         self.single_observation_space = view.observation_space
@@ -86,6 +99,7 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.centralized_reference = self.vector_env.config.centralized_reference
         self._alive = np.ones((self.num_envs, self.n_robots), dtype=bool)
+        self._restarting = np.zeros(self.num_envs, dtype=bool)  # next-step: reset in this step
         view.close()
 
     @property
@@ -112,6 +126,7 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(int(seed))
         obs, infos = self.vector_env.reset(seed=seed, options=options)
         self._alive = infos["active"].copy()
+        self._restarting[:] = False
         return obs.reshape(self.num_envs, -1), self._infos(infos, self._alive)
 
     def step(self, actions):
@@ -121,16 +136,29 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"actions: must have shape {self.action_space.shape}, got {a.shape}")
         obs, rewards, terms, truncs, infos = self.vector_env.step(
             a.reshape(self.num_envs, self.n_robots, 2))
-        ended = infos["_final"]
-        stepped = self._alive  # the robots the single view steps (and sums rewards over)
-        alive = stepped & ~terms  # robots failing in this step show zeros, as in the single view
+        restarting = self._restarting[:, None]  # next-step: the vector env has just reset them
+        stepped = self._alive & ~restarting  # the robots the single view steps (and sums rewards over)
+        # robots failing in this step show zeros, as in the single view
+        alive = np.where(restarting, infos["active"], stepped & ~terms)
         if self.aggregate == "sum":
             reward = rewards.sum(axis=1)
         else:
             n = stepped.sum(axis=1)
             reward = np.where(n > 0, rewards.sum(axis=1) / np.maximum(n, 1), 0.0)
         truncated = truncs.any(axis=1)
-        terminated = ended & ~truncated
+        if self.vector_env.autoreset_mode == "next_step":
+            ended = truncated | ~alive.any(axis=1)
+            self._restarting = ended
+            obs = np.where(alive[:, :, None], obs, 0.0).astype(np.float32)
+            out_infos = self._infos(infos, alive)
+            self._alive = alive
+        else:
+            ended = infos["_final"]
+            obs, out_infos = self._same_step_outputs(obs, infos, alive, ended)
+        return obs.reshape(self.num_envs, -1), reward, ended & ~truncated, truncated, out_infos
+
+    def _same_step_outputs(self, obs, infos, alive, ended):
+        """The new episodes' first observations and infos, the ended ones' last under ``final_*``."""
         final_obs = np.where(alive[:, :, None], infos.get("final_observation", obs), 0.0)
         obs = np.where(alive[:, :, None] | ended[:, None, None], obs, 0.0).astype(np.float32)
         out_infos = self._infos(infos, np.where(ended[:, None], infos["active"], alive))
@@ -146,7 +174,7 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
                 out_infos["final_info"]["_" + key] = ended.copy()
             out_infos["_final_info"] = ended.copy()
         self._alive = np.where(ended[:, None], infos["active"], alive)
-        return obs.reshape(self.num_envs, -1), reward, terminated, truncated, out_infos
+        return obs, out_infos
 
     def _infos(self, infos: dict, alive: np.ndarray) -> dict[str, np.ndarray]:
         """The single view's infos, batched, with Gymnasium's ``_key`` masks (all True)."""

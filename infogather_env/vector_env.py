@@ -27,13 +27,19 @@ world resets: observation all zeros, reward 0, termination ``True`` (on the fail
 its real last observation and reward, with termination ``True``, as in the single env), infos 0.
 ``infos["active"]`` marks the robots alive in the returned observations.
 
-Autoreset (stable-baselines3's same-step convention): a world whose episode ended in this
-step (truncated at ``max_cycles``, or every robot failed) is reset in the same call; the returned
-observation and infos are the new episode's first, and the ended episode's last are kept in
+Autoreset (``autoreset_mode``, Gymnasium's two modes). ``"same_step"`` (default;
+stable-baselines3's convention): a world whose episode ended in this step (truncated at
+``max_cycles``, or every robot failed) is reset in the same call; the returned observation and
+infos are the new episode's first, and the ended episode's last are kept in
 ``infos["final_observation"]`` ``(num_envs, n_robots, obs_dim)``, ``infos["final_info"]`` (a
 dict of arrays like ``infos``) and ``infos["final_state"]`` ``(num_envs, state_dim)`` (the ended
 episode's last ``state()``, for centralized critics), valid where ``infos["_final"]``
-``(num_envs,)`` is ``True``.
+``(num_envs,)`` is ``True``. ``"next_step"`` (Gymnasium's ``SyncVectorEnv`` default): the step
+that ends an episode returns its last observation and infos as they are (no ``final_*`` keys);
+the world's next ``step`` ignores its actions and starts the new episode: the reset's
+observation and infos, rewards 0, terminations and truncations ``False``. Both modes draw the
+same random numbers and seeds, so their episodes are the same; next-step computes one discarded
+step of each ended world.
 
 Spaces: ``single_observation_space`` and ``single_action_space`` are one agent's (the single
 env's); ``observation_space`` ``(num_envs, n_robots, obs_dim)`` and ``action_space``
@@ -80,6 +86,9 @@ class InfoGatherVectorEnv:
     team_reward, centralized_reference : bool
     failures : dict of str -> int, optional
         ``{"robot_2": 5}``: robot_2 fails at step 5 in every world.
+    autoreset_mode : str or gymnasium.vector.AutoresetMode
+        ``"same_step"`` (default) or ``"next_step"`` (module docstring); Gymnasium's
+        ``AutoresetMode.SAME_STEP`` / ``NEXT_STEP`` and their values are accepted.
     **scenario_overrides
         Any Scenario field.
     """
@@ -96,10 +105,14 @@ class InfoGatherVectorEnv:
         team_reward: bool = False,
         centralized_reference: bool = False,
         failures: dict[str, int] | None = None,
+        autoreset_mode: Any = "same_step",
         **scenario_overrides: Any,
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        self.autoreset_mode = check_autoreset_mode(autoreset_mode)
+        # per instance: the class's dict stays the default's
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         # the single environment checks every option and builds the spaces: one source of truth
         single = InfoGatherEnv(
             scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
@@ -134,6 +147,7 @@ class InfoGatherVectorEnv:
         self.action_space = _batched_box(self.single_action_space, (self.num_envs, sc.n_robots))
         self._state: engine.EngineState | None = None
         self._next_seed: np.ndarray | None = None  # per world, or None: keep the generators
+        self._restarting = np.zeros(self.num_envs, dtype=bool)  # next-step: reset in the next step
         self._renderer = None
 
     # ------------------------------------------------------------------ reset / step
@@ -158,6 +172,7 @@ class InfoGatherVectorEnv:
                 seeds = int(seed) + np.arange(self.num_envs)
                 self._next_seed = seeds + self.num_envs
             engine.reset_worlds(self.config, self._state, every, seeds)
+            self._restarting[:] = False
             live = self._state.active.copy()
             return self._observations(live), self._infos(live)
 
@@ -186,8 +201,8 @@ class InfoGatherVectorEnv:
         obs : (num_envs, n_robots, obs_dim) float32
         rewards : (num_envs, n_robots) float64
         terminations, truncations : (num_envs, n_robots) bool
-        infos : dict of arrays (module docstring), with ``final_observation``, ``final_info``,
-            ``final_state`` and ``_final`` for the worlds that were reset.
+        infos : dict of arrays (module docstring); in same-step mode with ``final_observation``,
+            ``final_info``, ``final_state`` and ``_final`` for the worlds that were reset.
         """
         if self._state is None:
             raise RuntimeError("step() called before reset()")
@@ -197,37 +212,66 @@ class InfoGatherVectorEnv:
 
     def _step(self, u: np.ndarray):
         state = self._state
+        restarting = self._restarting  # next-step: worlds that ended in the last step
         dead_before = ~state.active
-        state, out = engine.step(self.config, state, u)
+        state, out = self._engine_step(u, restarting)
         live = out.live
         obs = self._observations(live)
         infos = self._infos(live)
         rewards = out.rewards
         terminations = out.terminated | dead_before
         truncations = live & out.truncated[:, None]
-        ended = out.truncated | ~state.active.any(axis=1)
-        infos["_final"] = ended
-        if ended.any():
+        ended = (out.truncated | ~state.active.any(axis=1)) & ~restarting
+        if self.autoreset_mode == "next_step":
+            if restarting.any():  # the new episodes' first observations, rewards 0, no ends
+                self._reset_ended(restarting, obs, infos)
+                for flags in (rewards, terminations, truncations):
+                    flags[restarting] = 0
+            self._restarting = ended
+        else:
+            infos["_final"] = ended
+        if self.autoreset_mode == "same_step" and ended.any():
             infos["final_observation"] = np.where(ended[:, None, None], obs, 0.0).astype(np.float32)
             infos["final_info"] = {
                 key: np.where(ended.reshape(-1, *([1] * (val.ndim - 1))), val, np.zeros_like(val))
                 for key, val in infos.items() if key != "_final"
             }
             infos["final_state"] = np.where(ended[:, None], self.state(), 0.0).astype(np.float32)
-            seeds = None
-            if self._next_seed is not None:
-                seeds = self._next_seed[ended]
-                self._next_seed = np.where(ended, self._next_seed + self.num_envs, self._next_seed)
-            engine.reset_worlds(self.config, state, ended, seeds)
-            fresh = state.active.copy()
-            fresh_obs = self._observations(fresh)
-            fresh_infos = self._infos(fresh)
-            obs[ended] = fresh_obs[ended]
-            for key, val in fresh_infos.items():
-                infos[key][ended] = val[ended]
+            self._reset_ended(ended, obs, infos)
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terminations, truncations, infos
+
+    def _engine_step(self, u: np.ndarray, sitting_out: np.ndarray):
+        """``engine.step`` of every world; the worlds ``sitting_out`` step with a stand-in generator.
+
+        Their step is discarded (they are reset after it), and their own generators stay where
+        the ended episode left them: the reset draws what a same-step reset would.
+        """
+        rngs = self._state.rngs
+        own = {k: rngs[k] for k in np.flatnonzero(sitting_out)}
+        for k in own:
+            rngs[k] = np.random.default_rng(0)
+        try:
+            return engine.step(self.config, self._state, u)
+        finally:
+            for k, rng in own.items():
+                rngs[k] = rng
+
+    def _reset_ended(self, worlds: np.ndarray, obs: np.ndarray, infos: dict) -> None:
+        """Automatic reset of ``worlds`` ``(num_envs,) bool`` with their next seeds (module docstring).
+
+        Their rows of ``obs`` and of every array in ``infos`` become the new episode's first.
+        """
+        seeds = None
+        if self._next_seed is not None:
+            seeds = self._next_seed[worlds]
+            self._next_seed = np.where(worlds, self._next_seed + self.num_envs, self._next_seed)
+        engine.reset_worlds(self.config, self._state, worlds, seeds)
+        fresh = self._state.active.copy()
+        obs[worlds] = self._observations(fresh)[worlds]
+        for key, val in self._infos(fresh).items():
+            infos[key][worlds] = val[worlds]
 
     # ------------------------------------------------------------------ outputs
     def _observations(self, mask: np.ndarray) -> np.ndarray:
@@ -298,6 +342,24 @@ class InfoGatherVectorEnv:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def check_autoreset_mode(mode: Any) -> str:
+    """``"same_step"`` or ``"next_step"`` from either name or Gymnasium's ``AutoresetMode`` (or its value).
+
+    Raises
+    ------
+    ValueError
+        Naming ``autoreset_mode``, for any other value (Gymnasium's ``DISABLED`` included).
+    """
+    value = getattr(mode, "value", mode)  # AutoresetMode.NEXT_STEP.value == "NextStep"
+    modes = {"same_step": "same_step", "SameStep": "same_step",
+             "next_step": "next_step", "NextStep": "next_step"}
+    if not isinstance(value, str) or value not in modes:
+        raise ValueError(
+            f"autoreset_mode: must be 'same_step' or 'next_step' (or gymnasium's AutoresetMode.SAME_STEP "
+            f"/ NEXT_STEP), got {mode!r}")
+    return modes[value]
 
 
 def _batched_box(box: gymnasium.spaces.Box, lead: tuple[int, ...]) -> gymnasium.spaces.Box:
