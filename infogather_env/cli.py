@@ -80,7 +80,9 @@ def policy_factory(spec: str):
 
 def _add_common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
     if scenario:
-        p.add_argument("scenario", help="preset name: indoor, outdoor, swarm100, swarm100_spread")
+        from .scenarios import names
+
+        p.add_argument("scenario", help=f"preset name: {', '.join(names())}")
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
         help="override a Scenario field (repeatable), e.g. --set n_consensus_rounds=10",

@@ -127,3 +127,14 @@ def test_policy_names_and_checkpoints_become_identified_factories(tmp_path):
     assert policy_identity(CheckpointPolicy(run / "model.zip")) != by_file
     with pytest.raises(ValueError, match="neither a baseline"):
         policy_factory(str(tmp_path / "missing"))
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "train"])
+def test_help_lists_every_preset(capsys, command):
+    from infogather_env import scenarios
+
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps the help
+    assert "preset name: " + ", ".join(scenarios.names()) in text
+    assert "swarm100_staggered" in scenarios.names()
