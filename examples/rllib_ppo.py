@@ -3,7 +3,7 @@
 The PettingZoo parallel env goes through RLlib's ``ParallelPettingZooEnv`` and is registered
 with ``ray.tune.registry.register_env``; every agent maps to the one RLModule ``"shared"``.
 Written for RLlib's new API stack (RLModule + Learner + EnvRunner, the default since Ray 2.40;
-checked with Ray 2.60).
+checked with Ray 2.61).
 
 Run a tiny smoke training (a few seconds per iteration on 2 cores)::
 
@@ -13,7 +13,9 @@ Options: ``--scenario``, ``--iterations``, ``--max-cycles``, ``--set FIELD=VALUE
 (Scenario fields, repeatable), ``--reward utility|entropy_drop``, ``--train-batch`` (env steps
 per iteration), ``--minibatch``, ``--epochs``, ``--num-env-runners`` (0: sample in this
 process), ``--num-cpus``, ``--seed``, ``--torch-threads`` (default 1: with more, the small
-MLP's forward passes cost more in thread hand-offs than they save), ``--checkpoint DIR``.
+MLP's forward passes cost more in thread hand-offs than they save), ``--checkpoint DIR`` (saves
+the algorithm there with ``Algorithm.save_to_path`` and prints the path;
+``Algorithm.from_checkpoint(DIR)`` restores it).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 ENV_NAME = "infogather"
 POLICY_ID = "shared"
@@ -163,8 +166,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"episodes {s['episodes'] or 0:>4.0f}  "
                   f"return/episode (all robots) {s['episode_return_mean'] or float('nan'):8.4f}  "
                   f"({time.perf_counter() - t0:.1f} s)", flush=True)
-        if args.checkpoint:
-            print(f"checkpoint: {algo.save(args.checkpoint)}")
+        if args.checkpoint:  # the path only (Algorithm.save's result holds every metric: ~20 KB)
+            print(f"checkpoint: {algo.save_to_path(Path(args.checkpoint).resolve())}")
         algo.stop()
     finally:
         ray.shutdown()

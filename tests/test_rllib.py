@@ -76,3 +76,25 @@ def test_one_tiny_shared_policy_ppo_iteration(ray_local):
         assert module is not None
     finally:
         algo.stop()
+
+
+def test_example_checkpoint_prints_its_path_and_restores(tmp_path, capsys):
+    ex = _example()
+    target = tmp_path / "ckpt"
+    assert ex.main(["--iterations", "1", "--max-cycles", "10", "--train-batch", "40",
+                    "--minibatch", "20", "--epochs", "1", "--checkpoint", str(target),
+                    *[f"--set={k}={v}" for k, v in TINY.items()]]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1] == f"checkpoint: {target.resolve()}"  # one short line, not the result dict
+    import ray
+    from ray.rllib.algorithms.algorithm import Algorithm
+    from ray.tune.registry import register_env
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        register_env(ex.ENV_NAME, ex.env_creator)  # main() shut its Ray session down
+        algo = Algorithm.from_checkpoint(str(target))
+        assert algo.get_module(ex.POLICY_ID) is not None and algo.iteration == 1
+        algo.stop()
+    finally:
+        ray.shutdown()
