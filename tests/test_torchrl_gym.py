@@ -50,3 +50,23 @@ def test_gymenv_rollout_is_gymnasium_make_with_the_same_seed(frame_skip):
 def test_an_unknown_keyword_still_fails_through_gymenv():
     with pytest.raises(TypeError, match="unexpected keyword argument 'no_such_option'"):
         GymEnv("infogather/Indoor-v0", no_such_option=1, **TINY)
+
+
+@pytest.mark.parametrize("done_on_any, length", [(None, 3), (False, 6)])
+def test_pettingzoo_wrapper_recipe_for_robot_failures(done_on_any, length):
+    """docs/TRAINING.md: TorchRL's PettingZooWrapper ends a parallel env's episode when any robot is
+    done (robot_2 fails at step 3) unless ``done_on_any=False``; the mask marks the failed robot."""
+    from torchrl.envs import PettingZooWrapper
+
+    from infogather_env import infogather_v0
+
+    penv = infogather_v0.parallel_env(failures={"robot_2": 3}, **TINY)
+    env = PettingZooWrapper(penv, use_mask=True, done_on_any=done_on_any,
+                            group_map={"robots": penv.possible_agents})
+    td = env.rollout(10, break_when_any_done=True)
+    assert td.batch_size[0] == length
+    assert td["next", "done"][:, 0].tolist() == [False] * (length - 1) + [True]
+    mask = td["next", "robots", "mask"]
+    assert not mask[2:, 2].any() and mask[:2].all()  # robot_2 masked from its failure on
+    if length == 6:
+        assert mask[2:5][:, [0, 1, 3, 4]].all()  # the others carry on
