@@ -123,7 +123,9 @@ def _add_trust_pickle(p: argparse.ArgumentParser) -> None:
 
 def _add_common(p: argparse.ArgumentParser, scenario: bool = True) -> None:
     if scenario:
-        p.add_argument("scenario", help="preset name: indoor, outdoor, swarm100, swarm100_spread")
+        from .scenarios import names
+
+        p.add_argument("scenario", help=f"preset name: {', '.join(names())}")
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
         help="override a Scenario field (repeatable), e.g. --set n_consensus_rounds=10",

@@ -293,3 +293,14 @@ def test_the_console_script_refuses_a_poisoned_folder_too(tmp_path, poisoned):
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 2 and "--trust-pickle" in r.stderr, r.stderr
         assert "Traceback" not in r.stderr and not marker.exists()
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "train"])
+def test_help_lists_every_preset(capsys, command):
+    from infogather_env import scenarios
+
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps the help
+    assert "preset name: " + ", ".join(scenarios.names()) in text
+    assert "swarm100_staggered" in scenarios.names()
