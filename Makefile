@@ -21,7 +21,7 @@ $(VENV)/.core: pyproject.toml
 # torch first, pinned: an unpinned torch pulled in by stable-baselines3 would fetch a CUDA build.
 $(VENV)/.all: $(VENV)/.core
 	$(PY) -m pip install torch==2.13.0
-	$(PY) -m pip install -e ".[rl,rllib,torchrl,fast,test]"
+	$(PY) -m pip install -e ".[rl,rllib,torchrl,test]"
 	touch $@
 
 # The [bench] peers live here only: mpe2 needs pygame-ce, which shares pygame's package directory.
@@ -34,6 +34,7 @@ $(LATEST)/.installed: pyproject.toml
 
 test: $(VENV)/.all
 	$(PY) -m ruff check infogather_env baselines tests
+	$(PY) -m infogather_env.warmup  # compile the kernels once, before the test workers start
 	$(PY) -m pytest -n 2 -q
 	$(MAKE) test-latest
 
@@ -41,6 +42,7 @@ test: $(VENV)/.all
 test-latest: $(LATEST)/.installed
 	$(LPY) -m pip list --format=freeze \
 		| grep -iE "^(gymnasium|pettingzoo|supersuit|stable.baselines3|torchrl|mpe2|vmas|pygame|pygame.ce|torch)=="
+	$(LPY) -m infogather_env.warmup
 	$(LPY) -m pytest -n 2 -q \
 		--ignore=tests/test_rllib.py --ignore=tests/test_ray_cluster.py
 
