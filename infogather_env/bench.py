@@ -407,8 +407,9 @@ def _print_scenario_table(rows: list[dict]) -> None:
 #: the step's parts in the ``--swarm-scaling`` split: name -> ((module file, function), ...);
 #: each function's cumulative CPU time under cProfile, summed (none calls another)
 SPLIT_PARTS = {
-    "consensus": (("consensus.py", "belief_consensus"), ("consensus.py", "world_consensus"),
-                  ("engine.py", "_disk_graphs")),
+    "consensus": tuple(("consensus.py", f) for f in (
+        "disk_graphs", "block_adjacency", "world_weights", "apply_world_weights", "sparse_weights",
+        "apply_sparse_weights")),
     "prepare": (("information.py", "prepare"),),
     "reward": (("information.py", "evaluate"),),
     "samples": (("belief.py", "draw_indices"), ("sensors.py", "sample_observations"),
@@ -579,9 +580,9 @@ def swarm_scaling_bench(sizes, samples: int = 100, steps: int = 5, same_density:
         per_step = max(1, profile_steps)
         split = {k: v / per_step for k, v in _split(stats, stats.total_tt).items()}
         called = {func for (_, _, func) in stats.stats}
-        # the engine's dense form is world_consensus (batched over worlds), its sparse one
-        # belief_consensus's per-component path
-        forms = [f for f, fn in (("sparse", "_sparse_consensus"), ("dense", "world_consensus"))
+        # the engine's dense form is world_weights (compiled, over worlds), its sparse one the
+        # per-component path
+        forms = [f for f, fn in (("sparse", "_sparse_weights"), ("dense", "world_weights"))
                  if fn in called]
         rows.append({
             "n_robots": sc.n_robots,

@@ -20,7 +20,9 @@ __all__ = ["vector_rate", "single_rate", "breakdown", "main"]
 
 _PARTS = {
     "utility (information.prepare, evaluate)": (information, ("prepare", "evaluate")),
-    "consensus (belief_consensus, world_consensus)": (consensus, ("belief_consensus", "world_consensus")),
+    "consensus (disk graphs, weights, products)": (consensus, (
+        "disk_graphs", "block_adjacency", "world_weights", "apply_world_weights", "sparse_weights",
+        "apply_sparse_weights")),
     "physics (BatchedPhysics.step)": (physics.BatchedPhysics, ("step",)),
 }
 

@@ -28,7 +28,10 @@ Two implementations give the same results to float rounding:
 
 ``"dense"``
     ``psi`` as one ``(n_robots, n_robots)`` array, ``O(n_pi n_r^3 + n_r^2 F)`` for ``F`` numbers
-    per belief. The reference (the tests' oracle).
+    per belief. The reference (the tests' oracle). Many small networks at once (the worlds of a
+    world-batched simulation) run compiled and parallel over the worlds: :func:`disk_graphs`,
+    :func:`world_weights` and :func:`apply_world_weights` (:func:`world_consensus` is both), over
+    the live robots' rows only, with absent robots as rows without links.
 ``"sparse"``
     The adjacency as a ``scipy.sparse`` CSR matrix. ``psi[i, v]`` is zero unless ``i`` and ``v``
     are in the same connected component, so the robots are grouped by component (size ``s``) and
@@ -45,9 +48,17 @@ Two implementations give the same results to float rounding:
 
 ``method="auto"`` picks ``"sparse"`` for a ``scipy.sparse`` adjacency or ``n_robots >=
 AUTO_SPARSE_MIN``.
+
+``psi`` depends on the graph only. :func:`world_weights` and :func:`sparse_weights` return it as
+an object to apply to several beliefs (:func:`apply_world_weights`, :func:`apply_sparse_weights`)
+and, given the previous weights, compute it only for graphs that changed: a step's observed and
+next sampled consensus run over the same graph unless a robot failed or was released between
+them.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -65,6 +76,14 @@ __all__ = [
     "world_consensus",
     "consensus_with_weights",
     "consensus_weights",
+    "disk_graphs",
+    "block_adjacency",
+    "WorldWeights",
+    "world_weights",
+    "apply_world_weights",
+    "SparseWeights",
+    "sparse_weights",
+    "apply_sparse_weights",
 ]
 
 RULES = ("floodmax", "metropolis")
@@ -321,6 +340,202 @@ def belief_consensus(
     return log_pi, 1.0 / psi.max(axis=1)
 
 
+def _kernels():
+    """The compiled kernels (:mod:`infogather_env._consensus_kernels`), imported on first use."""
+    from . import _consensus_kernels
+
+    return _consensus_kernels
+
+
+def _check_rule_rounds(rule: str, n_rounds) -> int:
+    if rule not in RULES:
+        raise ValueError(f"rule: must be one of {RULES}, got {rule!r}")
+    if isinstance(n_rounds, bool) or int(n_rounds) != n_rounds or n_rounds < 0:
+        raise ValueError(f"n_rounds: must be an integer >= 0, got {n_rounds}")
+    return int(n_rounds)
+
+
+def _check_world_adjacency(adjacency, shape: tuple | None = None) -> np.ndarray:
+    """Validate ``(n_worlds, n_robots, n_robots)`` 0/1 graphs; return them as C int8."""
+    a = np.asarray(adjacency)
+    if a.ndim != 3 or a.shape[1] != a.shape[2] or (shape is not None and a.shape != shape):
+        want = "(n_worlds, n_robots, n_robots)" if shape is None else str(shape)
+        raise ValueError(f"adjacency: expected shape {want}, got {a.shape}")
+    if not np.all((a == 0) | (a == 1)):
+        raise ValueError("adjacency: entries must be 0 or 1")
+    if not np.array_equal(a, a.transpose(0, 2, 1)):
+        raise ValueError("adjacency: must be symmetric (undirected graph)")
+    nr = a.shape[1]
+    if np.any(a[:, np.arange(nr), np.arange(nr)] != 0):
+        raise ValueError("adjacency: must have no self loops (zero diagonal)")
+    return np.ascontiguousarray(a, dtype=np.int8)
+
+
+def disk_graphs(positions: np.ndarray, member: np.ndarray, radius: float):
+    """Ideal disk graphs of several independent worlds (compiled, parallel over robots).
+
+    World ``w``'s graph is ``disk_graph(positions[w], radius, member[w])``: robots closer than
+    ``radius`` (inclusive: exactly ``radius`` apart are linked), both members, are neighbours.
+
+    Parameters
+    ----------
+    positions : (n_worlds, n_robots, 2) float64
+    member : (n_worlds, n_robots) bool
+        Robots taking part in each world's network; the others have no links.
+    radius : float
+
+    Returns
+    -------
+    adjacency : (n_worlds, n_robots, n_robots) int8
+        Symmetric 0/1 without self loops.
+    degree : (n_worlds, n_robots) int64
+        Neighbour counts ``|N[i]|``.
+    """
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    member = np.ascontiguousarray(member, dtype=bool)
+    if pos.ndim != 3 or pos.shape[2] != 2 or member.shape != pos.shape[:2]:
+        raise ValueError(f"positions, member: expected (n_worlds, n_robots, 2) and (n_worlds, "
+                         f"n_robots), got {pos.shape} and {member.shape}")
+    nw, nr = member.shape
+    adjacency = np.empty((nw, nr, nr), dtype=np.int8)
+    degree = np.empty((nw, nr), dtype=np.int64)
+    _kernels().disk_graphs(pos, member, float(radius) * float(radius), adjacency, degree)
+    return adjacency, degree
+
+
+def block_adjacency(adjacency: np.ndarray, degree: np.ndarray, flat: np.ndarray) -> sp.csr_matrix:
+    """The block-diagonal adjacency ``(n, n)`` of the robots ``flat`` of every world, as CSR.
+
+    Parameters
+    ----------
+    adjacency : (n_worlds, n_robots, n_robots) int8
+        From :func:`disk_graphs`, zero for robots not in ``flat``.
+    degree : (n_worlds, n_robots) int64
+        Its row sums.
+    flat : (n,) int
+        Flat world-major indices ``w * n_robots + i`` of the robots, ascending.
+
+    Returns
+    -------
+    (n, n) canonical CSR int8
+        Row ``r`` is robot ``flat[r]``; no link crosses worlds.
+    """
+    a = np.ascontiguousarray(adjacency, dtype=np.int8)
+    flat = np.ascontiguousarray(flat, dtype=np.int64)
+    n = len(flat)
+    compact = np.full(a.shape[0] * a.shape[1], -1, dtype=np.int64)
+    compact[flat] = np.arange(n)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.asarray(degree).ravel()[flat], out=indptr[1:])
+    indices = np.empty(int(indptr[-1]), dtype=np.int64)
+    _kernels().block_csr(a, flat, compact, indptr, indices)
+    return sp.csr_matrix((np.ones(len(indices), dtype=np.int8), indices, indptr), shape=(n, n))
+
+
+@dataclass(frozen=True)
+class WorldWeights:
+    """Every world's consensus weights, to apply to any number of beliefs over the same graphs.
+
+    Attributes
+    ----------
+    adjacency : (n_worlds, n_robots, n_robots) int8
+        The graphs they belong to.
+    n_rounds : int
+    rule : str
+    psi : (n_worlds, n_robots, n_robots) float64
+        ``psi[w, i]`` is robot ``i``'s indexed vector after ``n_rounds`` (eq. 15, 17).
+    beta : (n_worlds, n_robots) float64
+        ``1 / max_v psi[w, i, v]``.
+    """
+
+    adjacency: np.ndarray
+    n_rounds: int
+    rule: str
+    psi: np.ndarray
+    beta: np.ndarray
+
+
+def world_weights(adjacency, n_rounds: int, rule: str = "floodmax", previous=None) -> WorldWeights:
+    """Consensus weights ``psi`` of several independent small networks (compiled, parallel).
+
+    ``psi`` depends on the graph only, so the worlds whose graph equals ``previous``'s (the same
+    ``n_rounds`` and ``rule``) keep its weights and only the others are computed: the observed
+    and the next sampled consensus of a step over one graph compute ``psi`` once.
+
+    Parameters
+    ----------
+    adjacency : (n_worlds, n_robots, n_robots)
+        Each world's symmetric 0/1 adjacency without self loops; robots absent from a world
+        are rows without links (their ``psi`` row stays ``e_i``).
+    n_rounds : int
+        ``n_pi``.
+    rule : str
+        ``"floodmax"`` or ``"metropolis"``.
+    previous : WorldWeights, optional
+
+    Returns
+    -------
+    WorldWeights
+        ``previous`` itself when every graph equals its graphs.
+    """
+    n_rounds = _check_rule_rounds(rule, n_rounds)
+    return _world_weights(_check_world_adjacency(adjacency), n_rounds, rule, previous)
+
+
+def _world_weights(a: np.ndarray, n_rounds: int, rule: str, previous) -> WorldWeights:
+    """:func:`world_weights` of a validated C int8 adjacency."""
+    nw, nr, _ = a.shape
+    recompute = np.ones(nw, dtype=bool)
+    if (isinstance(previous, WorldWeights) and previous.adjacency.shape == a.shape
+            and previous.n_rounds == n_rounds and previous.rule == rule):
+        recompute = (previous.adjacency != a).any(axis=(1, 2))
+        if not recompute.any():
+            return previous
+        psi, beta = previous.psi.copy(), previous.beta.copy()
+    else:
+        psi, beta = np.empty((nw, nr, nr)), np.empty((nw, nr))
+    a = a.copy()  # the graphs they belong to, whatever the caller does with its array
+    code = _kernels().METROPOLIS if rule == "metropolis" else _kernels().FLOODMAX
+    degree = a.sum(axis=2, dtype=np.int64)
+    _kernels().world_weights(a, degree, n_rounds, code, recompute, psi, beta)
+    return WorldWeights(a, n_rounds, rule, psi, beta)
+
+
+def apply_world_weights(weights: WorldWeights, log_pi0: np.ndarray, flat=None):
+    """``log pi[i] = sum_v psi[i, v] log pi_0[v]`` (eq. 18 in log form) for robots of every world.
+
+    Parameters
+    ----------
+    weights : WorldWeights
+    log_pi0 : (n, ...) float64
+        The log beliefs of the robots ``flat``, one row each (any trailing shape).
+    flat : (n,) int, optional
+        Flat world-major indices ``w * n_robots + i`` of the rows, each robot linked only to
+        robots among them; default every robot of every world, in order.
+
+    Returns
+    -------
+    log_pi : (n, ...) float64
+        A fresh array.
+    beta : (n,) float64
+    """
+    nw, nr, _ = weights.psi.shape
+    l0 = np.asarray(log_pi0, dtype=np.float64)
+    flat = np.arange(nw * nr) if flat is None else np.asarray(flat, dtype=np.int64)
+    if flat.ndim != 1 or l0.shape[:1] != flat.shape:
+        raise ValueError(f"log_pi0: expected {len(flat)} rows (one per robot of flat), got {l0.shape}")
+    if len(flat) and (flat.min() < 0 or flat.max() >= nw * nr):
+        raise ValueError(f"flat: indices must lie in [0, {nw * nr}), got {flat.min()}..{flat.max()}")
+    if not np.all(np.isfinite(l0)):
+        raise ValueError("log_pi0: must be finite")
+    row_of = np.full(nw * nr, -1, dtype=np.int64)
+    row_of[flat] = np.arange(len(flat))
+    rows = np.ascontiguousarray(l0.reshape(len(flat), -1))
+    lpi = np.empty(rows.shape)
+    _kernels().apply_world_weights(weights.psi, rows, flat, row_of, lpi)
+    return lpi.reshape(l0.shape), weights.beta.reshape(-1)[flat]
+
+
 def world_consensus(
     log_pi0: np.ndarray, adjacency: np.ndarray, n_rounds: int, rule: str = "floodmax"
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -328,9 +543,11 @@ def world_consensus(
 
     The dense form of :func:`belief_consensus` with a leading world axis: world ``w``'s result
     is ``belief_consensus(log_pi0[w], adjacency[w], n_rounds, rule, method="dense")`` (to
-    rounding), for ``O(n_worlds n_r^2 (n_pi n_r + F))`` work in batched products. Meant for
-    many small networks (the worlds of a world-batched simulation); robots absent from a world
-    are rows without links (their result is their own ``log_pi0`` with ``beta = 1``).
+    rounding), compiled and parallel over the worlds (:func:`world_weights`, then
+    :func:`apply_world_weights`) for ``O(n_worlds n_r^2 (n_pi d + F))`` work at degree ``d``.
+    Meant for many small networks (the worlds of a world-batched simulation); robots absent
+    from a world are rows without links (their result is their own ``log_pi0`` with
+    ``beta = 1``).
 
     Parameters
     ----------
@@ -345,47 +562,15 @@ def world_consensus(
     log_pi : (n_worlds, n_robots, ...) float64
     beta : (n_worlds, n_robots) float64
     """
-    if rule not in RULES:
-        raise ValueError(f"rule: must be one of {RULES}, got {rule!r}")
-    if int(n_rounds) != n_rounds or n_rounds < 0:
-        raise ValueError(f"n_rounds: must be an integer >= 0, got {n_rounds}")
+    n_rounds = _check_rule_rounds(rule, n_rounds)
     l0 = np.asarray(log_pi0, dtype=np.float64)
-    a = np.asarray(adjacency)
     nw, nr = l0.shape[:2]
-    if a.shape != (nw, nr, nr):
-        raise ValueError(f"adjacency: expected shape ({nw}, {nr}, {nr}), got {a.shape}")
-    if not np.all((a == 0) | (a == 1)):
-        raise ValueError("adjacency: entries must be 0 or 1")
-    if not np.array_equal(a, a.transpose(0, 2, 1)):
-        raise ValueError("adjacency: must be symmetric (undirected graph)")
-    if np.any(a[:, np.arange(nr), np.arange(nr)] != 0):
-        raise ValueError("adjacency: must have no self loops (zero diagonal)")
+    a = _check_world_adjacency(adjacency, (nw, nr, nr))
     if not np.all(np.isfinite(l0)):
         raise ValueError("log_pi0: must be finite")
-    a = a.astype(np.float64)
-    psi0 = np.broadcast_to(np.eye(nr), (nw, nr, nr))
-    psi = psi0.copy()
-    deg = a.sum(axis=2)
-    if rule == "metropolis":
-        w = a / (1.0 + np.maximum(deg[:, :, None], deg[:, None, :]))
-        w[:, np.arange(nr), np.arange(nr)] = 1.0 - w.sum(axis=2)
-        for _ in range(int(n_rounds)):
-            psi = w @ psi
-    else:
-        mask = a > 0
-        delta = deg + 1.0
-        for _ in range(int(n_rounds)):
-            # eq. (15) first in every round (Remark 8), then eq. (17) with delta before/after
-            neigh = np.where(mask, delta[:, None, :], -np.inf).max(axis=2, initial=-np.inf)
-            new = np.maximum(delta, neigh)
-            ca = ((new - delta) / new)[:, :, None]
-            cb = ((delta - deg) / new)[:, :, None]
-            cc = (1.0 / new)[:, :, None]
-            psi = ca * psi0 + cb * psi + cc * (a @ psi)
-            delta = new
-    # log pi[i] = sum_v psi[i, v] log pi_0[v] (see consensus_with_weights)
-    lpi = np.matmul(psi, l0.reshape(nw, nr, -1)).reshape(l0.shape)
-    return lpi, 1.0 / psi.max(axis=2)
+    weights = _world_weights(a, n_rounds, rule, None)
+    lpi, beta = apply_world_weights(weights, l0.reshape(nw * nr, *l0.shape[2:]))
+    return lpi.reshape(l0.shape), beta.reshape(nw, nr)
 
 
 def consensus_weights(adjacency, n_rounds: int, rule: str = "floodmax") -> np.ndarray:
@@ -484,6 +669,89 @@ def _round_coefficients(a: sp.csr_matrix, n_rounds: int, rule: str):
     return a, coef
 
 
+@dataclass(frozen=True)
+class SparseWeights:
+    """Consensus weights of one network in the sparse form, to apply to any number of beliefs.
+
+    Attributes
+    ----------
+    adjacency : (n_r, n_r) canonical CSR float64
+        The graph they belong to (several worlds: block diagonal).
+    n_rounds : int
+    rule : str
+    psi : (n_r, n_r) CSR float64
+    beta : (n_r,) float64
+        ``1 / max_v psi[i, v]``.
+    blocks : tuple of (robots, valid, p)
+        Size classes of components whose ``log pi`` is a batched dense product: ``robots``
+        ``(n_blocks, s)`` int (``-1`` padding), ``valid`` ``(n_blocks, s)`` bool, ``p``
+        ``(n_blocks, s, s)`` float64 the padded blocks of ``psi``.
+    batched : (n_r,) bool
+        The robots covered by ``blocks``; the others take one CSR product.
+    """
+
+    adjacency: sp.csr_matrix
+    n_rounds: int
+    rule: str
+    psi: sp.csr_matrix
+    beta: np.ndarray
+    blocks: tuple
+    batched: np.ndarray
+
+    def same_graph(self, adjacency: sp.csr_matrix, n_rounds: int, rule: str) -> bool:
+        """Whether these are the weights of ``adjacency`` (canonical CSR), ``n_rounds``, ``rule``."""
+        a = self.adjacency
+        return (a.shape == adjacency.shape and self.n_rounds == n_rounds and self.rule == rule
+                and np.array_equal(a.indptr, adjacency.indptr)
+                and np.array_equal(a.indices, adjacency.indices))
+
+
+def sparse_weights(adjacency, n_rounds: int, rule: str = "floodmax", previous=None) -> SparseWeights:
+    """The sparse form's weights (module docstring, ``"sparse"``) of one network.
+
+    Parameters
+    ----------
+    adjacency : (n_robots, n_robots) array or scipy.sparse matrix
+        Symmetric 0/1 without self loops (a block-diagonal one for several worlds).
+    n_rounds : int
+    rule : str
+    previous : SparseWeights, optional
+        Returned as it is when it belongs to the same graph, ``n_rounds`` and ``rule``: the
+        observed and the next sampled consensus of a step over one graph compute ``psi`` once.
+
+    Returns
+    -------
+    SparseWeights
+    """
+    n_rounds = _check_rule_rounds(rule, n_rounds)
+    a = sp.csr_matrix(validate_adjacency(adjacency))
+    if isinstance(previous, SparseWeights) and previous.same_graph(a, n_rounds, rule):
+        return previous
+    return _sparse_weights(a, n_rounds, rule)
+
+
+def apply_sparse_weights(weights: SparseWeights, log_pi0: np.ndarray):
+    """``log pi[i] = sum_v psi[i, v] log pi_0[v]`` (eq. 18 in log form) with sparse-form weights.
+
+    Parameters
+    ----------
+    weights : SparseWeights
+    log_pi0 : (n_robots, ...) float64
+
+    Returns
+    -------
+    log_pi : (n_robots, ...) float64
+        A fresh array.
+    beta : (n_robots,) float64
+    """
+    l0, shape = _flatten(log_pi0)
+    if l0.shape[0] != weights.psi.shape[0]:
+        raise ValueError(f"log_pi0: expected {weights.psi.shape[0]} rows, got {shape}")
+    if not np.all(np.isfinite(l0)):
+        raise ValueError("log_pi0: must be finite")
+    return _apply_sparse(weights, l0).reshape(shape), weights.beta
+
+
 def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str):
     """Consensus over the connected components of ``a`` (module docstring, ``"sparse"``).
 
@@ -497,7 +765,13 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
     lpi : (n_r, F) float64
     psi : (n_r, n_r) CSR float64
     """
-    nr, nf = l0.shape
+    weights = _sparse_weights(a, n_rounds, rule)
+    return _apply_sparse(weights, l0), weights.psi
+
+
+def _sparse_weights(a: sp.csr_matrix, n_rounds: int, rule: str) -> SparseWeights:
+    """:class:`SparseWeights` of a canonical CSR float64 adjacency."""
+    nr = a.shape[0]
     op, coef = _round_coefficients(a, n_rounds, rule)
     n_comp, label = connected_components(a, directed=False)
     size = np.bincount(label, minlength=n_comp)
@@ -507,25 +781,28 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
     comp_sorted = label[order]
     first = np.r_[0, np.flatnonzero(np.diff(comp_sorted)) + 1]  # start of each component in order
     comp_of_block = comp_sorted[first]
-    lpi = np.empty(l0.shape)  # C order: the contiguous fast path writes through reshaped views
-    done = np.zeros(nr, dtype=bool)  # rows of lpi written by a batched dense product
+    batched = np.zeros(nr, dtype=bool)  # rows of log pi given by a batched dense product
+    blocks = []
     psi_rows, psi_cols, psi_vals = [], [], []
     for k in np.unique(klass):
-        blocks = np.flatnonzero(klass[comp_of_block] == k)  # components of this size class
-        starts = first[blocks]
-        sizes = size[comp_of_block[blocks]]
+        members = np.flatnonzero(klass[comp_of_block] == k)  # components of this size class
+        starts = first[members]
+        sizes = size[comp_of_block[members]]
         s = int(sizes.max())
         # padded slots: robot order[starts[c] + r] sits at row c * s + r, r < sizes[c]
         local = np.arange(s)
         valid = local[None, :] < sizes[:, None]  # (n_blocks, s)
-        robots = np.full((len(blocks), s), -1)
+        robots = np.full((len(members), s), -1)
         robots[valid] = order[(starts[:, None] + local[None, :])[valid]]
         if s > DENSE_BLOCK_MAX:
             r, c, v = _csr_weights(op, coef, robots[valid])
         else:
-            r, c, v, wrote = _block_weights(op, coef, robots, valid, l0,
-                                            lpi if s > _SMALL_BLOCK else None)
-            done[robots[valid]] = wrote
+            r, c, v, p = _block_weights(op, coef, robots, valid)
+            # log pi = psi @ log pi0 as batched products, unless the blocks are small or so
+            # sparse that the CSR product over psi's nonzeros is faster
+            if s > _SMALL_BLOCK and len(v) > _DENSE_PRODUCT_FILL * p.size:
+                blocks.append((robots, valid, p))
+                batched[robots[valid]] = True
         psi_rows.append(r)
         psi_cols.append(c)
         psi_vals.append(v)
@@ -533,25 +810,48 @@ def _sparse_consensus(l0: np.ndarray, a: sp.csr_matrix, n_rounds: int, rule: str
         (np.concatenate(psi_vals), (np.concatenate(psi_rows), np.concatenate(psi_cols))),
         shape=(nr, nr),
     )
-    # the rows not already written by a batched dense product: one CSR product
-    rest = np.flatnonzero(~done)
-    if len(rest) == nr:
+    beta = 1.0 / psi.max(axis=1).toarray().ravel()
+    return SparseWeights(a, n_rounds, rule, psi, beta, tuple(blocks), batched)
+
+
+def _apply_sparse(weights: SparseWeights, l0: np.ndarray) -> np.ndarray:
+    """``psi @ l0`` ``(n_r, F)``: batched dense products for ``weights.blocks``, CSR for the rest."""
+    nf = l0.shape[1]
+    lpi = np.empty(l0.shape)  # C order: the contiguous fast path writes through reshaped views
+    for robots, valid, p in weights.blocks:
+        nb, s = robots.shape
+        lo = int(robots[0, 0])
+        if valid.all() and np.array_equal(robots.ravel(), np.arange(lo, lo + nb * s)):
+            # contiguous equal components (e.g. connected worlds flattened in order): views
+            span = slice(lo, lo + nb * s)
+            np.matmul(p, l0[span].reshape(nb, s, nf), out=lpi[span].reshape(nb, s, nf))
+            continue
+        step = max(1, int(_CHUNK_BYTES // max(1, s * nf * 8)))
+        for c0 in range(0, nb, step):
+            rb = robots[c0 : c0 + step]
+            rv = valid[c0 : c0 + step]
+            lb = np.zeros((len(rb), s, nf))
+            lb[rv] = l0[rb[rv]]
+            out = np.matmul(p[c0 : c0 + step], lb)
+            lpi[rb[rv]] = out[rv]
+    # the rows not written by a batched dense product: one CSR product
+    rest = np.flatnonzero(~weights.batched)
+    psi = weights.psi
+    if len(rest) == len(l0):
         lpi[:] = psi @ l0
     elif len(rest):
         lpi[rest] = psi[rest] @ l0
-    return lpi, psi
+    return lpi
 
 
-def _block_weights(op, coef, robots, valid, l0, lpi):
-    """Dense per-component weights for equally padded components, and their beliefs.
+def _block_weights(op, coef, robots, valid):
+    """Dense per-component weights for equally padded components.
 
     ``robots`` ``(n_blocks, s)`` lists each component's robots (``-1`` padding). The weights are
     kept as ``P[c, r, t] = psi[robots[c, r], robots[c, t]]``; a neighbour of a robot is in its
     component, so ``A psi`` only needs the adjacency restricted to the padded slots: dense blocks
     ``(n_blocks, s, s)`` in a batched product when they are not too sparse, else one CSR matrix.
-    Writes ``lpi[robots]`` (unless ``lpi`` is None or the blocks of ``psi`` are sparser than
-    ``_DENSE_PRODUCT_FILL``) and returns ``psi``'s nonzeros as ``(rows, cols, values)`` and
-    whether it wrote ``lpi``.
+    Returns ``psi``'s nonzeros as ``(rows, cols, values)`` and ``P``.
     """
     nb, s = robots.shape
     flat = robots.ravel()
@@ -595,28 +895,9 @@ def _block_weights(op, coef, robots, valid, l0, lpi):
         p += ap
         p += ca[k] * e
     nz = p != 0
-    # log pi = psi @ log pi0, one batched product per chunk of components, unless the padded
-    # blocks are so sparse that the CSR product over psi's nonzeros is faster
-    nf = l0.shape[1]
-    lo = int(robots[0, 0])
-    wrote = lpi is not None and np.count_nonzero(nz) > _DENSE_PRODUCT_FILL * nz.size
-    if not wrote:
-        pass
-    elif valid.all() and np.array_equal(robots.ravel(), np.arange(lo, lo + nb * s)):
-        # contiguous equal components (e.g. connected worlds flattened in order): views, no copies
-        np.matmul(p, l0[lo : lo + nb * s].reshape(nb, s, nf), out=lpi[lo : lo + nb * s].reshape(nb, s, nf))
-    else:
-        step = max(1, int(_CHUNK_BYTES // max(1, s * nf * 8)))
-        for c0 in range(0, nb, step):
-            rb = robots[c0 : c0 + step]
-            rv = valid[c0 : c0 + step]
-            lb = np.zeros((len(rb), s, nf))
-            lb[rv] = l0[rb[rv]]
-            out = np.matmul(p[c0 : c0 + step], lb)
-            lpi[rb[rv]] = out[rv]
     rows = np.broadcast_to(robots[:, :, None], p.shape)[nz]
     cols = np.broadcast_to(robots[:, None, :], p.shape)[nz]
-    return rows, cols, p[nz], wrote
+    return rows, cols, p[nz], p
 
 
 def _csr_weights(op, coef, members):

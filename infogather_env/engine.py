@@ -14,9 +14,10 @@ environment does::
 
 The numerical kernels see the live robots of every world flattened into one robot axis
 (world-major, robots in index order within a world): sensors, sampling, SIR and the utility
-treat each robot independently, and consensus runs once over the block-diagonal adjacency of
-all worlds' disk graphs, which is consensus in each world separately. Physics moves every
-world in one call (:class:`~infogather_env.physics.BatchedPhysics`).
+treat each robot independently, and consensus runs in each world separately (compiled kernels
+over the worlds; for large swarms the sparse form over the block-diagonal adjacency of all
+worlds' disk graphs), its weights kept from one consensus to the next while the graph stays
+the same. Physics moves every world in one call (:class:`~infogather_env.physics.BatchedPhysics`).
 
 The Scenario's options act as in the single environment: with ``release_interval = k`` only
 robots both active and released (robot ``i`` from step ``i k``) move, sense and communicate;
@@ -42,7 +43,6 @@ Use::
 from __future__ import annotations
 
 import dataclasses
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -287,6 +287,9 @@ class EngineState:
         The exact centralized posterior per world (``centralized_reference=True``).
     b_buffer : (W n_r, n_x, n_y) float64 or float32 (``Scenario.dtype``)
         Storage of eq. (11)'s ``B``, reused step after step.
+    consensus_weights : consensus.WorldWeights or consensus.SparseWeights or None
+        The weights ``psi`` of the last belief consensus, with the graph they belong to; the
+        next consensus keeps them for every graph that has not changed.
     """
 
     rngs: list
@@ -310,6 +313,7 @@ class EngineState:
     physics: BatchedPhysics
     reference: list | None
     b_buffer: np.ndarray
+    consensus_weights: object = None
 
 
 @dataclass(frozen=True)
@@ -499,91 +503,40 @@ def _released(config: EngineConfig, num_steps: np.ndarray) -> np.ndarray:
     return release_step[None, :] <= num_steps[:, None]
 
 
-def _consensus(config: EngineConfig, adjacency: np.ndarray, l0: np.ndarray, flat: np.ndarray):
+def _consensus(config: EngineConfig, adjacency: np.ndarray, degree: np.ndarray, l0: np.ndarray,
+               flat: np.ndarray, previous=None):
     """Belief consensus of the robots ``flat`` in their own worlds: ``(log_pi, beta)`` per row.
 
-    Small networks run per world in batched products (``consensus.world_consensus``, the dense
-    form the single environment uses); from ``consensus.AUTO_SPARSE_MIN`` robots on, the
-    worlds' block-diagonal adjacency goes to the sparse form.
+    Small networks run per world in the compiled kernels (``consensus.world_weights``, then
+    ``consensus.apply_world_weights`` on the rows ``flat``); from ``consensus.AUTO_SPARSE_MIN``
+    robots on, the worlds' block-diagonal adjacency goes to the sparse form. The weights ``psi``
+    of ``previous`` are kept for every graph that equals its own.
 
     Parameters
     ----------
-    adjacency : (W, n_r, n_r) 0/1, zero for robots not in ``flat``
+    adjacency : (W, n_r, n_r) int8, zero for robots not in ``flat``
+    degree : (W, n_r) int64
+        Its row sums.
     l0 : (n, ...) float64
         The log beliefs of the robots ``flat`` (flat world-major indices, ascending).
+    previous : consensus.WorldWeights or consensus.SparseWeights, optional
+        The weights of the last consensus.
+
+    Returns
+    -------
+    log_pi : (n, ...) float64
+    beta : (n,) float64
+    weights : consensus.WorldWeights or consensus.SparseWeights
+        For the next consensus.
     """
     sc = config.scenario
-    nr = sc.n_robots
-    if nr >= consensus.AUTO_SPARSE_MIN:
-        adj = _block_adjacency(adjacency, flat)
-        return consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
-    rows = _row_worlds(flat, nr)
-    worlds = np.unique(rows)
-    if len(flat) == len(worlds) * nr:  # every robot of these worlds: the rows are in place
-        blocks = l0.reshape(len(worlds), nr, *l0.shape[1:])
-        local = None
-    else:
-        local = np.searchsorted(worlds, rows) * nr + flat % nr
-        blocks = np.zeros((len(worlds) * nr, *l0.shape[1:]))
-        blocks[local] = l0
-        blocks = blocks.reshape(len(worlds), nr, *l0.shape[1:])
-    adj = adjacency if len(worlds) == config.n_worlds else adjacency[worlds]
-    lpi, beta = consensus.world_consensus(blocks, adj, sc.n_consensus_rounds, sc.consensus_rule)
-    lpi, beta = lpi.reshape(-1, *l0.shape[1:]), beta.ravel()
-    return (lpi, beta) if local is None else (lpi[local], beta[local])
-
-
-def _block_adjacency(adjacency: np.ndarray, flat: np.ndarray):
-    """The live robots' block-diagonal adjacency ``(n, n)`` from per-world graphs.
-
-    Parameters
-    ----------
-    adjacency : (W, n_r, n_r) 0/1, zero for robots not in ``flat``
-    flat : (n,) int
-        Flat (world-major) indices of the live robots.
-    """
-    w, nr, _ = adjacency.shape
-    compact = np.full(w * nr, -1, dtype=np.intp)
-    compact[flat] = np.arange(len(flat))
-    k, i, j = np.nonzero(adjacency)
-    rows, cols = compact[k * nr + i], compact[k * nr + j]
-    n = len(flat)
-    if w == 1:
-        dense = np.zeros((n, n), dtype=np.int8)
-        dense[rows, cols] = 1
-        return dense
-    return _adjacency_operator(rows, cols, n)
-
-
-def _adjacency_operator(rows, cols, n):
-    """Sparse when ``consensus.belief_consensus`` takes it, else dense."""
-    if _consensus_takes_sparse():
-        return sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
-    dense = np.zeros((n, n), dtype=np.int8)
-    dense[rows, cols] = 1
-    return dense
-
-
-@functools.cache
-def _consensus_takes_sparse() -> bool:
-    """Whether this ``consensus.belief_consensus`` accepts a ``scipy.sparse`` adjacency."""
-    probe = sp.csr_matrix(np.array([[0, 1], [1, 0]], dtype=np.int8))
-    try:
-        consensus.belief_consensus(np.zeros((2, 1)), probe, 1)
-    except (ValueError, TypeError):
-        return False
-    return True
-
-
-
-def _disk_graphs(positions: np.ndarray, active: np.ndarray, radius: float) -> np.ndarray:
-    """Per-world ideal disk graphs among active robots: ``(W, n_r, n_r)`` int8 (as disk_graph)."""
-    diff = positions[:, :, None, :] - positions[:, None, :, :]
-    d2 = (diff * diff).sum(axis=-1)
-    adj = d2 <= radius * radius
-    adj &= ~np.eye(positions.shape[1], dtype=bool)
-    adj &= active[:, :, None] & active[:, None, :]
-    return adj.astype(np.int8)
+    rounds, rule = sc.n_consensus_rounds, sc.consensus_rule
+    if sc.n_robots >= consensus.AUTO_SPARSE_MIN:
+        adj = consensus.block_adjacency(adjacency, degree, flat)
+        weights = consensus.sparse_weights(adj, rounds, rule, previous=previous)
+        return (*consensus.apply_sparse_weights(weights, l0), weights)
+    weights = consensus.world_weights(adjacency, rounds, rule, previous=previous)
+    return (*consensus.apply_world_weights(weights, l0, flat), weights)
 
 
 def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) -> None:
@@ -600,9 +553,11 @@ def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray)
     # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
     live = np.zeros(w * nr, dtype=bool)
     live[flat] = True
-    adjacency = _disk_graphs(state.positions, live.reshape(w, nr), sc.comm_radius)
+    adjacency, degree = consensus.disk_graphs(state.positions, live.reshape(w, nr), sc.comm_radius)
     l0 = sensors.observation_log_likelihood(y, q, sc.n_values)
-    lpi, beta = _consensus(config, adjacency, l0, flat)
+    lpi, beta, state.consensus_weights = _consensus(
+        config, adjacency, degree, l0, flat, state.consensus_weights
+    )
     states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)
     log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)
     log_p = belief.observed_log_likelihood(states[flat], lpi, beta, sc.n_values)  # eq. (21)
@@ -628,7 +583,7 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
     w, nr = config.n_worlds, sc.n_robots
     chosen = state.active & state.released & worlds[:, None]
     flat = np.flatnonzero(chosen.ravel())
-    adjacency = _disk_graphs(state.positions, chosen, sc.comm_radius)
+    adjacency, degree = consensus.disk_graphs(state.positions, chosen, sc.comm_radius)
     state.adjacency = np.where(worlds[:, None, None], adjacency, state.adjacency)
     for name in ("beta", "utility_k"):
         arr = getattr(state, name).copy()
@@ -658,7 +613,9 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
         drawn = np.take_along_axis(states, index[:, :, None], axis=1)
     y = sensors.sample_observations(drawn, q, sc.n_values, streams)
     l0 = sensors.observation_log_likelihood(y, q, sc.n_values)  # (n, n_w V, n_y), eq. (19)
-    lpi, beta = _consensus(config, adjacency, l0, flat)
+    lpi, beta, state.consensus_weights = _consensus(
+        config, adjacency, degree, l0, flat, state.consensus_weights
+    )
     everything = bool(worlds.all())
     field, utility, grad = information.prepare(
         states, log_weights, y, lpi, estimators.sampled_beta(beta, sc.sampled_estimator), pos,
