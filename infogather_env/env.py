@@ -102,7 +102,7 @@ robot the mean.
 ### Arguments
 
 ``InfoGatherEnv(scenario="indoor", max_cycles=200, render_mode=None, reward="utility",
-team_reward=False, centralized_reference=False, failures=None, **scenario_overrides)``:
+team_reward=False, centralized_reference=False, failures=None, threads=None, **scenario_overrides)``:
 ``scenario`` is a preset's name or a ``Scenario``; keyword overrides replace its fields.
 The memory the env will allocate is estimated at construction (:func:`memory_estimate_bytes`)
 and a scenario needing more than the machine's available memory (or ``MEMORY_CAP_BYTES`` where
@@ -117,6 +117,9 @@ contact this changes its motion at the contact solver's precision (about 1e-3 m)
 env never copied. ``pickle`` keeps the constructor arguments only (a fresh env).
 ``failures={"robot_2": 5}`` makes robot_2 fail at step 5: it is terminated, leaves the network,
 and the others carry on. No other termination; truncation at ``max_cycles``.
+``threads`` is the number of numba threads the env's compiled kernels use inside ``reset`` and
+``step`` (default None: every thread numba has, ``NUMBA_NUM_THREADS`` honoured; the calling
+thread's setting is restored after each call); the results do not depend on it.
 
 ### Release schedule
 
@@ -149,7 +152,7 @@ from gymnasium.utils import EzPickle, seeding
 from pettingzoo import ParallelEnv
 
 from . import engine, information, sensors
-from ._blas import single_threaded
+from ._blas import check_threads, kernel_threads, single_threaded
 from .engine import REWARDS, observation_layout  # one layout for the single env and the engine
 from .exact import FactoredFilter
 from .physics import BatchedPhysics
@@ -357,6 +360,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         team_reward: bool = False,
         centralized_reference: bool = False,
         failures: dict[str, int] | None = None,
+        threads: int | None = None,
         **scenario_overrides: Any,
     ):
         EzPickle.__init__(
@@ -368,6 +372,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             team_reward=team_reward,
             centralized_reference=centralized_reference,
             failures=failures,
+            threads=threads,
             **scenario_overrides,
         )
         if not isinstance(scenario, (str, Scenario)):
@@ -387,6 +392,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         self.reward_mode = reward
         self.team_reward = bool(team_reward)
         self.centralized_reference = bool(centralized_reference)
+        self.threads = check_threads(threads)
 
         sc = self.scenario
         self.possible_agents = [f"robot_{i}" for i in range(sc.n_robots)]
@@ -526,7 +532,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode: ground truth, uniform beliefs, start positions, step-0 consensus."""
         seed = check_seed(seed)
-        with single_threaded():
+        with single_threaded(), kernel_threads(self.threads):
             if seed is not None or not self._initialized:
                 self.np_random, self._np_random_seed = seeding.np_random(seed)
             if self._state is None:
@@ -578,7 +584,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
                 raise RuntimeError("step() called before reset()")
             return {}, {}, {}, {}, {}
         u = self._validate_actions(actions)  # raises before any state changes
-        with single_threaded():
+        with single_threaded(), kernel_threads(self.threads):
             _, out = engine.step(self._config, self._state, u[None])
         live = list(self.agents)
         rewards = {a: float(out.rewards[0, self._index[a]]) for a in live}

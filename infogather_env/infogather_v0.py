@@ -56,8 +56,13 @@ def env(**kwargs):
     return aec
 
 
-def vector_env(num_envs: int, scenario="indoor", max_cycles: int = 200, **options_and_overrides):
-    """``num_envs`` worlds stepped together (``InfoGatherVectorEnv``; options as ``parallel_env``)."""
+def vector_env(num_envs: int, scenario="indoor", max_cycles: int = 200, threads: int | None = None,
+               **options_and_overrides):
+    """``num_envs`` worlds stepped together (``InfoGatherVectorEnv``; options as ``parallel_env``).
+
+    ``threads``: numba threads of the compiled kernels (default: every core).
+    """
     from .vector_env import InfoGatherVectorEnv
 
-    return InfoGatherVectorEnv(num_envs, scenario=scenario, max_cycles=max_cycles, **options_and_overrides)
+    return InfoGatherVectorEnv(num_envs, scenario=scenario, max_cycles=max_cycles, threads=threads,
+                               **options_and_overrides)

@@ -57,7 +57,7 @@ import gymnasium
 import numpy as np
 
 from . import engine
-from ._blas import single_threaded
+from ._blas import check_threads, kernel_threads, single_threaded
 from .env import InfoGatherEnv
 from .scenarios import Scenario
 
@@ -80,6 +80,9 @@ class InfoGatherVectorEnv:
     team_reward, centralized_reference : bool
     failures : dict of str -> int, optional
         ``{"robot_2": 5}``: robot_2 fails at step 5 in every world.
+    threads : int, optional
+        Numba threads of the compiled kernels inside ``reset`` and ``step`` (default: every
+        thread numba has, ``NUMBA_NUM_THREADS`` honoured); the results do not depend on it.
     **scenario_overrides
         Any Scenario field.
     """
@@ -96,10 +99,12 @@ class InfoGatherVectorEnv:
         team_reward: bool = False,
         centralized_reference: bool = False,
         failures: dict[str, int] | None = None,
+        threads: int | None = None,
         **scenario_overrides: Any,
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        self.threads = check_threads(threads)
         # the single environment checks every option and builds the spaces: one source of truth
         single = InfoGatherEnv(
             scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
@@ -147,7 +152,7 @@ class InfoGatherVectorEnv:
         """
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise ValueError(f"seed: must be an integer or None, got {seed!r}")
-        with single_threaded():
+        with single_threaded(), kernel_threads(self.threads):
             if self._state is None:
                 self._state = engine.make_state(self.config)
             every = np.ones(self.num_envs, dtype=bool)
@@ -192,7 +197,7 @@ class InfoGatherVectorEnv:
         if self._state is None:
             raise RuntimeError("step() called before reset()")
         u = self._validate_actions(actions)  # raises before any state changes
-        with single_threaded():
+        with single_threaded(), kernel_threads(self.threads):
             return self._step(u)
 
     def _step(self, u: np.ndarray):

@@ -1,8 +1,14 @@
 """The compiled consensus of many small networks against its numpy oracles (tests/oracle_consensus.py).
 
-Disk graphs, weights ``psi`` (eq. 15, 17) and ``log pi`` (eq. 18 in log form) per world, and
-the reuse of ``psi`` between a step's observed and next sampled consensus.
+Disk graphs, weights ``psi`` (eq. 15, 17) and ``log pi`` (eq. 18 in log form) per world, the
+reuse of ``psi`` between a step's observed and next sampled consensus, and the independence of
+the results from the number of numba threads.
 """
+
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import oracle_consensus as oracle
@@ -12,6 +18,7 @@ import scipy.sparse as sp
 from infogather_env import consensus, engine, infogather_v0
 
 ROUNDS = (0, 1, 3, 10)
+REPO = Path(__file__).resolve().parents[1]
 
 
 def random_worlds(seed, n_worlds=6, n=9, radius=2.0, present=0.8, features=(4, 3)):
@@ -265,3 +272,82 @@ def test_a_failure_between_the_two_consensus_runs_recomputes_its_world():
     finally:
         engine._consensus = original
     assert observed_graph is not None and not state.active[:, 2].any()
+
+
+# --------------------------------------------------------------------------- threads
+_THREADS_SCRIPT = r"""
+import sys
+import numba
+import numpy as np
+import oracle_consensus as oracle
+from infogather_env import consensus, engine, infogather_v0
+
+assert numba.config.NUMBA_NUM_THREADS == 2, numba.config.NUMBA_NUM_THREADS
+rng = np.random.default_rng(0)
+pos = rng.uniform(0, 5, (40, 9, 2))
+member = rng.random((40, 9)) < 0.8
+l0 = -rng.exponential(size=(40, 9, 30))
+flat = np.flatnonzero(member.ravel())
+kernel = {}
+for n in (1, 2):
+    numba.set_num_threads(n)
+    adj, degree = consensus.disk_graphs(pos, member, 2.0)
+    block = consensus.block_adjacency(adj, degree, flat)
+    parts = [adj, degree, block.indptr, block.indices]
+    for rule in consensus.RULES:
+        weights = consensus.world_weights(adj, 5, rule)
+        lpi, beta = consensus.apply_world_weights(weights, l0.reshape(-1, 30)[flat], flat)
+        parts += [weights.psi, lpi, beta]
+    kernel[n] = parts
+for a, b in zip(kernel[1], kernel[2]):
+    assert a.dtype == b.dtype and np.array_equal(a, b), "kernel results depend on the threads"
+np.testing.assert_allclose(kernel[1][4], oracle.world_weights(kernel[1][0], 5), rtol=1e-12, atol=1e-15)
+seen = []
+original = engine.step
+
+
+def spy(*args, **kwargs):
+    seen.append(numba.get_num_threads())
+    return original(*args, **kwargs)
+
+
+engine.step = spy
+single = infogather_v0.parallel_env(threads=1, n_state_samples=20, n_obs_samples=20)
+single.reset(seed=0)
+single.step({a: np.zeros(2) for a in single.agents})
+assert seen == [1] and numba.get_num_threads() == 2, seen
+runs = {}
+for threads in (1, 2):
+    venv = infogather_v0.vector_env(4, scenario="indoor", threads=threads, n_state_samples=40,
+                                    n_obs_samples=40, failures={"robot_1": 3})
+    obs, infos = venv.reset(seed=11)
+    out = [obs, infos["beta"]]
+    acts = np.random.default_rng(1).uniform(-1, 1, (6, 4, 5, 2))
+    for a in acts:
+        obs, rew, term, trunc, infos = venv.step(a)
+        out += [obs, rew, infos["beta"], infos["entropy_bits"]]
+    runs[threads] = out
+    assert numba.get_num_threads() == 2  # restored after reset and step
+assert seen[1:] == [1] * 6 + [2] * 6, seen
+for a, b in zip(runs[1], runs[2]):
+    assert np.array_equal(a, b), "env results depend on threads"
+print("same")
+"""
+
+
+def test_results_are_bit_identical_on_one_and_two_threads():
+    """NUMBA_NUM_THREADS=2 in a fresh process: kernels at 1 and 2 threads, envs at threads=1, 2."""
+    env = {**os.environ, "NUMBA_NUM_THREADS": "2",
+           "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip().endswith("same")
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, "2", True, 10**6])
+def test_threads_refuses_bad_values(bad):
+    with pytest.raises(ValueError, match="threads"):
+        infogather_v0.vector_env(2, threads=bad)
+    with pytest.raises(ValueError, match="threads"):
+        infogather_v0.parallel_env(threads=bad)
