@@ -175,25 +175,29 @@ def world_weights(adjacency, degree, n_rounds, rule, recompute, psi, beta):
         ``psi[w, i]`` is robot ``i``'s indexed vector ``psi[i]`` (started at ``e_i``).
     beta : (W, n_r) float64, output
     """
-    nw, nr = degree.shape
-    for w in numba.prange(nw):
-        if not recompute[w]:
-            continue
-        p = psi[w]
-        p[:, :] = 0.0
-        for i in range(nr):
-            p[i, i] = 1.0  # psi_0 = e_i
-        deg = degree[w].astype(np.float64)
-        old = np.empty((nr, nr))
-        if rule == METROPOLIS:
-            _metropolis_psi(adjacency[w], deg, n_rounds, p, old)
-        else:
-            _floodmax_psi(adjacency[w], deg, n_rounds, p, old)
-        for i in range(nr):
-            top = 0.0
-            for v in range(nr):
-                top = max(top, p[i, v])
-            beta[w, i] = 1.0 / top
+    for w in numba.prange(len(recompute)):
+        if recompute[w]:
+            _one_world(adjacency[w], degree[w], n_rounds, rule, psi[w], beta[w])
+
+
+@_serial
+def _one_world(a, degree, n_rounds, rule, psi, beta):
+    """:func:`world_weights` of one world (its own scratch)."""
+    nr = len(degree)
+    psi[:, :] = 0.0
+    for i in range(nr):
+        psi[i, i] = 1.0  # psi_0 = e_i
+    deg = degree.astype(np.float64)
+    old = np.empty((nr, nr))
+    if rule == METROPOLIS:
+        _metropolis_psi(a, deg, n_rounds, psi, old)
+    else:
+        _floodmax_psi(a, deg, n_rounds, psi, old)
+    for i in range(nr):
+        top = 0.0
+        for v in range(nr):
+            top = max(top, psi[i, v])
+        beta[i] = 1.0 / top  # beta[i] = 1 / ||psi[i]||_inf
 
 
 @_parallel
@@ -213,14 +217,32 @@ def apply_world_weights(psi, log_pi0, flat, row_of, log_pi):
     log_pi : (n, F) float64, output
     """
     nr = psi.shape[1]
-    nf = log_pi0.shape[1]
     for r in numba.prange(len(flat)):
         w, i = flat[r] // nr, flat[r] % nr
-        for f in range(nf):
-            log_pi[r, f] = 0.0
+        coef = np.empty(nr)
+        source = np.empty(nr, dtype=np.int64)
+        m = 0
         for v in range(nr):  # v ascending: one order of summation whatever the threads
-            c = psi[w, i, v]
-            if c != 0.0:
-                src = log_pi0[row_of[w * nr + v]]
-                for f in range(nf):
-                    log_pi[r, f] += c * src[f]
+            if psi[w, i, v] != 0.0:  # psi[i, i] > 0: m >= 1
+                coef[m], source[m] = psi[w, i, v], row_of[w * nr + v]
+                m += 1
+        _weighted_rows(coef, source, m, log_pi0, log_pi[r])
+
+
+@_serial
+def _weighted_rows(coef, source, m, rows, out):
+    """``out = sum_{k < m} coef[k] rows[source[k]]``, two terms per pass over ``out``."""
+    if m == 0:
+        out[:] = 0.0
+    elif m % 2:
+        a, ca = rows[source[0]], coef[0]
+        for f in range(len(out)):
+            out[f] = ca * a[f]
+    else:
+        a, b, ca, cb = rows[source[0]], rows[source[1]], coef[0], coef[1]
+        for f in range(len(out)):
+            out[f] = ca * a[f] + cb * b[f]
+    for k in range(2 - m % 2, m, 2):
+        a, b, ca, cb = rows[source[k]], rows[source[k + 1]], coef[k], coef[k + 1]
+        for f in range(len(out)):
+            out[f] += ca * a[f] + cb * b[f]
