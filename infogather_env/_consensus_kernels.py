@@ -81,6 +81,14 @@ def block_csr(adjacency, flat, compact, indptr, indices):
 
 
 @_serial
+def _copy(src, dst):
+    """``dst[...] = src`` for ``(n, n)`` arrays, as plain loops (array expressions compile slowly)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@_serial
 def _neighbours(a):
     """Each robot's neighbours, ascending, as ``(start (n_r + 1,), index (sum |N|,))``."""
     nr = a.shape[0]
@@ -104,11 +112,13 @@ def _floodmax_psi(a, deg, n_rounds, psi, old):
     """One network's ``psi`` after ``n_rounds`` of eq. (15) then eq. (17); ``psi`` holds ``e_i``."""
     nr = len(deg)
     start, index = _neighbours(a)
-    delta = deg + 1.0  # delta_0 = |N[i]| + 1 (Algorithm 3's typo corrected)
+    delta = np.empty(nr)
+    for i in range(nr):
+        delta[i] = deg[i] + 1.0  # delta_0 = |N[i]| + 1 (Algorithm 3's typo corrected)
     new = np.empty(nr)
     total = np.empty(nr)
     for _ in range(n_rounds):
-        old[:, :] = psi
+        _copy(psi, old)
         for i in range(nr):
             # eq. (15): FloodMax first in every round (Remark 8)
             top = delta[i]
@@ -120,14 +130,16 @@ def _floodmax_psi(a, deg, n_rounds, psi, old):
             ca = (new[i] - delta[i]) / new[i]
             cb = (delta[i] - deg[i]) / new[i]
             cc = 1.0 / new[i]
-            total[:] = 0.0
+            for col in range(nr):
+                total[col] = 0.0
             for k in range(start[i], start[i + 1]):  # neighbours ascending: a fixed order
                 v = index[k]
                 for col in range(nr):
                     total[col] += old[v, col]
             for col in range(nr):
                 psi[i, col] = (ca * (1.0 if col == i else 0.0) + cb * old[i, col]) + cc * total[col]
-        delta[:] = new
+        for i in range(nr):
+            delta[i] = new[i]
 
 
 @_serial
@@ -144,7 +156,7 @@ def _metropolis_psi(a, deg, n_rounds, psi, old):
             off += weight[k]
         own[i] = 1.0 - off
     for _ in range(n_rounds):
-        old[:, :] = psi
+        _copy(psi, old)
         for i in range(nr):
             # psi <- W psi: the own term, then the neighbours ascending (a fixed order)
             for col in range(nr):
@@ -184,10 +196,11 @@ def world_weights(adjacency, degree, n_rounds, rule, recompute, psi, beta):
 def _one_world(a, degree, n_rounds, rule, psi, beta):
     """:func:`world_weights` of one world (its own scratch)."""
     nr = len(degree)
-    psi[:, :] = 0.0
+    deg = np.empty(nr)
     for i in range(nr):
-        psi[i, i] = 1.0  # psi_0 = e_i
-    deg = degree.astype(np.float64)
+        deg[i] = degree[i]
+        for v in range(nr):
+            psi[i, v] = 1.0 if v == i else 0.0  # psi_0 = e_i
     old = np.empty((nr, nr))
     if rule == METROPOLIS:
         _metropolis_psi(a, deg, n_rounds, psi, old)
@@ -233,7 +246,8 @@ def apply_world_weights(psi, log_pi0, flat, row_of, log_pi):
 def _weighted_rows(coef, source, m, rows, out):
     """``out = sum_{k < m} coef[k] rows[source[k]]``, two terms per pass over ``out``."""
     if m == 0:
-        out[:] = 0.0
+        for f in range(len(out)):
+            out[f] = 0.0
     elif m % 2:
         a, ca = rows[source[0]], coef[0]
         for f in range(len(out)):
