@@ -12,13 +12,33 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["FLOODMAX", "METROPOLIS", "disk_graphs", "block_csr", "world_weights", "apply_world_weights"]
+__all__ = ["FLOODMAX", "METROPOLIS", "PARALLEL_MIN_WORK", "run", "disk_graphs", "block_csr",
+           "world_weights", "apply_world_weights"]
 
 #: rule codes of :func:`world_weights` (``consensus.RULES`` in order)
 FLOODMAX, METROPOLIS = 0, 1
+#: kernels with less work than this (pair tests or multiply-adds) run on the calling thread:
+#: waking the other threads would cost more than the kernel itself
+PARALLEL_MIN_WORK = 200_000
 
 _parallel = numba.njit(cache=True, nogil=True, parallel=True)
 _serial = numba.njit(cache=True, nogil=True)
+
+
+def run(kernel, work: float, *args) -> None:
+    """``kernel(*args)`` on the caller's numba threads, or on one thread below ``PARALLEL_MIN_WORK``.
+
+    The results are the same either way (each output element is written by one iteration).
+    """
+    if work >= PARALLEL_MIN_WORK:
+        kernel(*args)
+        return
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        kernel(*args)
+    finally:
+        numba.set_num_threads(before)
 
 
 @_parallel

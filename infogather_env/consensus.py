@@ -399,7 +399,8 @@ def disk_graphs(positions: np.ndarray, member: np.ndarray, radius: float):
     nw, nr = member.shape
     adjacency = np.empty((nw, nr, nr), dtype=np.int8)
     degree = np.empty((nw, nr), dtype=np.int64)
-    _kernels().disk_graphs(pos, member, float(radius) * float(radius), adjacency, degree)
+    k = _kernels()
+    k.run(k.disk_graphs, nw * nr * nr, pos, member, float(radius) * float(radius), adjacency, degree)
     return adjacency, degree
 
 
@@ -428,7 +429,8 @@ def block_adjacency(adjacency: np.ndarray, degree: np.ndarray, flat: np.ndarray)
     indptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.asarray(degree).ravel()[flat], out=indptr[1:])
     indices = np.empty(int(indptr[-1]), dtype=np.int64)
-    _kernels().block_csr(a, flat, compact, indptr, indices)
+    k = _kernels()
+    k.run(k.block_csr, n * a.shape[1], a, flat, compact, indptr, indices)
     return sp.csr_matrix((np.ones(len(indices), dtype=np.int8), indices, indptr), shape=(n, n))
 
 
@@ -495,9 +497,12 @@ def _world_weights(a: np.ndarray, n_rounds: int, rule: str, previous) -> WorldWe
     else:
         psi, beta = np.empty((nw, nr, nr)), np.empty((nw, nr))
     a = a.copy()  # the graphs they belong to, whatever the caller does with its array
-    code = _kernels().METROPOLIS if rule == "metropolis" else _kernels().FLOODMAX
+    k = _kernels()
+    code = k.METROPOLIS if rule == "metropolis" else k.FLOODMAX
     degree = a.sum(axis=2, dtype=np.int64)
-    _kernels().world_weights(a, degree, n_rounds, code, recompute, psi, beta)
+    # work: n_pi rounds of |N[i]| rows of n_r weights for every robot of the recomputed worlds
+    work = n_rounds * int(degree[recompute].sum()) * nr + nw * nr * nr
+    k.run(k.world_weights, work, a, degree, n_rounds, code, recompute, psi, beta)
     return WorldWeights(a, n_rounds, rule, psi, beta)
 
 
@@ -532,7 +537,9 @@ def apply_world_weights(weights: WorldWeights, log_pi0: np.ndarray, flat=None):
     row_of[flat] = np.arange(len(flat))
     rows = np.ascontiguousarray(l0.reshape(len(flat), -1))
     lpi = np.empty(rows.shape)
-    _kernels().apply_world_weights(weights.psi, rows, flat, row_of, lpi)
+    k = _kernels()
+    work = len(flat) * nr * rows.shape[1]  # at most n_r terms of F numbers per row
+    k.run(k.apply_world_weights, work, weights.psi, rows, flat, row_of, lpi)
     return lpi.reshape(l0.shape), weights.beta.reshape(-1)[flat]
 
 

@@ -280,9 +280,14 @@ import sys
 import numba
 import numpy as np
 import oracle_consensus as oracle
-from infogather_env import consensus, engine, infogather_v0
+from infogather_env import _consensus_kernels as kernels, consensus, engine, infogather_v0
 
 assert numba.config.NUMBA_NUM_THREADS == 2, numba.config.NUMBA_NUM_THREADS
+seen = []
+kernels.run(lambda: seen.append(numba.get_num_threads()), kernels.PARALLEL_MIN_WORK - 1)
+kernels.run(lambda: seen.append(numba.get_num_threads()), kernels.PARALLEL_MIN_WORK)
+assert seen == [1, 2] and numba.get_num_threads() == 2, seen  # small work on the calling thread
+kernels.PARALLEL_MIN_WORK = 0  # every kernel below through its parallel loop
 rng = np.random.default_rng(0)
 pos = rng.uniform(0, 5, (40, 9, 2))
 member = rng.random((40, 9)) < 0.8
