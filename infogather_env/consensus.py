@@ -535,6 +535,8 @@ def apply_world_weights(weights: WorldWeights, log_pi0: np.ndarray, flat=None):
         raise ValueError("log_pi0: must be finite")
     row_of = np.full(nw * nr, -1, dtype=np.int64)
     row_of[flat] = np.arange(len(flat))
+    if len(flat) < nw * nr and weights.adjacency.reshape(nw * nr, nr)[row_of < 0].any():
+        raise ValueError("flat: every robot linked in the graphs of weights must be among the rows")
     rows = np.ascontiguousarray(l0.reshape(len(flat), -1))
     lpi = np.empty(rows.shape)
     k = _kernels()

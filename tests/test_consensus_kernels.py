@@ -155,6 +155,10 @@ def test_world_weights_refuse_bad_input():
         consensus.apply_world_weights(weights, np.zeros((1, 4)), np.array([6]))
     with pytest.raises(ValueError, match="finite"):
         consensus.apply_world_weights(weights, np.full((6, 4), np.nan))
+    linked = good.copy()
+    linked[1, 0, 2] = linked[1, 2, 0] = 1  # robot 5 of the flat axis is linked, but not a row
+    with pytest.raises(ValueError, match="flat"):
+        consensus.apply_world_weights(consensus.world_weights(linked, 1), np.zeros((5, 4)), np.arange(5))
 
 
 # --------------------------------------------------------------------------- reuse of psi
