@@ -36,6 +36,7 @@ class StateCritic(nn.Module):
                                  nn.Linear(width, n_robots))
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
+        """Values of every robot."""
         return self.net(state).unsqueeze(-1)
 
 
@@ -49,7 +50,8 @@ def build(env: InfoGatherTorchEnv, width: int = 64):
                       share_params=True, depth=2, num_cells=width, activation_class=nn.Tanh),
         NormalParamExtractor(),
     )
-    module = TensorDictModule(actor_net, in_keys=[(GROUP, "observation")], out_keys=[(GROUP, "loc"), (GROUP, "scale")])
+    module = TensorDictModule(actor_net, in_keys=[(GROUP, "observation")],
+                              out_keys=[(GROUP, "loc"), (GROUP, "scale")])
     spec = env.full_action_spec[GROUP, "action"]
     actor = ProbabilisticActor(
         module, spec=spec, in_keys=[(GROUP, "loc"), (GROUP, "scale")], out_keys=[(GROUP, "action")],
@@ -71,18 +73,20 @@ def train(iterations: int = 2, num_envs: int = 8, frames: int = 320, epochs: int
     actor, critic = build(env)
     collector = Collector(env, actor, frames_per_batch=frames, total_frames=frames * iterations,
                                   device="cpu", auto_register_policy_transforms=False)
-    buffer = ReplayBuffer(storage=LazyTensorStorage(frames, device="cpu"), sampler=SamplerWithoutReplacement(),
-                          batch_size=minibatch)
+    buffer = ReplayBuffer(storage=LazyTensorStorage(frames, device="cpu"),
+                          sampler=SamplerWithoutReplacement(), batch_size=minibatch)
     loss = ClipPPOLoss(actor_network=actor, critic_network=critic, clip_epsilon=0.2, entropy_coeff=1e-3,
                        normalize_advantage=False)
-    loss.set_keys(reward=(GROUP, "reward"), action=(GROUP, "action"), sample_log_prob=(GROUP, "sample_log_prob"),
-                  value=(GROUP, "state_value"), done=(GROUP, "done"), terminated=(GROUP, "terminated"))
+    loss.set_keys(reward=(GROUP, "reward"), action=(GROUP, "action"),
+                  sample_log_prob=(GROUP, "sample_log_prob"), value=(GROUP, "state_value"),
+                  done=(GROUP, "done"), terminated=(GROUP, "terminated"))
     loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.95)
     optim = torch.optim.Adam(loss.parameters(), lr)
     history = []
     for k, batch in enumerate(collector):
         with torch.no_grad():
-            loss.value_estimator(batch, params=loss.critic_network_params, target_params=loss.target_critic_network_params)
+            loss.value_estimator(batch, params=loss.critic_network_params,
+                                 target_params=loss.target_critic_network_params)
         buffer.extend(batch.reshape(-1))
         for _ in range(epochs):
             for _ in range(frames // minibatch):

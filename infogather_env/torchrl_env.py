@@ -6,10 +6,10 @@ VMAS env): per-robot entries have shape ``[num_envs, n_robots, ...]``.
 
 | key | shape | meaning |
 |---|---|---|
-| ``("robots", "observation")`` | ``[B, n_r, obs_dim]`` float32 | the single env's observation (``observation_layout``) |
-| ``("robots", "action")`` | ``[B, n_r, 2]`` float32 in [-1, 1] | velocity as a fraction of ``max_speed`` |
-| ``("robots", "reward")`` | ``[B, n_r, 1]`` float32 | the env's reward (``reward=``, ``team_reward=``) |
-| ``("robots", "done" / "terminated" / "truncated")`` | ``[B, n_r, 1]`` bool | per robot (a failed robot is terminated) |
+| ``("robots", "observation")`` | ``[B, n_r, obs_dim]`` float32 | the single env's (``observation_layout``) |
+| ``("robots", "action")`` | ``[B, n_r, 2]`` float32 in [-1, 1] | velocity, fraction of ``max_speed`` |
+| ``("robots", "reward")`` | ``[B, n_r, 1]`` float32 | the env's (``reward=``, ``team_reward=``) |
+| ``("robots", "done" | "terminated" | "truncated")`` | ``[B, n_r, 1]`` bool | per robot |
 | ``"done"``, ``"terminated"``, ``"truncated"`` | ``[B, 1]`` bool | the world's episode ended |
 | ``"state"`` | ``[B, state_dim]`` float32 | the world's global state, for centralized critics |
 
@@ -153,7 +153,8 @@ class InfoGatherTorchEnv(EnvBase):
         return self._out(obs, state, rewards, term, trunc, ended)
 
     def _set_seed(self, seed: int | None) -> None:
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
+                                 or seed < 0):
             raise ValueError(f"seed: must be an integer >= 0 or None, got {seed!r}")
         self._seed = None if seed is None else int(seed)
 

@@ -63,7 +63,7 @@ import gymnasium
 import numpy as np
 
 from . import engine
-from ._blas import single_threaded
+from ._blas import check_threads, kernel_threads, single_threaded
 from .env import InfoGatherEnv
 from .scenarios import Scenario
 
@@ -89,6 +89,9 @@ class InfoGatherVectorEnv:
     autoreset_mode : str or gymnasium.vector.AutoresetMode
         ``"same_step"`` (default) or ``"next_step"`` (module docstring); Gymnasium's
         ``AutoresetMode.SAME_STEP`` / ``NEXT_STEP`` and their values are accepted.
+    threads : int, optional
+        Numba threads of the compiled kernels inside ``reset`` and ``step`` (default: every
+        thread numba has, ``NUMBA_NUM_THREADS`` honoured); the results do not depend on it.
     **scenario_overrides
         Any Scenario field.
     """
@@ -106,6 +109,7 @@ class InfoGatherVectorEnv:
         centralized_reference: bool = False,
         failures: dict[str, int] | None = None,
         autoreset_mode: Any = "same_step",
+        threads: int | None = None,
         **scenario_overrides: Any,
     ):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
@@ -113,6 +117,7 @@ class InfoGatherVectorEnv:
         self.autoreset_mode = check_autoreset_mode(autoreset_mode)
         # per instance: the class's dict stays the default's
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self.threads = check_threads(threads)
         # the single environment checks every option and builds the spaces: one source of truth
         single = InfoGatherEnv(
             scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
@@ -161,7 +166,7 @@ class InfoGatherVectorEnv:
         """
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
             raise ValueError(f"seed: must be an integer or None, got {seed!r}")
-        with single_threaded():
+        with single_threaded(), kernel_threads(self.threads):
             if self._state is None:
                 self._state = engine.make_state(self.config)
             every = np.ones(self.num_envs, dtype=bool)
@@ -207,7 +212,7 @@ class InfoGatherVectorEnv:
         if self._state is None:
             raise RuntimeError("step() called before reset()")
         u = self._validate_actions(actions)  # raises before any state changes
-        with single_threaded():
+        with single_threaded(), kernel_threads(self.threads):
             return self._step(u)
 
     def _step(self, u: np.ndarray):

@@ -210,7 +210,8 @@ def test_the_command_writes_results_and_a_figure(tmp_path, monkeypatch, capsys):
     assert code == 0
     for label in ("static", "lawnmower"):
         res = json.loads((tmp_path / label / "results.json").read_text())
-        assert res["policy"] == label and res["tasks"][TINY.key]["seeds"] == [TINY.first_seed, TINY.first_seed + 1]
+        assert res["policy"] == label
+        assert res["tasks"][TINY.key]["seeds"] == [TINY.first_seed, TINY.first_seed + 1]
         assert (tmp_path / label / "entropy.png").stat().st_size > 0
     assert "- gradient" in capsys.readouterr().out
 
