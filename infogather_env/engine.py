@@ -664,6 +664,7 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
         states, log_weights, y, lpi, estimators.sampled_beta(beta, sc.sampled_estimator), pos,
         state.sensors.subset(flat), sc.n_values,
         out=state.b_buffer if everything else None, dtype=sc.dtype,
+        workspace=None if state.field is None else state.field.workspace,
     )
     state.beta.ravel()[flat] = beta
     state.utility_k.ravel()[flat] = utility * information.LOG2E

@@ -1,6 +1,7 @@
 import itertools
 
 import numpy as np
+import oracle_information as oracle
 import pytest
 
 from infogather_env import belief, consensus, information, scenarios, sensors
@@ -110,7 +111,7 @@ def test_batched_equals_per_robot_loop(V):
     field, u_k, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, V)
     new = pos + rng.normal(0, 0.6, size=pos.shape)
     u_new, g_new = information.evaluate(field, new)
-    u_slow, g_slow = information.evaluate(field, new, fast=False)
+    u_slow, g_slow = oracle.evaluate(oracle.prepare(states, lw, y, lb, beta, pos, sens, V)[0], new)
     # exact same sums in another order: float64 rounding (~1e-13 relative) with margin
     np.testing.assert_allclose(u_new, u_slow, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(g_new, g_slow, rtol=1e-8, atol=1e-12)
@@ -246,54 +247,47 @@ def assert_rounding(a, b):
     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * max(1.0, np.abs(b).max()))
 
 
-@pytest.mark.parametrize("V", [2, 3])
-@pytest.mark.parametrize("route", ["tables", "dense", "big"])
-@pytest.mark.parametrize("split", [False, True])
-def test_batched_prepare_and_evaluate_equal_the_per_robot_oracle(V, route, split, monkeypatch):
-    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(V, big=route == "big")
-    batches = []
-    real_terms = information._padded_terms
-    monkeypatch.setattr(information, "_padded_terms", lambda *a: batches.append(1) or real_terms(*a))
-    if split:  # the batch split by footprint size, as in large swarms
-        monkeypatch.setattr(information, "_GROUP_MIN_ROBOTS", 0)
+#: kernel vs oracle, relative to the largest entry: float64 rounding of sums of a few thousand
+#: terms in another order (~1e-14), and float32's rounding of the stored B' (~6e-8 per entry)
+TOLERANCE = {"float64": 1e-12, "float32": 1e-5}
+
+
+def assert_oracle(a, b, dtype="float64"):
+    """``a`` (kernel) equals ``b`` (oracle) within the dtype's tolerance of ``b``'s largest entry."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert np.all(np.isfinite(a))
+    np.testing.assert_allclose(a, b, rtol=0, atol=TOLERANCE[dtype] * max(np.abs(b).max(), 1e-300))
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("V", [2, 3, 4])
+@pytest.mark.parametrize("big", [False, True])
+def test_prepare_and_evaluate_equal_the_oracle(V, big, dtype):
+    """Footprints of 0, 1 and several cells, and (``big``) one of all 24 cells, at ``c_k`` and
+    at moved configurations (cells leaving and entering the footprint)."""
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(V, big=big)
     counts = (sens.accuracy(pos) != 1.0 / V).sum(axis=1)
     assert counts[0] == 0 and counts[1] == 1 and counts[2] > 1  # 0, 1 and many cells
-    k = max(n_footprint(sens, pos, V), n_footprint(sens, moved, V))
-    if route == "big":
-        assert k > 16
-    if route == "dense":
-        monkeypatch.setattr(information, "_MAX_TABLE_CODES", 0)
-        monkeypatch.setattr(information, "_MAX_GROUP_CODES", 0)
-    elif route == "tables":
-        # the small-footprint case really takes the code-table route at c_k (and, binary, at c)
-        union = ((sens.accuracy(pos) != 1 / V) | (sens.accuracy(moved) != 1 / V)).sum(1).max()
-        assert V ** k <= information._MAX_TABLE_CODES
-        assert V == 3 or 2 ** int(union) <= information._MAX_GROUP_CODES
-    field, u_k, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, V)
-    assert len(batches) == (len(np.unique(counts)) if split else 1)  # one per footprint size
-    ref, u_ref, g_ref = information.prepare(states, lw, y, lb, beta, pos, sens, V, fast=False)
-    assert_rounding(u_k, u_ref)
-    assert_rounding(g_k, g_ref)
-    assert_rounding(field.b, ref.b)
+    if big:
+        assert counts[4] == 24
+    field, u_k, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, V, dtype=dtype)
+    assert field.b_unscaled.dtype == np.dtype(dtype)
+    ref, u_ref, g_ref = oracle.prepare(states, lw, y, lb, beta, pos, sens, V)
+    assert_oracle(field.b, ref.b, dtype)
+    assert_oracle(u_k, u_ref, dtype)
+    assert_oracle(g_k, g_ref, dtype)
     assert np.abs(g_ref[2]).max() > 1e-3  # a real gradient is compared
     for c in (pos, moved):
         u, g = information.evaluate(field, c)
-        u_o, g_o = information.evaluate(ref, c, fast=False)
-        assert_rounding(u, u_o)
-        assert_rounding(g, g_o)
+        u_o, g_o = oracle.evaluate(ref, c)
+        assert_oracle(u, u_o, dtype)
+        assert_oracle(g, g_o, dtype)
+        u_only, none = information.evaluate(field, c, gradient=False)
+        assert none is None and np.array_equal(u_only, u)
     # and against eq. (11) written plainly over every cell
     for i in range(len(pos)):
         expect = reference_utility(sens, states, lw, y, lb, beta, pos[i], i, moved[i], V)
-        assert u[i] == pytest.approx(expect, rel=1e-9, abs=1e-12)
-
-
-def test_tables_route_is_taken_for_small_binary_footprints(monkeypatch):
-    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
-    calls = []
-    real = information._code_tables
-    monkeypatch.setattr(information, "_code_tables", lambda *a: calls.append(1) or real(*a))
-    information.prepare(states, lw, y, lb, beta, pos, sens, 2)
-    assert calls
+        assert u[i] == pytest.approx(expect, rel=TOLERANCE[dtype], abs=1e-12)
 
 
 def test_prepare_on_a_stack_of_worlds_equals_prepare_per_world_and_per_robot():
@@ -322,36 +316,76 @@ def test_prepare_on_a_stack_of_worlds_equals_prepare_per_world_and_per_robot():
     assert_rounding(u[:n0], w0[1])
 
 
-def test_wide_rows_take_the_safe_chain_and_extreme_sensors_the_oracle(monkeypatch):
-    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_wide_rows_and_extreme_sensors_equal_the_oracle(dtype):
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=True)
     big_beta = beta * 2000.0  # rows of beta log pi span far beyond exp's range: true max, clamp
-    field, u, g = information.prepare(states, lw, y, lb, big_beta, pos, sens, 2)
-    _, u_ref, g_ref = information.prepare(states, lw, y, lb, big_beta, pos, sens, 2, fast=False)
-    assert_rounding(u, u_ref)
-    assert_rounding(g, g_ref)
-    # own likelihoods spanning beyond the dtype's safe exponent range (here made narrow) go
-    # to the per-robot oracle, with the same numbers
-    monkeypatch.setitem(information._OWN_SPAN_LIMIT, np.dtype(np.float64), 2.0)
-    calls = []
-    real = information._oracle_terms
-    monkeypatch.setattr(information, "_oracle_terms", lambda *a, **k: calls.append(1) or real(*a, **k))
-    field, u2, g2 = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
-    u2m, g2m = information.evaluate(field, moved)
-    assert len(calls) == 2
-    ref, u_ref, g_ref = information.prepare(states, lw, y, lb, beta, pos, sens, 2, fast=False)
-    assert_rounding(u2, u_ref)
-    assert_rounding(g2, g_ref)
-    u_o, g_o = information.evaluate(ref, moved, fast=False)
-    assert_rounding(u2m, u_o)
-    assert_rounding(g2m, g_o)
+    field, u, g = information.prepare(states, lw, y, lb, big_beta, pos, sens, 2, dtype=dtype)
+    ref, u_ref, g_ref = oracle.prepare(states, lw, y, lb, big_beta, pos, sens, 2)
+    assert_oracle(u, u_ref, dtype)
+    assert_oracle(g, g_ref, dtype)
+    assert_oracle(information.evaluate(field, moved)[0], oracle.evaluate(ref, moved)[0], dtype)
+    # own likelihoods spanning far beyond exp's range: robot 4 sees all 24 cells at q ~ 1 - 1e-12
+    radii = np.r_[sens.radii[:4], 1e7]
+    sharp = sensors.SensorArray(sens.centers, radii, np.r_[sens.max_accuracy[:4], 1 - 1e-13], 0.5)
+    q = sharp.accuracy(pos[4:], np.array([4]))[0]
+    lr = np.log(q) - np.log1p(-q)
+    assert lr.sum() > information._SPAN_LIMIT[np.dtype(np.float64)]
+    field, u, g = information.prepare(states, lw, y, lb, beta, pos, sharp, 2, dtype=dtype)
+    ref, u_ref, g_ref = oracle.prepare(states, lw, y, lb, beta, pos, sharp, 2)
+    assert_oracle(u, u_ref, dtype)
+    assert_oracle(g, g_ref, dtype)
+    near = pos + 0.01 * (moved - pos)  # the ratio of eq. (11) stays within float64's range
+    u_m, g_m = information.evaluate(field, near)
+    u_o, g_o = oracle.evaluate(ref, near)
+    assert_oracle(u_m, u_o, dtype)
+    assert_oracle(g_m, g_o, dtype)
+
+
+def adversarial_rows(n_cells=10, depth=12.0, nx=64, seed=0):
+    """Rows of ``beta log pi`` whose cells each peak at one observation sample of their own:
+    ``L[m, 1, l] = 0`` at ``l = m``, ``L[m, 0, l] = 0`` at ``l = n_w + m``, ``-depth`` elsewhere.
+    Every row's maximum lies ``(n_w - 1) depth`` below the sum of the cells' maxima."""
+    rng = np.random.default_rng(seed)
+    ny = 2 * n_cells + 4
+    lb = np.full((1, 2 * n_cells, ny), -depth)
+    for m in range(n_cells):
+        lb[0, 2 * m + 1, m] = 0.0
+        lb[0, 2 * m, n_cells + m] = 0.0
+    states = rng.integers(0, 2, size=(1, nx, n_cells)).astype(np.int8)
+    y = rng.integers(0, 2, size=(1, ny, n_cells)).astype(np.int8)
+    lw = np.full((1, nx), -np.log(nx))
+    part = square_cells(n_cells)
+    sens = sensors.SensorArray(part.centers, [1.2], [0.9], 0.5)
+    pos = np.array([[2.3, 0.6]])
+    return states, lw, y, lb, np.ones(1), pos, sens
+
+
+def test_float32_rows_far_below_the_cells_maxima_stay_finite_and_equal_float64():
+    """Span 10 x 12 = 120 with the row maxima 108 below the bound: the product form would leave
+    every entry of ``B'`` below float32's smallest number; float32 takes the true-maximum form."""
+    states, lw, y, lb, beta, pos, sens = adversarial_rows()
+    assert 80.0 < 10 * 12.0 <= 160.0
+    f64, u64, g64 = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    f32, u32, g32 = information.prepare(states, lw, y, lb, beta, pos, sens, 2, dtype="float32")
+    ref, u_ref, g_ref = oracle.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    assert u_ref[0] > 0.1 and np.abs(g_ref).max() > 1e-3  # information to lose
+    assert_oracle(u64, u_ref)
+    assert_oracle(g64, g_ref)
+    assert_oracle(u32, u_ref, "float32")
+    assert_oracle(g32, g_ref, "float32")
+    assert_oracle(f32.b, ref.b, "float32")
 
 
 def test_a_kept_field_goes_stale_when_its_buffer_is_reused():
     part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
     buf = np.empty((len(pos), states.shape[1], y.shape[1]))
-    old, u_old, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2, out=buf)
+    ws = information.UtilityWorkspace()
+    old, u_old, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2, out=buf, workspace=ws)
+    assert old.workspace is ws
     np.testing.assert_allclose(information.evaluate(old, pos, gradient=False)[0], u_old)
-    new, u_new, _ = information.prepare(states, lw, y, lb, beta * 0.5, pos, sens, 2, out=buf)
+    new, u_new, _ = information.prepare(states, lw, y, lb, beta * 0.5, pos, sens, 2, out=buf,
+                                        workspace=old.workspace)
     with pytest.raises(information.StaleFieldError, match="stale"):
         information.evaluate(old, pos)
     with pytest.raises(ValueError, match="stale"):
@@ -444,9 +478,10 @@ def test_a_copied_field_keeps_its_own_data_and_never_goes_stale():
 
     part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
     buf = np.empty((len(pos), states.shape[1], y.shape[1]))
-    field, u, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2, out=buf)
+    ws = information.UtilityWorkspace()
+    field, u, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2, out=buf, workspace=ws)
     clones = [copy.deepcopy(field), pickle.loads(pickle.dumps(field))]
-    information.prepare(states, lw, y, lb, beta * 0.5, pos, sens, 2, out=buf)  # reuses buf
+    information.prepare(states, lw, y, lb, beta * 0.5, pos, sens, 2, out=buf, workspace=ws)  # reuses buf
     with pytest.raises(information.StaleFieldError):
         information.evaluate(field, pos)
     for clone in clones:
@@ -454,36 +489,86 @@ def test_a_copied_field_keeps_its_own_data_and_never_goes_stale():
 
 
 # --------------------------------------------------------------------------- factored chain
-@pytest.mark.parametrize("compiled", [False, True])
-@pytest.mark.parametrize("V, n_cells, nx", [(2, 10, 80), (2, 4, 10), (3, 4, 24)])
-def test_factored_chain_equals_the_dense_chain_and_the_oracle(V, n_cells, nx, compiled, monkeypatch):
-    """The factored chain (group code tables, no exp over (n_x, n_y)) against the dense numpy
-    chain and the per-robot oracle; ``compiled=False`` runs its plain loops uncompiled."""
-    if compiled:
-        pytest.importorskip("numba")
-        kernel = information._factored_kernel()
-    else:
-        kernel = information._factored_chain_loops
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("V, n_cells, nx, wide", [(2, 10, 80, False), (2, 4, 10, False), (3, 4, 24, False),
+                                                  (4, 3, 20, False), (2, 58, 30, False), (2, 10, 80, True)])
+def test_factored_chain_equals_the_dense_oracle(V, n_cells, nx, wide, dtype):
+    """``factored_chain`` (group code tables, no exp over (n_x, n_y)) against the dense one-hot
+    chain; ``wide``: rows beyond the dtype's span limit (the true-maximum form)."""
     part = square_cells(n_cells)
     pos = np.array([[0.4, 0.5], [2.2, 0.4], [n_cells - 0.5, 0.6]])
     sens, states, lw, y, lb, beta = build(part, [1.2, 2.0, 0.8], [0.9, 0.85, 0.95], pos, nx, 7,
                                           V=V, rounds=1, comm=1.5, seed=V)
-    assert information._factor_groups(n_cells, V, nx) is not None
-    calls = []
-    monkeypatch.setitem(information._KERNELS, "factored", lambda *a: calls.append(1) or kernel(*a))
-    field, u, g = information.prepare(states, lw, y, lb, beta, pos, sens, V)
-    assert calls  # the factored route was taken
-    monkeypatch.setitem(information._KERNELS, "factored", None)
-    dense, u_d, g_d = information.prepare(states, lw, y, lb, beta, pos, sens, V)
-    ref, u_ref, g_ref = information.prepare(states, lw, y, lb, beta, pos, sens, V, fast=False)
-    for a, b in ((u, u_d), (g, g_d), (field.b, dense.b), (u, u_ref), (g, g_ref), (field.b, ref.b)):
-        assert_rounding(a, b)
-    moved = pos + [[0.3, 0.1], [-0.2, 0.2], [0.1, -0.3]]
-    assert_rounding(information.evaluate(field, moved)[0], information.evaluate(ref, moved, fast=False)[0])
+    if wide:
+        beta = beta * 400.0
+    b = np.empty((3, nx, 7), dtype=dtype)
+    r = np.empty((3, nx))
+    information.factored_chain(states, lw, lb, beta, V, b, r)
+    ref = oracle.reference_chain(states, lw, lb, beta, V)
+    assert_oracle(r[:, :, None] * b, ref, dtype)
+    field, _, _ = information.prepare(states, lw, y, lb, beta, pos, sens, V, dtype=dtype)
+    np.testing.assert_array_equal(field.b_unscaled, b)  # the same chain inside prepare
+    np.testing.assert_array_equal(field.row_scale, r)
+    with pytest.raises(ValueError, match="out"):
+        information.factored_chain(states, lw, lb, beta, V, b[:2], r)
+    with pytest.raises(ValueError, match="row_scale"):
+        information.factored_chain(states, lw, lb, beta, V, b, r.astype(np.float32))
 
 
-def test_factor_groups_cover_the_cells_within_the_row_budget():
-    assert information._factor_groups(10, 2, 100).tolist() == [0, 5, 10]  # 2 x 32 rows <= 100
-    assert information._factor_groups(10, 2, 2000).tolist() == [0, 10]  # 1024 rows
-    assert information._factor_groups(10, 2, 40).tolist() == [0, 4, 8, 10]  # 16 + 16 + 4
-    assert information._factor_groups(58, 2, 500) is None  # more than three groups needed
+def test_chain_groups_cover_the_cells_with_small_tables():
+    assert information._chain_groups(10, 2, 100).tolist() == [0, 5, 10]  # 2 x 32 rows
+    for n_cells, v, nx in [(10, 2, 100), (58, 2, 500), (4, 3, 24), (3, 4, 20), (1, 2, 5), (7, 2, 1)]:
+        bounds = information._chain_groups(n_cells, v, nx)
+        sizes = np.diff(bounds)
+        assert bounds[0] == 0 and bounds[-1] == n_cells and np.all(sizes >= 1)
+        assert v ** sizes.max() <= max(v, information._MAX_TABLE_ROWS)
+        assert sizes.max() - sizes.min() <= 1 or len(sizes) == 1 or sizes[-1] < sizes[0]
+
+
+THREADS_SCRIPT = """
+import hashlib, sys
+sys.path.insert(0, {tests!r})
+import numpy as np
+from test_information import footprint_case
+from infogather_env import information
+digest = hashlib.sha256()
+for V, big, scale in [(2, True, 1.0), (3, False, 1.0), (2, False, 2000.0)]:
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(V, big=big)
+    for dtype in ("float64", "float32"):
+        f, u, g = information.prepare(states, lw, y, lb, beta * scale, pos, sens, V, dtype=dtype)
+        for a in (f.b_unscaled, f.row_scale, u, g, *information.evaluate(f, moved)):
+            digest.update(np.ascontiguousarray(a).tobytes())
+print(digest.hexdigest())
+"""
+
+
+def test_kernels_are_bit_for_bit_independent_of_the_thread_count():
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    tests = str(pathlib.Path(__file__).parent)
+    code = THREADS_SCRIPT.format(tests=tests)
+    root = str(pathlib.Path(__file__).parent.parent)
+    out = []
+    for threads in ("1", "2"):
+        env = dict(os.environ, NUMBA_NUM_THREADS=threads,
+                   PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                             check=True)
+        out.append(run.stdout.strip())
+    assert len(out[0]) == 64 and out[0] == out[1]
+
+
+def test_evaluate_refuses_bad_rows_and_positions():
+    part, sens, states, lw, y, lb, beta, pos, moved = footprint_case(2, big=False)
+    field, _, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
+    with pytest.raises(ValueError, match="robots"):
+        information.evaluate(field, pos[:1], robots=[len(pos)])
+    with pytest.raises(ValueError, match="robots"):
+        information.evaluate(field, pos[:1], robots=[-1])
+    with pytest.raises(ValueError, match="positions"):
+        information.evaluate(field, pos[:2], robots=[0])
+    with pytest.raises(ValueError, match="log_belief"):
+        information.prepare(states, lw, y, lb[:, :-1], beta, pos, sens, 2)
