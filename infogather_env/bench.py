@@ -7,22 +7,23 @@ are no longer uniform), then times, in the same process and with the same single
   the next step's observation samples, sampled consensus, and ``U`` with its gradient
   (``InfoGatherEnv._observed_update`` + ``_sampled_consensus``);
 * **env step**: ``env.step`` with ``GradientPolicy`` actions (physics, reward, everything);
-* **floor**: the dense kernels any implementation must run for these shapes, per robot, each
-  written into a preallocated output (no allocation is timed): the
+* **dense floor**: the dense kernels any implementation of the dense formulation must run for
+  these shapes, per robot, each written into a preallocated output (no allocation is timed): the
   ``(n_x x (n_w (V - 1) + 1)) @ ((n_w (V - 1) + 1) x n_y)`` product giving ``log pi`` (eq. 20,
   reduced one-hot), one in-place ``exp`` over ``n_x x n_y``, and the
   ``(n_x x n_y) @ (n_y x (K (V - 1) + 1))`` reduction onto the observations of the ``K``
   footprint cells (``K`` the largest footprint at the timed step) that the gradient (eq. 12)
-  needs. The floor is the faster of a loop over robots on one reused buffer and chunks of
-  robots in batched products, in the scenario's compute dtype. It is the minimum of the dense
-  formulation: with numba installed (the ``[fast]`` extra), scenarios with few cells (indoor and
-  the swarms: 10 cells) build eq. (11)'s ``B`` from code tables of cell groups instead of the
-  dense product and ``exp`` (``information._factored_chain_loops``), and that part runs below it.
+  needs. It is the faster of a loop over robots on one reused buffer and chunks of robots in
+  batched products, in the scenario's compute dtype;
+* **compiled floor**: the eq. (20)/(11) arithmetic per robot in the factored form that
+  ``information.prepare`` runs first -- group code tables and the ``B'`` rows written out into
+  preallocated buffers (:func:`infogather_env.information.factored_chain`) -- over the same
+  robots' state samples and weights, with a log belief drawn uniformly in ``[log 0.05, 0]``.
 
 With ``--num-envs 1,16,64,256`` the benchmark also times ``vector_env`` (the world-batched
 engine) on one scenario (``--vector-scenario``, default ``indoor@100``): agent-steps per CPU
-second and microseconds per agent-step, beside the same floor per agent, measured in the same
-run over all ``num_envs * n_robots`` robots at once (``vector_bench``). ``--peers`` adds other
+second and microseconds per agent-step, beside both floors per agent, measured in the same run
+over all ``num_envs * n_robots`` robots at once (``vector_bench``). ``--peers`` adds other
 environments timed in the same process (``bench_peers``; the ``[bench]`` extra).
 
 With ``--swarm-scaling 100,1000`` it times whole env steps (gradient actions + ``env.step``) of
@@ -32,7 +33,7 @@ density"), once with the preset's 1.5 m ("same radius", the degree grows with ``
 the ratio to the first size and split (cProfile) into consensus, ``information.prepare``, the
 reward's utility, sample drawing, SIR and physics.
 
-Speed is reported as the ratio to that floor and in microseconds per robot. Times are medians
+Speed is reported as the ratio to each floor and in microseconds per robot. Times are medians
 over ``repeats`` of the thread's CPU time (``time.thread_time``; BLAS runs single-threaded),
 which stays meaningful when other processes share the cores (cache contention still shows).
 A scenario may be written ``name@N`` for ``n_x = n_y = N`` (the default list includes the
@@ -49,8 +50,10 @@ import numpy as np
 
 from ._blas import single_threaded
 
-__all__ = ["bench_scenario", "bench_command", "floor_time", "vector_bench", "swarm_scaling_bench",
-           "swarm_scenario"]
+__all__ = ["bench_scenario", "bench_command", "floor_time", "compiled_floor_time", "vector_bench",
+           "swarm_scaling_bench", "swarm_scenario"]
+
+_CHUNK_ELEMENTS = 262_144  # robots per batched chunk * n_x * n_y: the chunk stays in cache
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -105,17 +108,44 @@ def floor_kernels(arrays: dict, batch: int | None = None) -> None:
 def floor_time(n_robots: int, nx: int, ny: int, n_cells: int, n_values: int, repeats: int, rng,
                n_reduce: int | None = None, dtype=np.float64) -> float:
     """Median seconds of the dense per-robot kernels (module docstring): the faster form."""
-    from .information import _chunks
-
     n_reduce = n_cells * (n_values - 1) + 1 if n_reduce is None else n_reduce
     arrays = floor_arrays(n_robots, nx, ny, n_cells, n_values, n_reduce, rng, dtype)
-    chunk = len(range(*next(_chunks(n_robots, nx, ny)).indices(n_robots)))
+    chunk = min(n_robots, max(1, _CHUNK_ELEMENTS // max(1, nx * ny)))
     best = np.inf
     with single_threaded():
         for batch in (None, chunk) if chunk > 1 else (None,):
             floor_kernels(arrays, batch)
             best = min(best, _median_time(lambda b=batch: floor_kernels(arrays, b), repeats))
     return float(best)
+
+
+def compiled_floor_time(states: np.ndarray, log_weights: np.ndarray, n_values: int, ny: int,
+                        repeats: int, rng, dtype=np.float64) -> float:
+    """Median seconds of :func:`information.factored_chain` over these robots (the compiled floor).
+
+    Parameters
+    ----------
+    states : (n_robots, n_x, n_w) int8
+        The robots' state samples.
+    log_weights : (n_robots, n_x)
+    ny : int
+        ``n_y``.
+    rng : numpy.random.Generator
+        Draws the log belief ``(n_robots, n_w V, n_y)``, uniform in ``[log 0.05, 0]``.
+    """
+    from .information import factored_chain
+
+    n, nx, nw = states.shape
+    log_belief = np.log(rng.uniform(0.05, 1.0, size=(n, nw * n_values, ny)))
+    beta = np.ones(n)
+    out = np.empty((n, nx, ny), dtype=dtype)
+    row_scale = np.empty((n, nx))
+
+    def chain():
+        factored_chain(states, log_weights, log_belief, beta, n_values, out, row_scale)
+
+    chain()  # compiled (or loaded from the cache) before timing
+    return _median_time(chain, repeats)
 
 
 def _reduction_width(env) -> int:
@@ -172,6 +202,8 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
         sc.n_robots, sc.n_state_samples, sc.n_obs_samples, sc.n_cells, sc.n_values, repeats,
         np.random.default_rng(seed), n_reduce=_reduction_width(env), dtype=sc.dtype,
     )
+    t_compiled = compiled_floor_time(env.states, env.log_weights, sc.n_values, sc.n_obs_samples,
+                                     repeats, np.random.default_rng(seed), dtype=sc.dtype)
     return {
         "scenario": name if samples is None else f"{name}@{samples}",
         "dtype": sc.dtype,
@@ -187,6 +219,9 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
         "inference_us_per_robot": 1e6 * t_inf / sc.n_robots,
         "floor_us_per_robot": 1e6 * t_floor / sc.n_robots,
         "env_step_ratio": t_env / t_floor,
+        "compiled_floor_s": t_compiled,
+        "inference_compiled_ratio": t_inf / t_compiled,
+        "env_step_compiled_ratio": t_env / t_compiled,
     }
 
 
@@ -231,19 +266,21 @@ def _parse_spec(spec: str, samples: int | None) -> tuple[str, int | None]:
 
 def vector_bench(num_envs: int, scenario: str = "indoor", samples: int | None = 100, steps: int = 10,
                  repeats: int = 3, overrides: dict | None = None, warmup: int = 2, seed: int = 0) -> dict:
-    """Time ``vector_env(num_envs, ...)`` steps and the dense floor per agent, in this run.
+    """Time ``vector_env(num_envs, ...)`` steps and both floors per agent, in this run.
 
     Each step's CPU time (``time.thread_time``, BLAS single-threaded) is measured under random
-    actions after ``warmup`` untimed steps; the median step is reported. The floor is
+    actions after ``warmup`` untimed steps; the median step is reported. The dense floor is
     :func:`floor_time` for all ``num_envs * n_robots`` robots at once (the shapes of the
-    world-batched engine), divided per agent.
+    world-batched engine), the compiled floor :func:`compiled_floor_time` over the same robots'
+    samples after the last step, each divided per agent.
 
     Returns
     -------
     dict
         ``num_envs``, ``n_robots``, ``nx``, ``dtype``, ``step_s`` (median seconds per step),
-        ``agent_steps_per_s``, ``us_per_agent_step``, ``floor_us_per_agent`` and ``ratio``
-        (``us_per_agent_step / floor_us_per_agent``).
+        ``agent_steps_per_s``, ``us_per_agent_step``, ``floor_us_per_agent`` (dense) and ``ratio``
+        (``us_per_agent_step / floor_us_per_agent``), ``compiled_floor_us_per_agent`` and
+        ``compiled_ratio`` (``us_per_agent_step / compiled_floor_us_per_agent``).
     """
     from . import infogather_v0
 
@@ -277,8 +314,15 @@ def vector_bench(num_envs: int, scenario: str = "indoor", samples: int | None = 
         n_agents, sc.n_state_samples, sc.n_obs_samples, sc.n_cells, sc.n_values, repeats,
         np.random.default_rng(seed), n_reduce=k * (sc.n_values - 1) + 1, dtype=sc.dtype,
     )
+    nx, nw = sc.n_state_samples, sc.n_cells
+    with single_threaded():
+        t_compiled = compiled_floor_time(
+            st.states.reshape(n_agents, nx, nw), st.log_weights.reshape(n_agents, nx), sc.n_values,
+            sc.n_obs_samples, repeats, np.random.default_rng(seed), dtype=sc.dtype,
+        )
     us_agent = 1e6 * t_step / n_agents
     floor_agent = 1e6 * t_floor / n_agents
+    compiled_agent = 1e6 * t_compiled / n_agents
     return {
         "num_envs": venv.num_envs,
         "n_robots": sc.n_robots,
@@ -289,20 +333,25 @@ def vector_bench(num_envs: int, scenario: str = "indoor", samples: int | None = 
         "us_per_agent_step": us_agent,
         "floor_us_per_agent": floor_agent,
         "ratio": us_agent / floor_agent,
+        "compiled_floor_us_per_agent": compiled_agent,
+        "compiled_ratio": us_agent / compiled_agent,
     }
 
 
 def format_vector_table(scenario: str, rows: list[dict]) -> str:
     """The rows of :func:`vector_bench` as a plain-text table."""
     header = (f"{'vector_env':<16}{'dtype':>8}{'worlds':>7}{'agents':>7}{'n_x=n_y':>9}"
-              f"{'step ms':>10}{'agent-steps/s':>15}{'us/agent':>10}{'floor us/a':>11}{'x floor':>9}")
+              f"{'step ms':>10}{'agent-steps/s':>15}{'us/agent':>10}{'dense us/a':>11}{'x dense':>9}"
+              f"{'comp us/a':>10}{'x comp':>8}")
     lines = [header, "-" * len(header)]
     for r in rows:
         lines.append(
             f"{scenario:<16}{r['dtype']:>8}{r['num_envs']:>7}{r['num_envs'] * r['n_robots']:>7}"
             f"{r['nx']:>9}{1e3 * r['step_s']:>10.2f}{r['agent_steps_per_s']:>15,.0f}"
             f"{r['us_per_agent_step']:>10.1f}{r['floor_us_per_agent']:>11.1f}{r['ratio']:>9.2f}"
+            f"{r['compiled_floor_us_per_agent']:>10.1f}{r['compiled_ratio']:>8.2f}"
         )
+    lines.append(_FLOORS_NOTE)
     with contextlib.suppress(OSError, AttributeError):  # getloadavg is Unix-only
         load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
         lines.append(f"CPU time of one thread, random actions; load average {load}")
@@ -387,20 +436,28 @@ def bench_command(args, policy_factory) -> int:
 DEFAULT_SCENARIOS = "indoor,outdoor,swarm100,indoor@100"
 
 
+_FLOORS_NOTE = ("dense: the dense floor (one-hot product, exp, footprint reduction); comp: the "
+                "compiled floor (information.factored_chain over the same robots)")
+
+
 def _print_scenario_table(rows: list[dict]) -> None:
     header = (
-        f"{'scenario':<16}{'dtype':>8}{'n_r':>5}{'n_w':>5}{'n_x=n_y':>9}{'floor ms':>10}"
-        f"{'infer ms':>10}{'x floor':>9}{'us/robot':>10}{'floor us/r':>11}{'env ms':>10}{'x floor':>9}"
+        f"{'scenario':<16}{'dtype':>8}{'n_r':>5}{'n_w':>5}{'n_x=n_y':>9}{'dense ms':>10}{'comp ms':>9}"
+        f"{'infer ms':>10}{'x dense':>9}{'x comp':>8}{'us/robot':>10}{'dense us/r':>11}{'env ms':>10}"
+        f"{'x dense':>9}{'x comp':>8}"
     )
     print(header)
     print("-" * len(header))
     for r in rows:
         print(
             f"{r['scenario']:<16}{r['dtype']:>8}{r['n_robots']:>5}{r['n_cells']:>5}{r['nx']:>9}"
-            f"{1e3 * r['floor_s']:>10.2f}{1e3 * r['inference_s']:>10.2f}{r['inference_ratio']:>9.2f}"
+            f"{1e3 * r['floor_s']:>10.2f}{1e3 * r['compiled_floor_s']:>9.2f}"
+            f"{1e3 * r['inference_s']:>10.2f}{r['inference_ratio']:>9.2f}"
+            f"{r['inference_compiled_ratio']:>8.2f}"
             f"{r['inference_us_per_robot']:>10.0f}{r['floor_us_per_robot']:>11.0f}"
-            f"{1e3 * r['env_step_s']:>10.2f}{r['env_step_ratio']:>9.2f}"
+            f"{1e3 * r['env_step_s']:>10.2f}{r['env_step_ratio']:>9.2f}{r['env_step_compiled_ratio']:>8.2f}"
         )
+    print(_FLOORS_NOTE)
 
 
 # --------------------------------------------------------------------------- swarm scaling

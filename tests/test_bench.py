@@ -11,7 +11,8 @@ def test_bench_command_runs_with_tiny_sizes(capsys):
                    "--repeats", "1", "--set", "n_robots=6"])
     assert rc == 0
     out = capsys.readouterr().out
-    assert "floor ms" in out and "x floor" in out and "us/robot" in out
+    assert "dense ms" in out and "comp ms" in out and "x dense" in out and "x comp" in out
+    assert "us/robot" in out and "compiled floor" in out
     lines = [ln.split() for ln in out.splitlines() if ln.startswith(("indoor", "swarm100"))]
     assert [ln[0] for ln in lines] == ["indoor@24", "swarm100@24", "indoor@12"]
     assert [ln[4] for ln in lines] == ["24", "24", "12"]  # n_x = n_y of each row
@@ -28,37 +29,24 @@ def test_bench_scenario_reports_times_and_ratios():
                              policy_factory=BaselinePolicy("gradient"))
     assert r["nx"] == r["ny"] == 16 and r["n_cells"] == 58
     for key in ("floor_s", "inference_s", "env_step_s", "inference_ratio", "env_step_ratio",
-                "inference_us_per_robot", "floor_us_per_robot"):
+                "inference_us_per_robot", "floor_us_per_robot", "compiled_floor_s",
+                "inference_compiled_ratio", "env_step_compiled_ratio"):
         assert np.isfinite(r[key]) and r[key] > 0
     assert r["inference_ratio"] == r["inference_s"] / r["floor_s"]
+    assert r["inference_compiled_ratio"] == r["inference_s"] / r["compiled_floor_s"]
+    assert r["env_step_compiled_ratio"] == r["env_step_s"] / r["compiled_floor_s"]
     assert r["inference_us_per_robot"] == pytest.approx(1e6 * r["inference_s"] / 5)
 
 
 @pytest.mark.parametrize("V", [2, 3])
-def test_floor_does_the_shapes_of_work_prepare_does(V, monkeypatch):
-    """The floor's products have the shapes of prepare's dense product and of its reduction,
-    write into preallocated outputs, and compute what they claim."""
-    # the floor is the dense formulation's: without the compiled factored chain (numba)
-    monkeypatch.setitem(information._KERNELS, "factored", None)
+def test_dense_floor_does_the_dense_formulation_s_work(V):
+    """The dense floor's products have the shapes of the dense chain (reduced one-hot product)
+    and of the footprint reduction, write into preallocated outputs, and compute what they claim."""
     env = InfoGatherEnv("indoor", n_state_samples=40, n_obs_samples=30, n_values=V)
     env.reset(seed=0)
     sc = env.scenario
-    seen = []
-    real = np.matmul
-
-    def spy(a, b, *args, **kw):
-        seen.append((a.shape[-2:], b.shape[-2:]))
-        return real(a, b, *args, **kw)
-
-    monkeypatch.setattr(information.np, "matmul", spy)
-    env._sampled_consensus()
-    monkeypatch.setattr(information.np, "matmul", real)
     width = bench._reduction_width(env)
     inner = sc.n_cells * (V - 1) + 1
-    # prepare: the (n_x, inner + shift column) @ (.., n_y) product and the (n_x, n_y) @ (n_y, width)
-    # reduction onto the footprint's observations
-    assert ((40, inner + 1), (inner + 1, 30)) in seen
-    assert ((40, 30), (30, width)) in seen
     arrays = bench.floor_arrays(sc.n_robots, 40, 30, sc.n_cells, V, width, np.random.default_rng(1))
     assert arrays["h"].shape == (sc.n_robots, 40, inner)
     assert arrays["d"].shape == (sc.n_robots, inner, 30)
@@ -74,31 +62,62 @@ def test_floor_does_the_shapes_of_work_prepare_does(V, monkeypatch):
         np.testing.assert_allclose(red, last @ arrays["y"][-1])
 
 
+def test_compiled_floor_runs_the_factored_chain_on_the_given_robots(monkeypatch):
+    env = InfoGatherEnv("indoor", n_state_samples=20, n_obs_samples=16)
+    env.reset(seed=0)
+    seen = []
+    real = information.factored_chain
+
+    def spy(states, log_weights, log_belief, beta, n_values, out, row_scale):
+        seen.append((states, log_weights, log_belief.shape, out.shape, out.dtype, row_scale.shape))
+        real(states, log_weights, log_belief, beta, n_values, out, row_scale)
+        assert np.all(np.isfinite(out)) and np.all(row_scale > 0)
+
+    monkeypatch.setattr(information, "factored_chain", spy)
+    t = bench.compiled_floor_time(env.states, env.log_weights, 2, 16, 2, np.random.default_rng(0),
+                                  dtype=np.float32)
+    assert np.isfinite(t) and t >= 0
+    assert len(seen) == 3  # one untimed call, then the repeats
+    states, lw, lb_shape, out_shape, out_dtype, r_shape = seen[0]
+    assert np.array_equal(states, env.states) and np.array_equal(lw, env.log_weights)
+    n, nw = env.scenario.n_robots, env.scenario.n_cells
+    assert lb_shape == (n, 2 * nw, 16) and out_shape == (n, 20, 16) and r_shape == (n, 20)
+    assert out_dtype == np.float32
+
+
 # --------------------------------------------------------------------------- vector engine rows
 def test_bench_num_envs_prints_vector_rows_beside_the_floor_per_agent(capsys, monkeypatch):
     seen = []
     real = bench.floor_time
     monkeypatch.setattr(bench, "floor_time", lambda n, *a, **k: seen.append(n) or real(n, *a, **k))
+    compiled = []
+    real_compiled = bench.compiled_floor_time
+    monkeypatch.setattr(bench, "compiled_floor_time",
+                        lambda st, *a, **k: compiled.append(len(st)) or real_compiled(st, *a, **k))
     rc = cli.main(["bench", "--num-envs", "1,3", "--vector-scenario", "indoor@12",
                    "--vector-steps", "2", "--repeats", "1", "--set", "n_robots=4"])
     assert rc == 0
     out = capsys.readouterr().out
-    assert "agent-steps/s" in out and "floor us/a" in out and "x floor" in out
+    assert "agent-steps/s" in out and "dense us/a" in out and "x dense" in out
+    assert "comp us/a" in out and "x comp" in out
     assert "load average" in out
     rows = [ln.split() for ln in out.splitlines() if ln.startswith("indoor@12")]
     assert [(r[2], r[3], r[4]) for r in rows] == [("1", "4", "12"), ("3", "12", "12")]
     assert seen == [4, 12]  # the floor is measured for every robot of every world
+    assert compiled == [4, 12]  # and so is the compiled floor
     assert not any(ln.startswith("indoor ") for ln in out.splitlines())  # no single-env table
 
 
 def test_vector_bench_reports_consistent_rates():
     r = bench.vector_bench(2, "indoor", samples=10, steps=2, repeats=1, overrides={"n_robots": 3})
     assert (r["num_envs"], r["n_robots"], r["nx"], r["dtype"]) == (2, 3, 10, "float64")
-    for key in ("step_s", "agent_steps_per_s", "us_per_agent_step", "floor_us_per_agent", "ratio"):
+    for key in ("step_s", "agent_steps_per_s", "us_per_agent_step", "floor_us_per_agent", "ratio",
+                "compiled_floor_us_per_agent", "compiled_ratio"):
         assert np.isfinite(r[key]) and r[key] > 0
     assert r["agent_steps_per_s"] == pytest.approx(6 / r["step_s"])
     assert r["us_per_agent_step"] == pytest.approx(1e6 / r["agent_steps_per_s"])
     assert r["ratio"] == pytest.approx(r["us_per_agent_step"] / r["floor_us_per_agent"])
+    assert r["compiled_ratio"] == pytest.approx(r["us_per_agent_step"] / r["compiled_floor_us_per_agent"])
     r32 = bench.vector_bench(1, "indoor", samples=10, steps=1, repeats=1,
                              overrides={"n_robots": 2, "dtype": "float32"})
     assert r32["dtype"] == "float32"
@@ -225,7 +244,7 @@ def test_bench_swarm_scaling_prints_both_variants(capsys):
     rows = [ln.split() for ln in out.splitlines() if ln.startswith(("same density", "same radius"))]
     assert [(r[0], r[1], r[2]) for r in rows] == [("same", "density", "20"), ("same", "density", "30"),
                                                   ("same", "radius", "20"), ("same", "radius", "30")]
-    assert "floor ms" not in out  # no single-env table unless asked for
+    assert "dense ms" not in out  # no single-env table unless asked for
 
 
 @pytest.mark.parametrize("argv, word", [(["--swarm-scaling", "1,100"], "--swarm-scaling"),
