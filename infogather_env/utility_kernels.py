@@ -371,15 +371,16 @@ def _terms_robot(b, r, states, obs, q, dq, q_k, moved, n_values, gradient, grad)
     ia, xa, _ = _patterns(states, cells, n_values)
     ib, yb, count = _patterns(obs, cells, n_values)
     na, nb = len(xa), len(yb)
-    e = np.zeros((na, nb))
-    part = np.empty(nb)
-    for j in range(nx):  # B summed per pattern pair
-        part[:] = 0.0
-        for col in range(ny):
-            part[ib[col]] += b[j, col]
+    rows = np.zeros((na, ny))
+    for j in range(nx):  # B summed per pattern pair: over the rows of each state pattern first
         a = ia[j]
-        for bb in range(nb):
-            e[a, bb] += r[j] * part[bb]
+        rj = r[j]
+        for col in range(ny):
+            rows[a, col] += rj * b[j, col]
+    e = np.zeros((na, nb))
+    for a in range(na):
+        for col in range(ny):
+            e[a, ib[col]] += rows[a, col]
     lr = _log_ratios(q, cells, n_values)
     log_t, log_z = _own_table(xa, yb, lr, count)
     if moved:  # eq. (11): ratio P̌(c) / P̌(c_k) per pattern pair
