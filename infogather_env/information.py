@@ -142,11 +142,8 @@ class UtilityWorkspace:
         self._tokens[id(buf)] = (buf, token)
         return token, 0
 
-    def __getstate__(self):
-        return {}
-
-    def __setstate__(self, state):
-        self._tokens = {}
+    def __reduce__(self):
+        return (UtilityWorkspace, ())  # copies and unpickled workspaces start empty
 
 
 @dataclass(frozen=True)

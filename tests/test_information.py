@@ -486,6 +486,7 @@ def test_a_copied_field_keeps_its_own_data_and_never_goes_stale():
         information.evaluate(field, pos)
     for clone in clones:
         np.testing.assert_allclose(information.evaluate(clone, pos, gradient=False)[0], u)
+        assert clone.workspace is not ws and clone.workspace.next_generation(buf) == ([0], 0)
 
 
 # --------------------------------------------------------------------------- factored chain
