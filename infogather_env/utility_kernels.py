@@ -239,9 +239,12 @@ def _footprint(q, q_k, n_values):
     return cells
 
 
+_MAX_CODES = 1024  # V**K up to which patterns are found through a table of codes
+
+
 @numba.njit(**_JIT)
 def _patterns(samples, cells, n_values):
-    """Distinct rows of ``samples[:, cells]`` by a radix sort.
+    """Distinct rows of ``samples[:, cells]``: a table of codes for few cells, else a radix sort.
 
     Parameters
     ----------
@@ -259,6 +262,8 @@ def _patterns(samples, cells, n_values):
     """
     n = samples.shape[0]
     k = len(cells)
+    if n_values**k <= _MAX_CODES:
+        return _coded_patterns(samples, cells, n_values)
     order = np.arange(n)
     spare = np.empty(n, np.int64)
     start = np.empty(n_values + 1, np.int64)
@@ -288,6 +293,36 @@ def _patterns(samples, cells, n_values):
             first[n_p] = order[p]
             n_p += 1
         index[order[p]] = n_p - 1
+    values = np.empty((n_p, k), np.int8)
+    count = np.zeros(n_p)
+    for u in range(n_p):
+        for kk in range(k):
+            values[u, kk] = samples[first[u], cells[kk]]
+    for p in range(n):
+        count[index[p]] += 1.0
+    return index, values, count
+
+
+@numba.njit(**_JIT)
+def _coded_patterns(samples, cells, n_values):
+    """:func:`_patterns` through the codes ``sum_k x_k V**k`` (patterns in order of appearance)."""
+    n = samples.shape[0]
+    k = len(cells)
+    slot = np.full(n_values**k, -1, np.int64)
+    index = np.empty(n, np.int64)
+    first = np.empty(n, np.int64)
+    n_p = 0
+    for p in range(n):
+        code = 0
+        for kk in range(k - 1, -1, -1):
+            code = code * n_values + samples[p, cells[kk]]
+        u = slot[code]
+        if u < 0:
+            u = n_p
+            slot[code] = u
+            first[u] = p
+            n_p += 1
+        index[p] = u
     values = np.empty((n_p, k), np.int8)
     count = np.zeros(n_p)
     for u in range(n_p):
