@@ -43,6 +43,7 @@ Utilities are returned in nats (the paper's natural log); ``LOG2E`` converts to 
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 
@@ -130,16 +131,19 @@ class UtilityWorkspace:
     """
 
     def __init__(self):
-        self._tokens: dict[int, tuple[np.ndarray, list]] = {}  # id(buffer) -> (buffer, [generation])
+        # id(buffer) -> (weak reference, [generation]); an entry goes with its buffer
+        self._tokens: dict[int, tuple[weakref.ref, list]] = {}
 
     def next_generation(self, buf: np.ndarray) -> tuple[list, int]:
         """Advance ``buf``'s generation: ``(token, generation)`` for a field built on it."""
-        entry = self._tokens.get(id(buf))
-        if entry is not None and entry[0] is buf:
+        key = id(buf)
+        entry = self._tokens.get(key)
+        if entry is not None and entry[0]() is buf:
             entry[1][0] += 1
             return entry[1], entry[1][0]
         token = [0]
-        self._tokens[id(buf)] = (buf, token)
+        tokens = self._tokens
+        self._tokens[key] = (weakref.ref(buf, lambda _r: tokens.pop(key, None)), token)
         return token, 0
 
     def __reduce__(self):

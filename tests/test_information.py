@@ -391,6 +391,14 @@ def test_a_kept_field_goes_stale_when_its_buffer_is_reused():
     with pytest.raises(ValueError, match="stale"):
         old.b  # noqa: B018
     np.testing.assert_allclose(information.evaluate(new, pos, gradient=False)[0], u_new)
+    # the workspace does not keep a buffer alive
+    import gc
+    import weakref
+
+    gone = weakref.ref(buf)
+    del old, new, buf
+    gc.collect()
+    assert gone() is None and not ws._tokens
     # without a shared buffer nothing is reused: both fields stay valid
     a, ua, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
     b, ub, _ = information.prepare(states, lw, y, lb, beta, pos, sens, 2)
