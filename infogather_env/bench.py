@@ -32,6 +32,12 @@ density"), once with the preset's 1.5 m ("same radius", the degree grows with ``
 the ratio to the first size and split (cProfile) into consensus, ``information.prepare``, the
 reward's utility, sample drawing, SIR and physics.
 
+With ``--contacts [N]`` it times the indoor robots in contact (``contact_bench``): constant
+actions drive every robot towards the middle of the bottom wall, so that after the untimed
+warm-up steps they press against each other and the wall; the single env and ``vector_env(N)``
+(default 64 worlds) are timed over the following steps, in CPU time per agent-step, with the
+share of the physics (``BatchedPhysics.step``) in it.
+
 Speed is reported as the ratio to that floor and in microseconds per robot. Times are medians
 over ``repeats`` of the thread's CPU time (``time.thread_time``; BLAS runs single-threaded),
 which stays meaningful when other processes share the cores (cache contention still shows).
@@ -50,7 +56,7 @@ import numpy as np
 from ._blas import single_threaded
 
 __all__ = ["bench_scenario", "bench_command", "floor_time", "vector_bench", "swarm_scaling_bench",
-           "swarm_scenario"]
+           "swarm_scenario", "contact_bench"]
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -196,7 +202,8 @@ def scenario_specs(args) -> list[tuple[str, int | None]]:
     ``--scenarios "indoor,swarm100@200"`` (``NAME[@N]``); by default :data:`DEFAULT_SCENARIOS`,
     or none when only ``--num-envs`` or ``--swarm-scaling`` rows are asked for.
     """
-    others = getattr(args, "num_envs", None) or getattr(args, "swarm_scaling", None)
+    others = (getattr(args, "num_envs", None) or getattr(args, "swarm_scaling", None)
+              or getattr(args, "contacts", None))
     text = args.scenarios
     if text is None:  # the single-env table by default, the other tables alone if asked
         text = "" if others else DEFAULT_SCENARIOS
@@ -376,6 +383,13 @@ def bench_command(args, policy_factory) -> int:
         if rows or vector_rows:
             print()
         print(format_swarm_table(swarm_rows))
+    contacts = getattr(args, "contacts", None)
+    if contacts is not None:
+        if isinstance(contacts, bool) or contacts < 1:
+            raise ValueError(f"--contacts: the number of worlds must be >= 1, got {contacts}")
+        if rows or vector_rows or sizes:
+            print()
+        print(format_contact_table(contact_bench(contacts, args.samples or 100, overrides=overrides)))
     if args.peers:
         from .bench_peers import format_table, peer_rows
 
@@ -619,6 +633,123 @@ def format_swarm_table(rows: list[dict]) -> str:
     lines.append("step: gradient actions + env.step, median CPU time of one thread; x ref: over the "
                  "first size; deg0/deg: mean disk-graph degree at the start / at the last timed "
                  "step; split: share of the profiled step (cProfile)")
+    with contextlib.suppress(OSError, AttributeError):
+        lines.append("load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- robots in contact
+def contact_actions(positions, bounds) -> np.ndarray:
+    """Constant actions towards the middle of the arena's bottom wall, largest component 1.
+
+    Parameters
+    ----------
+    positions : (..., n_robots, 2) float64
+    bounds : ((x_min, y_min), (x_max, y_max))
+
+    Returns
+    -------
+    actions : (..., n_robots, 2) float64
+        In ``[-1, 1]``: fractions of ``max_speed``.
+    """
+    (x_min, y_min), (x_max, _) = bounds
+    towards = np.array([0.5 * (x_min + x_max), y_min]) - positions
+    return towards / np.maximum(np.abs(towards).max(axis=-1, keepdims=True), 1e-12)
+
+
+def _timed_contact_steps(step, physics, positions, radius, warmup, steps) -> dict:
+    """Run ``warmup`` untimed and ``steps`` timed calls of ``step()``; the physics timed apart."""
+    spent = [0.0]
+    original = physics.step
+
+    def timed(*args, **kwargs):
+        t0 = time.thread_time()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            spent[0] += time.thread_time() - t0
+
+    for _ in range(warmup):
+        step()
+    touching, total = 0, 0.0
+    physics.step = timed  # this instance only, removed below
+    try:
+        for _ in range(steps):
+            t0 = time.thread_time()
+            step()
+            total += time.thread_time() - t0
+            p = positions()  # (W, n, 2): two robots within 1 % of the radius are touching
+            d = np.linalg.norm(p[:, :, None] - p[:, None], axis=-1)
+            d[:, np.eye(p.shape[1], dtype=bool)] = np.inf
+            touching += int((d.min(axis=(1, 2)) <= radius * 1.01).sum())
+    finally:
+        del physics.step
+    return {"total_s": total, "physics_s": spent[0], "touching": touching}
+
+
+def contact_bench(num_envs: int = 64, samples: int = 100, steps: int = 20, warmup: int = 10,
+                  overrides: dict | None = None, seed: int = 0, scenario: str = "indoor") -> list[dict]:
+    """Time the single env and ``vector_env(num_envs)`` with the robots driven into contact.
+
+    Every robot gets the constant action of :func:`contact_actions` (computed at the reset);
+    after ``warmup`` untimed steps, ``steps`` steps are timed in thread CPU time, the physics
+    (``BatchedPhysics.step``) apart, with BLAS single-threaded.
+
+    Returns
+    -------
+    list of dict
+        One row for the single env, one for ``vector_env``: ``setting``, ``num_envs``,
+        ``n_robots``, ``nx``, ``us_per_agent_step``, ``agent_steps_per_s``, ``physics_share``
+        (of the timed CPU time) and ``touching`` (share of the timed world-steps that ended with
+        two robots within 1 % of the safety radius).
+    """
+    from . import infogather_v0
+
+    if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+        raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+    if steps < 1 or warmup < 0:
+        raise ValueError(f"steps, warmup: need steps >= 1 and warmup >= 0, got {steps}, {warmup}")
+    kw = {**(overrides or {}), "n_state_samples": samples, "n_obs_samples": samples}
+    env = infogather_v0.parallel_env(scenario=scenario, max_cycles=10**9, **kw)
+    env.reset(seed=seed)
+    action = contact_actions(env.positions, env.scenario.bounds)
+    actions = {agent: action[env._index[agent]] for agent in env.agents}
+    venv = infogather_v0.vector_env(int(num_envs), scenario=scenario, max_cycles=10**9, **kw)
+    venv.reset(seed=seed)
+    vector_actions = contact_actions(venv._state.positions, venv.scenario.bounds)
+    sc = env.scenario
+    runs = [("single env", 1, lambda: env.step(actions), env.physics, lambda: env.positions[None]),
+            ("vector_env", venv.num_envs, lambda: venv.step(vector_actions), venv._state.physics,
+             lambda: venv._state.positions)]
+    rows = []
+    with single_threaded():
+        for setting, worlds, step, physics, positions in runs:
+            t = _timed_contact_steps(step, physics, positions, sc.safety_radius, warmup, steps)
+            agent_steps = steps * worlds * sc.n_robots
+            rows.append({
+                "setting": setting, "num_envs": worlds, "n_robots": sc.n_robots,
+                "nx": sc.n_state_samples,
+                "us_per_agent_step": 1e6 * t["total_s"] / agent_steps,
+                "agent_steps_per_s": agent_steps / t["total_s"],
+                "physics_share": t["physics_s"] / t["total_s"],
+                "touching": t["touching"] / (steps * worlds),
+            })
+    return rows
+
+
+def format_contact_table(rows: list[dict]) -> str:
+    """The rows of :func:`contact_bench` as a plain-text table."""
+    header = (f"{'robots in contact':<18}{'worlds':>7}{'agents':>7}{'n_x=n_y':>9}{'us/agent':>10}"
+              f"{'agent-steps/s':>15}{'physics':>9}{'touching':>10}")
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        lines.append(
+            f"{r['setting']:<18}{r['num_envs']:>7}{r['num_envs'] * r['n_robots']:>7}{r['nx']:>9}"
+            f"{r['us_per_agent_step']:>10.1f}{r['agent_steps_per_s']:>15,.0f}"
+            f"{100 * r['physics_share']:>8.0f}%{100 * r['touching']:>9.0f}%"
+        )
+    lines.append("constant actions into the bottom wall and each other; CPU time of one thread; "
+                 "physics: share of BatchedPhysics.step; touching: timed world-steps ending in contact")
     with contextlib.suppress(OSError, AttributeError):
         lines.append("load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     return "\n".join(lines)

@@ -166,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="also time whole steps of swarm100_spread grown to these sizes, e.g. "
                        "100,1000 (same density and same comm radius, vs the first size)")
     bench.add_argument("--swarm-steps", type=int, default=5, help="timed steps per --swarm-scaling size")
+    bench.add_argument("--contacts", type=int, nargs="?", const=64, default=None, metavar="N",
+                       help="also time the indoor robots driven into contact: the single env and "
+                       "vector_env(N) (default 64 worlds), with the physics' share")
     bench.add_argument("--peers", action="store_true",
                        help="also time peer environments (PettingZoo, MPE2, VMAS: the [bench] extra)")
     bench.add_argument("--peers-seconds", type=float, default=None,

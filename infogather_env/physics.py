@@ -19,13 +19,23 @@ Every substep:
    replaced by the next commands, as for any velocity-controlled robot;
 3. positions are clamped to the arena box, and an exact projection pass pushes
    apart every pair of active robots still closer than the safety radius:
-   Jacobi sweeps over pairs, vectorised in numpy, each robot of a pair taking
-   half the overlap along the line between them (so robots slide along each
-   other), over-relaxed after the first sweep for clusters, each sweep
-   followed by a re-clamp to the arena;
+   Jacobi sweeps over the pairs closer than twice the radius (found by sort and
+   sweep along ``x``), each robot of a pair taking half the overlap along the
+   line between them (so robots slide along each other), over-relaxed after the
+   first sweep for clusters, each sweep followed by a re-clamp to the arena;
 4. should the projection not converge within its budget (a jammed crowd), the
    robots still in violation go back to where they were at the start of the
    substep, which was feasible; the guarantee never depends on convergence.
+
+Steps 3 and 4 are one compiled kernel (numba, :mod:`infogather_env._physics_kernels`,
+compiled on first use), called once per substep for all the worlds with contacts; its plain
+numpy form is the tests' oracle. A step in which no two active robots can come within the
+safety radius (each pair's closest approach on its straight relative path, or, for a robot
+stopped by a wall, the start distance less ``|u[i]| T + |u[j]| T``, stays above the radius)
+has no contact: its robots are integrated ``c += u dt`` per substep and clamped to the arena
+without pymunk, which is bit for bit what pymunk computes without contacts (a test checks it),
+and the space's state (cached contacts, spatial index, bias velocities) is dropped: the next
+step with possible contacts starts from a space built afresh from the current configurations.
 
 Guarantee: after every :meth:`RobotPhysics.step`, provided the active robots
 respected it at the start of the step, no two active robots are closer than
@@ -47,17 +57,16 @@ give the same outputs.
 Many worlds at once
 -------------------
 :class:`BatchedPhysics` moves ``n_worlds`` independent worlds of ``n_robots`` robots, positions
-``(n_worlds, n_robots, 2)``; worlds never interact. A world in which no two active robots can
-come within the safety radius during the step (each pair's closest approach on its straight
-relative path, or, for a robot stopped by a wall, the start distance less ``|u[i]| T + |u[j]| T``,
-stays above the radius) has no contact in the step: its robots are integrated ``c += u dt`` per
-substep and clamped to the arena, in one numpy pass over all such worlds, which is bit for bit
-what pymunk computes without contacts (a test checks it). Only the other worlds step a pymunk
-space, each its own :class:`RobotPhysics`, so their contacts are solved as in a single world.
-A world's space lives while its steps have possible contacts and is built afresh from the
-current positions when contacts resume after a contact-free step (pymunk's contact cache has
-emptied by then when ``substeps >= 3``). World ``k`` of a batch therefore moves exactly as a
-batch of one holding world ``k``.
+``(n_worlds, n_robots, 2)``; worlds never interact. The contact test runs over all worlds in one
+compiled call; the contact-free worlds are integrated in one numpy pass; each world with
+possible contacts steps its own pymunk space (a :class:`RobotPhysics`, built, kept and rebuilt
+by the rule above), and per substep one compiled call projects all of them. World ``k`` of a
+batch therefore moves exactly (bit for bit) as a batch of one holding world ``k`` and as a
+:class:`RobotPhysics` of world ``k`` (tests check both with contacts in many worlds at once).
+One shared space for all worlds (worlds kept apart by shape filters) does not give that:
+pymunk solves the contacts one after another in the order its spatial index finds them, and
+that order depends on the other worlds' bodies, so results drift apart from the first substeps
+with contacts, and the index's pair search over overlapping worlds made it slower besides.
 """
 
 from __future__ import annotations
@@ -68,12 +77,8 @@ import pymunk.batch
 
 __all__ = ["RobotPhysics", "BatchedPhysics"]
 
-_GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
-_TOLERANCE = 1e-10  # a pair closer than radius - _TOLERANCE is a violation
-_PUSH_MARGIN = 1e-7  # relative: pairs are pushed to radius * (1 + _PUSH_MARGIN)
-_SWEEPS = 20  # projection sweeps per candidate list
-_OVER_RELAXATION = 1.7  # after the first sweep: clusters converge in a few sweeps
-_CANDIDATE_LISTS = 2  # candidate pair lists rebuilt before reverting
+#: native record of a body in the batched setter: position (x, y), then velocity (x, y)
+_RECORD = pymunk.batch.BodyFields.POSITION | pymunk.batch.BodyFields.VELOCITY
 
 
 class RobotPhysics:
@@ -125,39 +130,45 @@ class RobotPhysics:
         self.arena = arena
         self.substeps = int(substeps)
         self.n_robots = len(positions)
+        self._positions = np.clip(positions, arena[0], arena[1])
+        self._removed = np.zeros(self.n_robots, dtype=bool)  # left the world for good
+        self._get_buffer = pymunk.batch.Buffer()
+        self._set_buffer = pymunk.batch.Buffer()
+        self._build(np.ones(self.n_robots, dtype=bool))
 
+    def _build(self, wanted) -> None:
+        """A fresh space from the current configurations, the robots ``wanted`` in it (index order).
+
+        Parameters
+        ----------
+        wanted : (n_robots,) bool
+            Active robots, none of them removed.
+        """
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
         self.space.damping = 1.0  # velocities are kept, not decayed
         self.space.iterations = 20  # contact solver iterations (pymunk default 10)
-        if safety_radius > 0.0:
-            self.space.collision_slop = 1e-3 * safety_radius
-
-        radius = 0.5 * safety_radius
+        if self.safety_radius > 0.0:
+            self.space.collision_slop = 1e-3 * self.safety_radius
+        radius = 0.5 * self.safety_radius
         moment = pymunk.moment_for_circle(1.0, 0.0, max(radius, 1e-3))
-        self.bodies = []
-        self._shapes = []
-        for _ in range(self.n_robots):
+        self.bodies, self._shapes = [], []
+        for i in range(self.n_robots):
             body = pymunk.Body(1.0, moment, body_type=pymunk.Body.DYNAMIC)
+            body.position = tuple(self._positions[i])
             self.bodies.append(body)
-            if safety_radius > 0.0:
+            shape = None
+            if radius > 0.0:
                 shape = pymunk.Circle(body, radius)
                 shape.friction = 0.0
                 shape.elasticity = 0.0
-                self._shapes.append(shape)
-            else:
-                self._shapes.append(None)
+            self._shapes.append(shape)
+            if wanted[i]:
+                self.space.add(body, *([shape] if shape is not None else []))
         self._id_to_index = {body.id: i for i, body in enumerate(self.bodies)}
-
-        self._positions = np.clip(positions, arena[0], arena[1])
-        self._removed = np.zeros(self.n_robots, dtype=bool)  # left the world for good
-        self._in_space = np.zeros(self.n_robots, dtype=bool)
-        self._order = np.zeros(0, dtype=np.intp)  # robot index of each native body record
-        self._get_buffer = pymunk.batch.Buffer()
-        self._set_buffer = pymunk.batch.Buffer()
-        for i, body in enumerate(self.bodies):
-            body.position = tuple(self._positions[i])
-        self._sync_membership(np.ones(self.n_robots, dtype=bool))
+        self._in_space = np.array(wanted, dtype=bool)
+        self._stale = False  # the space holds the state of the last step's contacts
+        self._refresh_order()
 
     @property
     def positions(self) -> np.ndarray:
@@ -195,6 +206,7 @@ class RobotPhysics:
         for i, body in enumerate(self.bodies):
             body.position = tuple(self._positions[i])
             body.velocity = (0.0, 0.0)
+        self._stale = True  # a teleport starts the contacts afresh
 
     def remove(self, index) -> None:
         """Take robot ``index`` out of the world for good (failure).
@@ -250,24 +262,39 @@ class RobotPhysics:
         self._sync_membership(active)
         if duration == 0.0 or len(self._order) == 0:
             return self._positions.copy()
+        moving = self._in_space
+        contact = _contact_worlds(self._positions[None], velocities[None], duration, moving[None],
+                                  self.safety_radius, self.arena)
+        if not contact[0]:  # no pair can touch: c += u dt per substep, no pymunk state kept
+            self._positions[moving] = _integrate(self._positions[moving], velocities[moving],
+                                                 duration, self.substeps, self.arena)
+            self._stale = True
+            return self._positions.copy()
+        self._prepare(moving)
         _substeps([self], velocities[None], duration)
         return self._positions.copy()
 
-    def _advance(self, velocities, dt) -> np.ndarray:
-        """One pymunk substep: ``(n_robots, 2)`` positions, robots in the space moved and clamped."""
-        command = np.ascontiguousarray(velocities[self._order]).ravel()
-        self._set_bodies(pymunk.batch.BodyFields.VELOCITY, command)
-        self.space.step(dt)  # eq. (8): c += u dt, with pymunk contacts
-        moved = self._positions.copy()
-        moved[self._order] = np.clip(self._get_positions(), self.arena[0], self.arena[1])
-        return moved
+    def _prepare(self, active) -> None:
+        """Before a step with contacts: a fresh space if the last step had none, else membership synced.
 
-    def _settle(self, positions) -> None:
-        """Write the substep's final positions ``(n_robots, 2)`` into the bodies."""
-        self._positions = positions
-        self._set_bodies(
-            pymunk.batch.BodyFields.POSITION, np.ascontiguousarray(positions[self._order]).ravel()
-        )
+        Parameters
+        ----------
+        active : (n_robots,) bool
+        """
+        if self._stale:
+            self._build(np.asarray(active, dtype=bool) & ~self._removed)
+        else:
+            self._sync_membership(active)
+
+    def _advance(self, dt, raw) -> None:
+        """One pymunk substep; ``raw (n_robots, 2)`` gets the bodies' positions, native order.
+
+        The bodies first take their positions and the commands from the records that
+        :func:`_substeps` exported into ``_set_buffer``, in one batched write.
+        """
+        pymunk.batch.set_space_bodies(self.space, _RECORD, self._set_buffer)
+        self.space.step(dt)  # eq. (8): c += u dt, with pymunk contacts
+        raw[: len(self._order)] = self._get_positions()
 
     def __deepcopy__(self, memo):
         """An independent copy: the pymunk space (bodies, shapes, cached contacts) included."""
@@ -313,37 +340,105 @@ class RobotPhysics:
         self._get_buffer.clear()
         fields = pymunk.batch.BodyFields.POSITION
         pymunk.batch.get_space_bodies(self.space, fields, self._get_buffer)
-        buffer = self._get_buffer.float_buf()
-        return np.frombuffer(buffer, dtype=np.float64).reshape(-1, 2).copy()
+        return np.frombuffer(self._get_buffer.float_buf(), dtype=np.float64).reshape(-1, 2)
 
-    def _set_bodies(self, field, values) -> None:
-        """Write one vector field of every body in the space, values (2 m,) natively."""
-        self._set_buffer.set_float_buf(values)
-        pymunk.batch.set_space_bodies(self.space, field, self._set_buffer)
+
+def _kernels():
+    """The compiled physics kernels (:mod:`infogather_env._physics_kernels`), imported on first use."""
+    from . import _physics_kernels
+
+    return _physics_kernels
 
 
 def _substeps(worlds, velocities, duration) -> None:
     """Integrate the pymunk worlds together, substep by substep (their spaces already synced).
 
+    Per substep each world's space takes one batched write (positions and commands, from the
+    records ``(n_worlds, n_robots, 4)`` that the kernel fills), one ``space.step`` and one
+    batched read; the clamp and the projection then run over all the worlds in one compiled
+    call (:func:`~infogather_env._physics_kernels.finish_substeps`).
+
     Parameters
     ----------
     worlds : list of RobotPhysics
-        Same safety radius, arena and substeps.
+        Same safety radius, arena and substeps; each with a body in its space.
     velocities : (len(worlds), n_robots, 2) float64
     duration : float
         ``> 0``.
     """
     first = worlds[0]
     dt = duration / first.substeps
+    shape = (len(worlds), first.n_robots)
     current = np.stack([w._positions for w in worlds])
     member = np.stack([w._in_space for w in worlds])
+    order = np.full(shape, -1, dtype=np.int64)  # robot of each native body record, then -1
+    records = np.zeros((*shape, 4))  # native order: position, command (held for the step)
+    for k, world in enumerate(worlds):
+        m = len(world._order)
+        order[k, :m] = world._order
+        records[k, :m, :2] = current[k, world._order]
+        records[k, :m, 2:] = velocities[k, world._order]
+        world._set_buffer.set_float_buf(records[k, :m])
+    raw = np.zeros((*shape, 2))
+    kernels = _kernels()
     for _ in range(first.substeps):
-        moved = np.stack([w._advance(v, dt) for w, v in zip(worlds, velocities)])
-        if first.safety_radius > 0.0:
-            moved = _enforce_radius(moved, current, member, first.safety_radius, first.arena)
-        for w, m in zip(worlds, moved):
-            w._settle(m.copy())
+        moved = current.copy()
+        for world, out in zip(worlds, raw):
+            world._advance(dt, out)
+        args = (first.safety_radius, first.arena)
+        if len(worlds) == 1:  # one world: no thread pool
+            kernels.finish_substep(raw[0], order[0], moved[0], current[0], member[0], *args, records[0])
+        else:
+            kernels.finish_substeps(raw, order, moved, current, member, *args, records)
         current = moved
+    for world, positions in zip(worlds, current):
+        world._positions = positions.copy()
+        pymunk.batch.set_space_bodies(world.space, _RECORD, world._set_buffer)  # the bodies too
+
+
+def _contact_worlds(positions, velocities, duration, act, radius, arena) -> np.ndarray:
+    """``(n_worlds,) bool``: worlds where two active robots may come within the radius.
+
+    A robot clear of the arena's walls moves on a straight segment, so a pair's closest
+    approach is the distance from the origin to ``d0 + t (u[i] - u[j])``, ``0 <= t <= T``; a
+    robot clamped by a wall moves less than ``|u| T``, which bounds the approach of its pairs
+    (:func:`~infogather_env._physics_kernels.contact_worlds`, parallel over worlds).
+
+    Parameters
+    ----------
+    positions, velocities : (n_worlds, n_robots, 2) float64
+    duration : float
+    act : (n_worlds, n_robots) bool
+    radius : float
+    arena : (2, 2) float64
+    """
+    out = np.zeros(act.shape[0], dtype=bool)
+    if radius > 0.0 and act.shape[1] >= 2:
+        _kernels().contact_worlds(np.ascontiguousarray(positions), np.ascontiguousarray(velocities),
+                                  duration, np.ascontiguousarray(act), arena, radius, out)
+    return out
+
+
+def _integrate(positions, velocities, duration, substeps, arena) -> np.ndarray:
+    """Contact-free motion: ``c += u dt`` per substep, clamped to the arena (pymunk's arithmetic).
+
+    Parameters
+    ----------
+    positions, velocities : (m, 2) float64
+    duration : float
+    substeps : int
+    arena : (2, 2) float64
+
+    Returns
+    -------
+    positions : (m, 2) float64
+        A new array.
+    """
+    current = positions.copy()
+    step = velocities * (duration / substeps)
+    for _ in range(substeps):
+        np.clip(current + step, arena[0], arena[1], out=current)  # eq. (8)
+    return current
 
 
 def _as_positions(values, name) -> np.ndarray:
@@ -354,113 +449,6 @@ def _as_positions(values, name) -> np.ndarray:
     if not np.all(np.isfinite(values)):
         raise ValueError(f"{name} must be finite")
     return values
-
-
-def _pair_directions(delta, dist, i, j, n):
-    """Return unit vectors from robot j to robot i: (n_pairs, 2) float64.
-
-    Coincident robots get a deterministic direction from their indices in their world
-    (antisymmetric in i and j, so the two pushes stay opposite).
-    """
-    tiny = dist <= 1e-300
-    safe = np.where(tiny, 1.0, dist)
-    unit = delta / safe[:, None]
-    if np.any(tiny):
-        lo, hi = np.minimum(i[tiny], j[tiny]), np.maximum(i[tiny], j[tiny])
-        angle = _GOLDEN_ANGLE * (lo * n + hi)
-        sign = np.where(i[tiny] < j[tiny], 1.0, -1.0)
-        unit[tiny] = sign[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
-    return unit
-
-
-def _square_distances(points, pair):
-    """Squared distances within each world, ``inf`` off ``pair``: (n_worlds, n, n) float64."""
-    dx = points[:, :, None, 0] - points[:, None, :, 0]
-    dy = points[:, :, None, 1] - points[:, None, :, 1]
-    dx *= dx
-    dy *= dy
-    dx += dy
-    dx[~pair] = np.inf
-    return dx
-
-
-def _pairs_below(square_distances, threshold):
-    """Return the pairs ``i < j`` of a world closer than ``threshold``: three (n_pairs,) intp."""
-    w, i, j = np.nonzero(square_distances < threshold * threshold)
-    upper = i < j
-    return w[upper], i[upper], j[upper]
-
-
-def _enforce_radius(points, previous, member, radius, arena):
-    """Project ``points`` so that no two members of a world are closer than ``radius``.
-
-    Every world is projected on its own (pairs never cross worlds); a world's result does not
-    depend on the others': a world without violations is left as it is by every pass.
-
-    Parameters
-    ----------
-    points : (n_worlds, n, 2) float64
-        Positions after the pymunk substep, already clamped to the arena.
-    previous : (n_worlds, n, 2) float64
-        Positions at the start of the substep (feasible by induction); robots
-        the projection cannot place return there.
-    member : (n_worlds, n) bool
-        Robots taking part (in the space); the others neither move nor block.
-    radius : float
-        Safety radius, ``> 0``.
-    arena : (2, 2) float64
-
-    Returns
-    -------
-    points : (n_worlds, n, 2) float64
-        A new array.
-    """
-    n_worlds, n, _ = points.shape
-    points = points.copy()
-    if n < 2:
-        return points
-    pair = member[:, :, None] & member[:, None, :] & ~np.eye(n, dtype=bool)
-    limit = radius - _TOLERANCE  # closer than this is a violation
-    push_to = radius * (1.0 + _PUSH_MARGIN)
-    for _ in range(_CANDIDATE_LISTS):
-        square = _square_distances(points, pair)
-        if square.min() >= limit * limit:
-            return points
-        # candidate pairs: every pair this projection may bring into contact
-        cw, ci, cj = _pairs_below(square, 2.0 * radius)
-        for sweep in range(_SWEEPS):
-            delta = points[cw, ci] - points[cw, cj]
-            dist = np.sqrt(np.einsum("pk,pk->p", delta, delta))
-            hit = dist < limit
-            if not np.any(hit):
-                break
-            hi, hj = ci[hit], cj[hit]
-            unit = _pair_directions(delta[hit], dist[hit], hi, hj, n)
-            # each robot takes half the overlap (first sweep: exactly, so an
-            # isolated pair ends at the radius), then over-relaxed
-            factor = 0.5 if sweep == 0 else 0.5 * _OVER_RELAXATION
-            push = unit * (factor * (push_to - dist[hit]))[:, None]
-            fi, fj = cw[hit] * n + hi, cw[hit] * n + hj
-            shift = np.empty((n_worlds * n, 2))
-            for k in range(2):
-                shift[:, k] = np.bincount(fi, push[:, k], n_worlds * n) - np.bincount(
-                    fj, push[:, k], n_worlds * n
-                )
-            np.clip(points + shift.reshape(n_worlds, n, 2), arena[0], arena[1], out=points)
-    # fallback: robots still in a violating pair that was feasible go back
-    was_close = _square_distances(previous, pair) < limit * limit
-    while True:
-        bw, bi, bj = _pairs_below(_square_distances(points, pair), limit)
-        keep = ~was_close[bw, bi, bj]
-        if not np.any(keep):
-            return points
-        back = np.zeros((n_worlds, n), dtype=bool)
-        back[bw[keep], bi[keep]] = True
-        back[bw[keep], bj[keep]] = True
-        points[back] = previous[back]
-
-
-_CONTACT_MARGIN = 1e-6  # relative: a pair that may come this close to the radius uses pymunk
 
 
 class BatchedPhysics:
@@ -497,6 +485,8 @@ class BatchedPhysics:
         self._positions = np.clip(positions, self.arena[0], self.arena[1])
         self._removed = np.zeros(positions.shape[:2], dtype=bool)
         self._spaces: list[RobotPhysics | None] = [None] * self.n_worlds
+        # a world's pymunk state went stale: a contact-free step moved it since its last contact
+        self._stale = np.zeros(self.n_worlds, dtype=bool)
 
     @property
     def positions(self) -> np.ndarray:
@@ -520,6 +510,7 @@ class BatchedPhysics:
         worlds = np.asarray(worlds, dtype=bool)
         self._positions[worlds] = np.clip(positions, self.arena[0], self.arena[1])
         self._removed[worlds] = False
+        self._stale[worlds] = False
         for k in np.flatnonzero(worlds):
             self._spaces[k] = None
 
@@ -567,56 +558,33 @@ class BatchedPhysics:
         act = act & ~self._removed
         if duration == 0.0:
             return self._positions.copy()
-        contact = self._contact_worlds(velocities, duration, act)
-        # contact-free worlds: c += u dt per substep, clamped to the arena (pymunk's arithmetic)
-        moving = act & ~contact[:, None]
+        contact = _contact_worlds(self._positions, velocities, duration, act, self.safety_radius,
+                                  self.arena)
+        moving = act & ~contact[:, None]  # contact-free worlds: all in one pass
         if moving.any():
-            dt = duration / self.substeps
-            current = self._positions[moving]
-            step = velocities[moving] * dt
-            for _ in range(self.substeps):
-                np.clip(current + step, self.arena[0], self.arena[1], out=current)
-            self._positions[moving] = current
-        for k in np.flatnonzero(~contact):
-            self._spaces[k] = None
-        worlds = []
-        for k in np.flatnonzero(contact):  # only worlds with possible contacts
-            if self._spaces[k] is None:
-                world = RobotPhysics(self._positions[k], self.safety_radius, self.arena, self.substeps)
-                for i in np.flatnonzero(self._removed[k]):
-                    world.remove(i)
-                self._spaces[k] = world
-            self._spaces[k]._sync_membership(act[k])
-            worlds.append(self._spaces[k])
+            self._positions[moving] = _integrate(self._positions[moving], velocities[moving],
+                                                 duration, self.substeps, self.arena)
+        self._stale |= ~contact & act.any(axis=1)
+        worlds = [self._world(k, act[k]) for k in np.flatnonzero(contact)]
         if worlds:
             _substeps(worlds, velocities[contact], duration)  # one projection for all of them
             self._positions[contact] = np.stack([w._positions for w in worlds])
         return self._positions.copy()
 
-    def _contact_worlds(self, velocities, duration, act) -> np.ndarray:
-        """``(n_worlds,) bool``: worlds where two active robots may come within the radius.
+    def _world(self, k, active) -> RobotPhysics:
+        """World ``k``'s pymunk space before a step with contacts, as its own RobotPhysics has it.
 
-        Without contacts a robot that stays clear of the arena's walls moves on a straight
-        segment, so a pair's closest approach is the distance from the origin to the segment
-        ``d0 + t (u[i] - u[j])``, ``0 <= t <= T``; a robot clamped by a wall moves less than
-        ``|u| T``, which bounds the approach of its pairs.
+        Never built since the reset: built now from the configurations (what a RobotPhysics has
+        before its first step), removals replayed; stale: built afresh by ``_prepare``.
         """
-        if self.safety_radius == 0.0 or self.n_robots < 2:
-            return np.zeros(self.n_worlds, dtype=bool)
-        pos = self._positions
-        end = pos + velocities * duration
-        free = np.all((end >= self.arena[0]) & (end <= self.arena[1]), axis=-1)  # (W, n)
-        d0 = pos[:, :, None, :] - pos[:, None, :, :]
-        rel = velocities[:, :, None, :] - velocities[:, None, :, :]
-        vv = np.einsum("wijk,wijk->wij", rel, rel)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.clip(-np.einsum("wijk,wijk->wij", d0, rel) / vv, 0.0, duration)
-        t = np.where(vv > 0, t, 0.0)
-        closest = d0 + rel * t[..., None]
-        segment = np.sqrt(np.einsum("wijk,wijk->wij", closest, closest))
-        reach = np.sqrt(np.einsum("wik,wik->wi", velocities, velocities)) * duration
-        bound = np.sqrt(np.einsum("wijk,wijk->wij", d0, d0)) - reach[:, :, None] - reach[:, None, :]
-        approach = np.where(free[:, :, None] & free[:, None, :], segment, bound)
-        pair = act[:, :, None] & act[:, None, :] & ~np.eye(self.n_robots, dtype=bool)
-        close = approach < self.safety_radius * (1.0 + _CONTACT_MARGIN)
-        return np.any(close & pair, axis=(1, 2))
+        world = self._spaces[k]
+        if world is None:
+            world = RobotPhysics(self._positions[k], self.safety_radius, self.arena, self.substeps)
+            for i in np.flatnonzero(self._removed[k]):
+                world.remove(i)
+            self._spaces[k] = world
+        world._positions = self._positions[k].copy()
+        world._stale = bool(self._stale[k])
+        world._prepare(active)
+        self._stale[k] = False
+        return world

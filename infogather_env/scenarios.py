@@ -162,6 +162,8 @@ class Scenario:
         _check_int(self, "n_obs_samples", 1)
         _check_int(self, "n_consensus_rounds", 0)
         _check_int(self, "physics_substeps", 1)
+        if self.physics_substeps > 10_000:  # each substep is a pymunk step: more would hang a step
+            raise ValueError(f"physics_substeps: must be at most 10000, got {self.physics_substeps}")
         _check_int(self, "release_interval", 0)
         if self.sampled_estimator not in ESTIMATORS:
             raise ValueError(

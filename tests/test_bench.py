@@ -239,3 +239,34 @@ def test_bench_refuses_bad_swarm_scaling_arguments(argv, word, capsys):
     err = captured.err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("infogather bench: error: ")
     assert word in err and "same density" not in captured.out  # nothing ran
+
+
+# --------------------------------------------------------------------------- robots in contact
+def test_contact_actions_point_at_the_middle_of_the_bottom_wall():
+    bounds = ((0.0, 0.0), (10.0, 4.0))
+    a = bench.contact_actions(np.array([[1.0, 2.0], [5.0, 4.0], [9.0, 1.0], [5.0, 0.0]]), bounds)
+    np.testing.assert_allclose(a, [[1.0, -0.5], [0.0, -1.0], [-1.0, -0.25], [0.0, 0.0]])
+
+
+def test_contact_rows_time_robots_that_touch():
+    rows = bench.contact_bench(3, samples=6, steps=4, warmup=10)
+    assert [(r["setting"], r["num_envs"], r["n_robots"], r["nx"]) for r in rows] == [
+        ("single env", 1, 5, 6), ("vector_env", 3, 5, 6)]
+    for r in rows:
+        assert np.isfinite(r["us_per_agent_step"]) and r["us_per_agent_step"] > 0
+        assert r["agent_steps_per_s"] == pytest.approx(1e6 / r["us_per_agent_step"])
+        assert 0 < r["physics_share"] < 1
+        assert r["touching"] == 1.0  # the warm-up brought them into contact
+    assert rows[0]["physics_share"] > 0
+
+
+def test_bench_contacts_prints_the_contact_rows(capsys):
+    rc = cli.main(["bench", "--contacts", "2", "--samples", "6"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    rows = [(ln[:18].strip(), *ln[18:].split()[:2]) for ln in out.splitlines()
+            if ln.startswith(("single env", "vector_env"))]
+    assert rows == [("single env", "1", "5"), ("vector_env", "2", "10")]  # worlds, agents
+    assert "floor ms" not in out and "physics" in out  # the contact table alone
+    assert cli.main(["bench", "--contacts", "0"]) == 2
+    assert "--contacts" in capsys.readouterr().err

@@ -1,10 +1,20 @@
 """Tests of infogather_env.physics: integration, safety radius, arena, failures."""
 
+import copy
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
+import oracle_physics as oracle
 import pytest
 
+from infogather_env import _physics_kernels as kernels
+from infogather_env import scenarios
 from infogather_env.physics import BatchedPhysics, RobotPhysics
+
+TESTS = Path(__file__).resolve().parent
 
 ARENA = ((0.0, 0.0), (10.0, 10.0))
 TOL = 1e-9
@@ -390,3 +400,214 @@ def test_batched_contact_test_never_misses_a_contact():
     assert 0 < len(skipped) < len(start)
     for k in range(len(start)):
         np.testing.assert_allclose(out[k], RobotPhysics(start[k], radius, ARENA).step(u[k], 1.0), atol=1e-12)
+
+
+# ------------------------------------------------------------------ compiled kernels vs the numpy oracle
+def project(points, previous, member, radius, arena=ARENA):
+    """The package's projection (``finish_substeps``, bodies in robot order) on fresh copies."""
+    moved = points.copy()
+    w, n, _ = points.shape
+    order = np.tile(np.arange(n, dtype=np.int64), (w, 1))
+    records = np.zeros((w, n, 4))
+    kernels.finish_substeps(points.copy(), order, moved, previous.copy(), member.copy(), radius,
+                            np.asarray(arena, dtype=np.float64), records)
+    np.testing.assert_array_equal(records[..., :2], moved)  # the bodies get the projected positions
+    return moved
+
+
+def jammed_crowds(n_worlds=4, n_robots=40, radius=0.7, seed=0):
+    """Feasible grids pushed by one substep far into each other: around their middle (even
+    worlds) or into the arena's corner (odd worlds, too tight for the sweeps)."""
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(n_robots)))
+    grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n_robots]
+    previous = np.stack([2.0 + 1.05 * radius * grid + rng.uniform(0, 0.02, grid.shape)
+                         for _ in range(n_worlds)])
+    centre = previous.mean(axis=1, keepdims=True)
+    points = centre + rng.uniform(0.15, 0.35, (n_worlds, 1, 1)) * (previous - centre)
+    points[1::2] = 0.25 * previous[1::2]
+    return np.clip(points, 0.0, 10.0), previous
+
+
+def one_point_release(n_worlds=3, n_robots=12):
+    """Every robot of a world at one point (start and substep alike), one world in a corner."""
+    spot = np.array([[5.0, 5.0], [2.0, 7.0], [0.0, 10.0]])[:n_worlds]
+    points = np.repeat(spot[:, None, :], n_robots, axis=1)
+    return points, points.copy()
+
+
+def wall_crowds(n_worlds=5, n_robots=13, seed=1):
+    """A feasible row along the bottom wall, pushed into it and towards the left corner, unevenly."""
+    rng = np.random.default_rng(seed)
+    x = 0.2 + 0.75 * np.arange(n_robots)
+    previous = np.stack([np.c_[x, rng.uniform(0.1, 0.15, n_robots)] for _ in range(n_worlds)])
+    push = np.stack([-rng.uniform(0.1, 1.5, previous.shape[:2]), -np.ones(previous.shape[:2])], -1)
+    return np.clip(previous + push, 0.0, 10.0), previous
+
+
+def violations(points, member, radius):
+    """Member pairs closer than the guarantee allows, per world: (n_worlds,) int."""
+    d = np.linalg.norm(points[:, :, None] - points[:, None], axis=-1)
+    pair = member[:, :, None] & member[:, None, :] & ~np.eye(points.shape[1], dtype=bool)
+    return ((d < radius - 1e-9) & pair).sum(axis=(1, 2)) // 2
+
+
+@pytest.mark.parametrize("case", ["jammed", "one_point", "walls", "members"])
+def test_projection_kernel_matches_the_numpy_oracle(case):
+    radius = 0.7
+    points, previous = {"jammed": jammed_crowds, "one_point": one_point_release, "walls": wall_crowds,
+                        "members": jammed_crowds}[case]()
+    member = np.ones(points.shape[:2], dtype=bool)
+    if case == "members":  # a third of the robots out of the space: they neither move nor block
+        member = np.random.default_rng(2).random(member.shape) > 0.33
+    expected = oracle.enforce_radius(points, previous, member, radius, np.asarray(ARENA))
+    got = project(points, previous, member, radius)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    assert violations(points, member, radius).min() > 0  # every world needed the projection
+    assert inside(got)
+    np.testing.assert_array_equal(got[~member], points[~member])
+    if case == "one_point":  # infeasible at the start: pushed apart, without the guarantee yet
+        assert np.all(violations(got, member, radius) < violations(points, member, radius))
+    else:  # feasible starts: the guarantee holds, by the projection or by going back
+        assert not violations(got, member, radius).any()
+    if case == "jammed":  # the crowd too tight for the sweeps: the fallback put robots back
+        assert np.any(np.all(got == previous, axis=-1) & np.any(points != previous, axis=-1))
+
+
+def test_projection_of_one_world_is_the_batched_one():
+    points, previous = jammed_crowds(n_worlds=3, seed=4)
+    member = np.ones(points.shape[:2], dtype=bool)
+    batched = project(points, previous, member, 0.7)
+    for k in range(3):
+        moved, records = points[k].copy(), np.zeros((points.shape[1], 4))
+        order = np.arange(points.shape[1], dtype=np.int64)
+        kernels.finish_substep(points[k], order, moved, previous[k], member[k], 0.7,
+                               np.asarray(ARENA, dtype=np.float64), records)
+        np.testing.assert_array_equal(moved, batched[k])
+
+
+def test_finish_substep_reads_the_native_body_order():
+    # bodies stored 2, 0, 1 (as after a removal); robot 3 is not in the space and keeps its place
+    raw = np.array([[12.0, 3.0], [1.0, 1.0], [5.0, -2.0], [0.0, 0.0]])
+    order = np.array([2, 0, 1, -1])
+    moved = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [7.0, 7.0]])
+    records = np.zeros((4, 4))
+    kernels.finish_substep(raw, order, moved, moved.copy(), np.array([1, 1, 1, 0], bool), 0.0,
+                           np.asarray(ARENA, dtype=np.float64), records)
+    np.testing.assert_array_equal(moved, [[1.0, 1.0], [5.0, 0.0], [10.0, 3.0], [7.0, 7.0]])
+    np.testing.assert_array_equal(records[:3, :2], [[10.0, 3.0], [1.0, 1.0], [5.0, 0.0]])
+
+
+def test_contact_kernel_matches_the_numpy_oracle():
+    rng = np.random.default_rng(6)
+    pos = rng.uniform(0.0, 10.0, (400, 4, 2))
+    pos[::4, :, 0] = rng.uniform(0.0, 0.5, (100, 4))  # by the left wall
+    vel = rng.uniform(-1.0, 1.0, pos.shape)
+    vel[::5, 1] = vel[::5, 0]  # equal velocities: no relative motion
+    act = rng.random((400, 4)) > 0.1
+    out = np.zeros(400, dtype=bool)
+    for radius in (0.5, 2.0):
+        kernels.contact_worlds(pos, vel, 1.5, act, np.asarray(ARENA, dtype=np.float64), radius, out)
+        expected = oracle.contact_worlds(pos, vel, 1.5, act, radius, np.asarray(ARENA))
+        np.testing.assert_array_equal(out, expected)
+        assert 0 < expected.sum() < len(expected)
+
+
+def test_step_follows_the_body_by_body_oracle():
+    # today's model written out with pymunk's per-body API and the numpy projection
+    start, radius = feasible_start(25, 0.8, seed=3), 0.8
+    fast = RobotPhysics(start, radius, ARENA, substeps=10)
+    slow = RobotPhysics(start, radius, ARENA, substeps=10)
+    centre = np.array([5.0, 5.0])
+    for _ in range(12):
+        towards = centre - fast.positions
+        u = 3.0 * towards / np.maximum(np.linalg.norm(towards, axis=1, keepdims=True), 1e-12)
+        np.testing.assert_allclose(fast.step(u, 0.5), oracle.oracle_step(slow, u, 0.5),
+                                   rtol=1e-12, atol=1e-12)
+    assert min_distance(fast.positions) < radius + 1e-3  # they did collide
+
+
+def test_many_worlds_in_contact_move_as_batches_of_one():
+    # sixteen jammed worlds in one call: each is bit for bit its own batch of one and RobotPhysics
+    radius, n_worlds = 0.6, 16
+    start = np.stack([feasible_start(12, radius, seed=s) for s in range(n_worlds)])
+    batch = BatchedPhysics(start, radius, ARENA)
+    alone = [BatchedPhysics(start[k : k + 1], radius, ARENA) for k in range(n_worlds)]
+    singles = [RobotPhysics(start[k], radius, ARENA) for k in range(n_worlds)]
+    rng = np.random.default_rng(9)
+    in_contact = []
+    for _ in range(10):
+        towards = np.array([5.0, 5.0]) - batch.positions
+        u = 3.0 * towards / np.maximum(np.linalg.norm(towards, axis=-1, keepdims=True), 1e-12)
+        u += rng.uniform(-0.5, 0.5, u.shape)
+        out = batch.step(u, 0.5)
+        in_contact.append(sum(space is not None for space in batch._spaces))
+        for k in range(n_worlds):
+            np.testing.assert_array_equal(out[k], alone[k].step(u[k : k + 1], 0.5)[0])
+            np.testing.assert_array_equal(out[k], singles[k].step(u[k], 0.5))
+    assert in_contact[-1] == n_worlds  # every world's crowd in contact, all in one call
+
+
+def test_deepcopy_mid_contact_continues_identically():
+    # pymunk rebuilds a copied space's index, so two copies (as InfoGatherEnv keeps) agree bit for bit
+    start, radius = crowd_worlds()
+    batch = BatchedPhysics(start, radius, ARENA)
+    commands = world_commands(3, 9, 12, seed=8, speed=2.0)
+    for u in commands[:4]:
+        batch.step(u, 0.5)
+    clone, twin = copy.deepcopy(batch), copy.deepcopy(batch)
+    assert all(space is not None for space in clone._spaces)
+    assert clone._spaces[0].space is not batch._spaces[0].space
+    for u in commands[4:]:
+        out = clone.step(u, 0.5)
+        np.testing.assert_array_equal(out, twin.step(u, 0.5))
+        assert all(min_distance(world) >= radius - TOL for world in out)
+
+
+_THREADS_SCRIPT = r"""
+import numba
+import numpy as np
+import oracle_physics as oracle
+from test_physics import ARENA, jammed_crowds, one_point_release, project, wall_crowds
+from infogather_env import _physics_kernels as kernels
+from infogather_env.physics import BatchedPhysics
+
+assert numba.config.NUMBA_NUM_THREADS == 2, numba.config.NUMBA_NUM_THREADS
+results = {}
+for n in (1, 2):
+    numba.set_num_threads(n)
+    rng = np.random.default_rng(0)
+    parts = []
+    for make in (jammed_crowds, one_point_release, wall_crowds):
+        points, previous = make()
+        parts.append(project(points, previous, np.ones(points.shape[:2], bool), 0.7))
+    pos, vel = rng.uniform(0, 10, (200, 5, 2)), rng.uniform(-1, 1, (200, 5, 2))
+    out = np.zeros(200, bool)
+    kernels.contact_worlds(pos, vel, 1.0, np.ones((200, 5), bool), np.asarray(ARENA, float), 1.0, out)
+    parts.append(out)
+    start = np.stack([np.random.default_rng(s).uniform(3, 7, (10, 2)) for s in range(8)])
+    batch = BatchedPhysics(start, 0.6, ARENA)
+    commands = np.random.default_rng(1).uniform(-2, 2, (6, 8, 10, 2))
+    parts += [batch.step(u, 0.5) for u in commands]
+    results[n] = parts
+for a, b in zip(results[1], results[2]):
+    assert np.array_equal(a, b), "physics results depend on the threads"
+print("same")
+"""
+
+
+def test_kernels_are_bit_identical_on_one_and_two_threads():
+    """NUMBA_NUM_THREADS=2 in a fresh process: projection, contact test and steps at 1 and 2 threads."""
+    env = {**os.environ, "NUMBA_NUM_THREADS": "2",
+           "PYTHONPATH": os.pathsep.join([str(TESTS.parent), str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip().endswith("same")
+
+
+def test_physics_substeps_is_bounded():
+    base = scenarios.get("indoor")
+    assert base.replace(physics_substeps=10_000).physics_substeps == 10_000
+    with pytest.raises(ValueError, match="physics_substeps"):
+        base.replace(physics_substeps=10**9)  # would hang every step
