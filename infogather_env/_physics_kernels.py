@@ -6,11 +6,11 @@ kernel works on one world at a time; the ``*_worlds`` forms run the worlds in pa
 order of operations, so the results do not depend on the number of threads. Inputs are checked
 and outputs allocated by the callers.
 
-Pairs within a world are found by sort and sweep along ``x``: the member robots sorted by ``x``,
-each compared with the following ones until the ``x`` gap alone reaches the threshold (an exact
-test: ``|dx| >= t`` gives ``dx^2 + dy^2 >= t^2`` in floating point too). The pairs found are
-then put in the order ``(i, j)``, ``i < j`` lexicographic, whatever the sort did with ties, so
-every sum over pairs runs in that order.
+Pairs within a world closer than a threshold ``t`` are found in bins along ``x`` at least ``t``
+wide (at most one more bin than robots): each robot is compared with the later robots of its bin
+and with those of the next bin, ``O(n + pairs)`` for a spread-out world. The pairs found are
+then put in the order ``(i, j)``, ``i < j`` lexicographic (a counting sort by ``i``, then by ``j``
+within each ``i``), so every sum over pairs runs in the order of the numpy oracle.
 """
 
 from __future__ import annotations
@@ -35,6 +35,48 @@ _parallel = numba.njit(cache=True, nogil=True, parallel=True)
 
 
 @_serial
+def _append(first, second, count, lo, hi):
+    """Store pair ``(lo, hi)`` at ``count``, doubling the buffers when full; return them."""
+    if count == len(first):
+        grown_first = np.empty(2 * len(first), dtype=np.int64)
+        grown_second = np.empty(2 * len(first), dtype=np.int64)
+        for p in range(count):  # loops, not slices: much less to compile
+            grown_first[p] = first[p]
+            grown_second[p] = second[p]
+        first, second = grown_first, grown_second
+    first[count] = lo
+    second[count] = hi
+    return first, second
+
+
+@_serial
+def _x_bins(points, idx, width):
+    """Member robots ``idx`` in bins of ``x`` at least ``width`` wide: ``(start, robots)``.
+
+    Robots of bin ``b`` are ``robots[start[b]:start[b + 1]]``, in index order; at most
+    ``len(idx) + 1`` bins.
+    """
+    x0, x1 = points[idx[0], 0], points[idx[0], 0]
+    for i in idx:
+        x0, x1 = min(x0, points[i, 0]), max(x1, points[i, 0])
+    width = max(width, (x1 - x0) / len(idx))
+    n_bins = int((x1 - x0) / width) + 1
+    start = np.zeros(n_bins + 1, dtype=np.int64)
+    for i in idx:
+        start[min(int((points[i, 0] - x0) / width), n_bins - 1) + 1] += 1
+    fill = np.empty(n_bins, dtype=np.int64)
+    for b in range(n_bins):
+        fill[b] = start[b]
+        start[b + 1] += start[b]
+    robots = np.empty(len(idx), dtype=np.int64)
+    for i in idx:
+        b = min(int((points[i, 0] - x0) / width), n_bins - 1)
+        robots[fill[b]] = i
+        fill[b] += 1
+    return start, robots
+
+
+@_serial
 def _pairs_below(points, member, threshold):
     """Member pairs of one world closer than ``threshold``, in ``(i, j)`` order, ``i < j``.
 
@@ -51,28 +93,47 @@ def _pairs_below(points, member, threshold):
     """
     n = len(points)
     idx = np.flatnonzero(member)
-    order = idx[np.argsort(points[idx, 0])]
-    keys = np.empty(max(16, 4 * len(idx)), dtype=np.int64)
+    first = np.empty(max(16, 4 * len(idx)), dtype=np.int64)
+    second = np.empty(len(first), dtype=np.int64)
     count = 0
-    limit2 = threshold * threshold
-    for a in range(len(order)):
-        i = order[a]
-        for b in range(a + 1, len(order)):
-            j = order[b]
-            if points[j, 0] - points[i, 0] >= threshold:
-                break  # every later robot is farther along x
-            lo, hi = min(i, j), max(i, j)
-            dx = points[lo, 0] - points[hi, 0]
-            dy = points[lo, 1] - points[hi, 1]
-            if dx * dx + dy * dy < limit2:
-                if count == len(keys):
-                    grown = np.empty(2 * len(keys), dtype=np.int64)
-                    grown[:count] = keys
-                    keys = grown
-                keys[count] = lo * n + hi
-                count += 1
-    keys = np.sort(keys[:count])
-    return keys // n, keys % n
+    if len(idx) >= 2 and threshold > 0.0:
+        # a pair closer than threshold lies in one bin or in two neighbouring ones
+        start, robots = _x_bins(points, idx, threshold * (1.0 + 1e-6))
+        limit2 = threshold * threshold
+        for b in range(len(start) - 1):
+            stop = start[b + 2] if b + 2 < len(start) else start[b + 1]
+            for a in range(start[b], start[b + 1]):
+                i = robots[a]
+                for c in range(a + 1, stop):
+                    j = robots[c]
+                    lo, hi = min(i, j), max(i, j)
+                    dx = points[lo, 0] - points[hi, 0]
+                    dy = points[lo, 1] - points[hi, 1]
+                    if dx * dx + dy * dy < limit2:
+                        first, second = _append(first, second, count, lo, hi)
+                        count += 1
+    # (i, j) order: bucket by i (counting sort), then j ascending within each bucket
+    begin = np.zeros(n + 1, dtype=np.int64)
+    for p in range(count):
+        begin[first[p] + 1] += 1
+    fill = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        fill[i] = begin[i]
+        begin[i + 1] += begin[i]
+    out_first = np.empty(count, dtype=np.int64)
+    out_second = np.empty(count, dtype=np.int64)
+    for p in range(count):
+        out_first[fill[first[p]]] = first[p]
+        out_second[fill[first[p]]] = second[p]
+        fill[first[p]] += 1
+    for i in range(n):  # insertion sort of each bucket: a robot has few close neighbours
+        for a in range(begin[i] + 1, begin[i + 1]):
+            j, c = out_second[a], a
+            while c > begin[i] and out_second[c - 1] > j:
+                out_second[c] = out_second[c - 1]
+                c -= 1
+            out_second[c] = j
+    return out_first, out_second
 
 
 @_serial
@@ -85,8 +146,10 @@ def _sweep(points, first, second, factor, push_to, limit, arena, plus, minus):
     the second, scratch ``(n, 2)``) and applied at once, then every robot is clamped to the arena.
     """
     n = len(points)
-    plus[:] = 0.0
-    minus[:] = 0.0
+    for r in range(n):
+        for k in range(2):
+            plus[r, k] = 0.0
+            minus[r, k] = 0.0
     hit = False
     for p in range(len(first)):
         i, j = first[p], second[p]
@@ -155,7 +218,9 @@ def project_world(points, previous, member, radius, arena):
     back = np.empty(n, dtype=np.bool_)
     while True:
         first, second = _pairs_below(points, member, limit)
-        back[:] = False
+        for r in range(n):
+            back[r] = False
+        anyone = False
         for p in range(len(first)):
             i, j = first[p], second[p]
             d0 = previous[i, 0] - previous[j, 0]
@@ -163,7 +228,8 @@ def project_world(points, previous, member, radius, arena):
             if not d0 * d0 + d1 * d1 < limit2:
                 back[i] = True
                 back[j] = True
-        if not back.any():
+                anyone = True
+        if not anyone:
             return
         for r in range(n):
             if back[r]:

@@ -611,3 +611,17 @@ def test_physics_substeps_is_bounded():
     assert base.replace(physics_substeps=10_000).physics_substeps == 10_000
     with pytest.raises(ValueError, match="physics_substeps"):
         base.replace(physics_substeps=10**9)  # would hang every step
+
+
+@pytest.mark.parametrize("start", ["center", "point"])
+def test_vector_env_worlds_in_contact_follow_the_reference_env(start):
+    # robots packed at the radius (center) or released at one point: contacts from the first step,
+    # each world of vector_env against ReferenceEnv (a RobotPhysics) with its seed
+    from reference_env import ReferenceEnv
+    from test_vector_env import SMALL, check_against_singles
+
+    venv, singles = check_against_singles(3, 15, single=ReferenceEnv, scenario="indoor", start=start,
+                                          failures={"robot_2": 6}, **SMALL)
+    assert all(space is not None for space in venv._state.physics._spaces)  # pymunk was needed
+    for k, env in enumerate(singles):
+        np.testing.assert_array_equal(venv._state.positions[k], env.positions)
