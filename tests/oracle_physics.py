@@ -153,28 +153,30 @@ def contact_worlds(positions, velocities, duration, act, radius, arena) -> np.nd
 
 
 def oracle_step(physics, velocities, duration):
-    """``physics.step(velocities, duration)`` for a RobotPhysics whose robots are all in its space,
-    written out body by body: per substep every body takes its command, the space steps, the
-    positions are read, clamped to the arena and projected by :func:`enforce_radius`, and
-    written back into the bodies.
+    """``physics.step(velocities, duration)`` for a RobotPhysics stepping with contacts (its space
+    live, membership synced), written out body by body: per substep every body in the space takes
+    its command, the space steps, the positions are read, clamped to the arena and projected by
+    :func:`enforce_radius`, and written back into the bodies.
 
     Returns
     -------
     positions : (n_robots, 2) float64
     """
-    bodies, arena = physics.bodies, physics.arena
+    arena, member = physics.arena, physics._in_space.copy()
+    robots = np.flatnonzero(member)
     dt = duration / physics.substeps
     current = physics._positions.copy()
-    member = np.ones((1, len(bodies)), dtype=bool)
     for _ in range(physics.substeps):
-        for body, u in zip(bodies, velocities):
-            body.velocity = (float(u[0]), float(u[1]))
+        for i in robots:
+            physics.bodies[i].velocity = (float(velocities[i, 0]), float(velocities[i, 1]))
         physics.space.step(dt)
-        moved = np.clip(np.array([tuple(b.position) for b in bodies]), arena[0], arena[1])
+        moved = current.copy()
+        moved[robots] = np.clip([tuple(physics.bodies[i].position) for i in robots], arena[0], arena[1])
         if physics.safety_radius > 0.0:
-            moved = enforce_radius(moved[None], current[None], member, physics.safety_radius, arena)[0]
-        for body, p in zip(bodies, moved):
-            body.position = (float(p[0]), float(p[1]))
+            moved = enforce_radius(moved[None], current[None], member[None], physics.safety_radius,
+                                   arena)[0]
+        for i in robots:
+            physics.bodies[i].position = (float(moved[i, 0]), float(moved[i, 1]))
         current = moved
     physics._positions = current
     return current.copy()

@@ -519,11 +519,16 @@ def test_step_follows_the_body_by_body_oracle():
     fast = RobotPhysics(start, radius, ARENA, substeps=10)
     slow = RobotPhysics(start, radius, ARENA, substeps=10)
     centre = np.array([5.0, 5.0])
-    for _ in range(12):
+    for t in range(12):
+        if t == 6:  # a failure in the crowd: the space's native body order is no longer the robots'
+            fast.remove(3)
+            slow.remove(3)
+            assert fast._order.tolist() != sorted(fast._order.tolist())
         towards = centre - fast.positions
         u = 3.0 * towards / np.maximum(np.linalg.norm(towards, axis=1, keepdims=True), 1e-12)
         np.testing.assert_allclose(fast.step(u, 0.5), oracle.oracle_step(slow, u, 0.5),
                                    rtol=1e-12, atol=1e-12)
+        assert fast._stale is False  # every step had contacts: the oracle's case
     assert min_distance(fast.positions) < radius + 1e-3  # they did collide
 
 
