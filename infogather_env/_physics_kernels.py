@@ -20,7 +20,7 @@ import numpy as np
 
 __all__ = ["TOLERANCE", "PUSH_MARGIN", "SWEEPS", "OVER_RELAXATION", "CANDIDATE_LISTS",
            "GOLDEN_ANGLE", "CONTACT_MARGIN", "project_world", "finish_substep",
-           "finish_substeps", "contact_worlds"]
+           "finish_substeps", "contact_worlds", "integrate"]
 
 GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 TOLERANCE = 1e-10  # a pair closer than radius - TOLERANCE is a violation
@@ -344,3 +344,26 @@ def contact_worlds(pos, vel, duration, act, arena, radius, out):
     """
     for w in numba.prange(pos.shape[0]):
         out[w] = _world_has_contact(pos[w], vel[w], duration, act[w], arena, radius)
+
+
+@_serial
+def integrate(positions, velocities, dt, substeps, arena):
+    """Contact-free motion in place: ``c += u dt`` per substep, clamped to the arena (eq. 8).
+
+    Parameters
+    ----------
+    positions : (m, 2) float64
+        Overwritten.
+    velocities : (m, 2) float64
+    dt : float
+        Substep length.
+    substeps : int
+    arena : (2, 2) float64
+    """
+    for i in range(len(positions)):
+        for k in range(2):
+            step = velocities[i, k] * dt
+            c = positions[i, k]
+            for _ in range(substeps):
+                c = min(max(c + step, arena[0, k]), arena[1, k])
+            positions[i, k] = c

@@ -420,7 +420,10 @@ def _contact_worlds(positions, velocities, duration, act, radius, arena) -> np.n
 
 
 def _integrate(positions, velocities, duration, substeps, arena) -> np.ndarray:
-    """Contact-free motion: ``c += u dt`` per substep, clamped to the arena (pymunk's arithmetic).
+    """Contact-free motion: ``c += u dt`` per substep, clamped to the arena (compiled).
+
+    Bit for bit pymunk's arithmetic without contacts
+    (:func:`~infogather_env._physics_kernels.integrate`).
 
     Parameters
     ----------
@@ -434,10 +437,8 @@ def _integrate(positions, velocities, duration, substeps, arena) -> np.ndarray:
     positions : (m, 2) float64
         A new array.
     """
-    current = positions.copy()
-    step = velocities * (duration / substeps)
-    for _ in range(substeps):
-        np.clip(current + step, arena[0], arena[1], out=current)  # eq. (8)
+    current = np.array(positions, dtype=np.float64)  # a C-ordered copy
+    _kernels().integrate(current, np.ascontiguousarray(velocities), duration / substeps, substeps, arena)
     return current
 
 

@@ -281,11 +281,15 @@ def test_batched_far_apart_worlds_are_bit_for_bit_pymunk():
     commands = world_commands(2, 3, 8, seed=1, speed=0.4)
     batch = BatchedPhysics(start, 0.3, ARENA, substeps=10)
     singles = [RobotPhysics(start[k], 0.3, ARENA, substeps=10) for k in range(2)]
+    stepped = [RobotPhysics(start[k], 0.3, ARENA, substeps=10) for k in range(2)]
     for u in commands:
         out = batch.step(u, 0.5)
         for k, single in enumerate(singles):
             np.testing.assert_array_equal(out[k], single.step(u[k], 0.5))
+            # pymunk itself, stepped body by body through every substep
+            np.testing.assert_array_equal(out[k], oracle.oracle_step(stepped[k], u[k], 0.5))
     assert all(space is None for space in batch._spaces)  # no pymunk space was needed
+    assert all(single._stale for single in singles)  # nor in RobotPhysics
 
 
 def crowd_worlds(n_worlds=3, n_robots=9, radius=0.7):
