@@ -11,7 +11,8 @@ The velocity command ``u[i]`` is held for one sample period ``duration`` (the
 paper's ``Ts``) and integrated in ``substeps`` equal substeps of length ``dt``.
 Every substep:
 
-1. the commanded velocities are written into the pymunk bodies (batched API);
+1. the commanded velocities and the positions are written into the pymunk
+   bodies (one batched write);
 2. ``space.step(dt)`` integrates ``c += u dt`` (pymunk is the integrator)
    and detects and solves the contacts between the robots' circles (pymunk is
    the collision engine); its penetration bias pushes touching circles apart
@@ -19,8 +20,8 @@ Every substep:
    replaced by the next commands, as for any velocity-controlled robot;
 3. positions are clamped to the arena box, and an exact projection pass pushes
    apart every pair of active robots still closer than the safety radius:
-   Jacobi sweeps over the pairs closer than twice the radius (found by sort and
-   sweep along ``x``), each robot of a pair taking half the overlap along the
+   Jacobi sweeps over the pairs closer than twice the radius (found in bins
+   along ``x``), each robot of a pair taking half the overlap along the
    line between them (so robots slide along each other), over-relaxed after the
    first sweep for clusters, each sweep followed by a re-clamp to the arena;
 4. should the projection not converge within its budget (a jammed crowd), the
@@ -58,7 +59,7 @@ Many worlds at once
 -------------------
 :class:`BatchedPhysics` moves ``n_worlds`` independent worlds of ``n_robots`` robots, positions
 ``(n_worlds, n_robots, 2)``; worlds never interact. The contact test runs over all worlds in one
-compiled call; the contact-free worlds are integrated in one numpy pass; each world with
+compiled call; the contact-free worlds are integrated in one compiled pass; each world with
 possible contacts steps its own pymunk space (a :class:`RobotPhysics`, built, kept and rebuilt
 by the rule above), and per substep one compiled call projects all of them. World ``k`` of a
 batch therefore moves exactly (bit for bit) as a batch of one holding world ``k`` and as a
@@ -101,7 +102,9 @@ class RobotPhysics:
     Attributes
     ----------
     space : pymunk.Space
-        The simulation space (bodies of active robots only).
+        The simulation space (bodies of active robots only). After a step without possible
+        contacts (or :meth:`set_positions`) it is stale: the next step with possible contacts
+        replaces it, and ``bodies``, by a fresh one built from the configurations.
     bodies : list of pymunk.Body
         One body per robot, index ``i`` for robot ``i``.
     safety_radius : float
