@@ -1,10 +1,11 @@
-"""Compiled parts of :mod:`infogather_env.physics` (numba): the exact projection and the contact test.
+"""Compiled parts of :mod:`infogather_env.physics` (numba): projection, contact test, integration.
 
-Imported (and compiled, once per process, cached on disk) on first use by the physics. Each
-kernel works on one world at a time; the ``*_worlds`` forms run the worlds in parallel
-(``numba.prange``), every output element written by the iteration of its world with a fixed
-order of operations, so the results do not depend on the number of threads. Inputs are checked
-and outputs allocated by the callers.
+Imported (and compiled, once per process, cached on disk) on first use by the physics. The
+projection and the contact test work on one world at a time; their parallel forms
+(:func:`finish_substeps`, :func:`contact_worlds`) run the worlds in ``numba.prange``, every
+output element written by the iteration of its world with a fixed order of operations, so the
+results do not depend on the number of threads. Inputs are checked and outputs allocated by
+the callers; scratch is allocated per world.
 
 Pairs within a world closer than a threshold ``t`` are found in bins along ``x`` at least ``t``
 wide (at most one more bin than robots): each robot is compared with the later robots of its bin
