@@ -330,7 +330,7 @@ def _parse_int_list(text: str, flag: str, minimum: int, what: str) -> list[int]:
 def bench_command(args, policy_factory) -> int:
     """CLI entry: ``infogather bench [--scenarios a,b] [--num-envs 1,16] [--swarm-scaling N,N]``.
 
-    Also ``[--peers] [--set F=V]``.
+    Also ``[--contacts [N]] [--peers] [--set F=V]``.
 
     ``policy_factory`` as in :func:`bench_scenario`.
     """
@@ -359,6 +359,9 @@ def bench_command(args, policy_factory) -> int:
     swarm_steps = getattr(args, "swarm_steps", 5)
     if swarm_steps < 1:
         raise ValueError(f"--swarm-steps: must be >= 1, got {swarm_steps}")
+    contacts = getattr(args, "contacts", None)
+    if contacts is not None and (isinstance(contacts, bool) or contacts < 1):
+        raise ValueError(f"--contacts: the number of worlds must be >= 1, got {contacts}")
     rows = []
     for name, samples in tqdm(parsed, desc="bench", unit="scenario", disable=not parsed):
         rows.append(bench_scenario(name, args.repeats, samples, args.env_steps, overrides,
@@ -383,10 +386,7 @@ def bench_command(args, policy_factory) -> int:
         if rows or vector_rows:
             print()
         print(format_swarm_table(swarm_rows))
-    contacts = getattr(args, "contacts", None)
     if contacts is not None:
-        if isinstance(contacts, bool) or contacts < 1:
-            raise ValueError(f"--contacts: the number of worlds must be >= 1, got {contacts}")
         if rows or vector_rows or sizes:
             print()
         print(format_contact_table(contact_bench(contacts, args.samples or 100, overrides=overrides)))

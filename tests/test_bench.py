@@ -268,5 +268,6 @@ def test_bench_contacts_prints_the_contact_rows(capsys):
             if ln.startswith(("single env", "vector_env"))]
     assert rows == [("single env", "1", "5"), ("vector_env", "2", "10")]  # worlds, agents
     assert "floor ms" not in out and "physics" in out  # the contact table alone
-    assert cli.main(["bench", "--contacts", "0"]) == 2
-    assert "--contacts" in capsys.readouterr().err
+    assert cli.main(["bench", "--contacts", "0", "--scenarios", "indoor"]) == 2
+    captured = capsys.readouterr()
+    assert "--contacts" in captured.err and "floor ms" not in captured.out  # refused before any row
