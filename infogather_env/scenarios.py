@@ -42,17 +42,38 @@ import numpy as np
 from .consensus import RULES
 from .estimators import ESTIMATORS
 from .sensors import PROFILES
+from .validation import INT64_MAX, as_real_array, check_bool, check_int, check_real, check_real_array
 from .world import Partition
 
-__all__ = ["Scenario", "get", "names", "NAMED_STARTS", "start_positions"]
+__all__ = [
+    "Scenario", "get", "names", "NAMED_STARTS", "start_positions", "MAX_ROBOTS",
+    "MAX_CONSENSUS_ROUNDS", "MAX_PHYSICS_SUBSTEPS",
+]
 
 NAMED_STARTS = ("bottom_edge", "bottom_boundary", "point", "spread", "center")
 _PER_ROBOT = ("sensor_radii", "max_accuracy")
+#: upper limits of counts whose cost per step grows linearly with them: at 10**4 consensus rounds
+#: a step of indoor (n_x = n_y = 16) took about 1 s and of swarm100 about 10 s, at 10**4 pymunk
+#: substeps 0.2 s (shared machine); a million robots' per-robot tuples and starts alone are
+#: about 100 MB
+MAX_ROBOTS = 10**6
+MAX_CONSENSUS_ROUNDS = 10**4
+MAX_PHYSICS_SUBSTEPS = 10**4
 
 
 @dataclass(frozen=True)
 class Scenario:
     """All parameters of one information-gathering run.
+
+    Every field is checked at construction (and by :meth:`replace`): a bad value raises a
+    ``ValueError`` naming the field and its range. Numbers must be real Python or numpy integers
+    (integer fields) or integers and floats (float fields) and are kept exactly; ``bool``,
+    ``str``, ``complex``, ``None``, values that a float64 would change (``10**400``) and, in
+    integer fields, floats such as ``5.0`` are refused, never converted. The same holds for the
+    elements of ``sensor_radii``, ``max_accuracy``, ``start`` and ``arena``. Counts whose cost
+    grows with them have a top: ``n_robots <= MAX_ROBOTS``, ``n_consensus_rounds <=
+    MAX_CONSENSUS_ROUNDS``, ``physics_substeps <= MAX_PHYSICS_SUBSTEPS``; the last release step
+    ``release_interval * (n_robots - 1)`` must be below ``2**63``.
 
     Parameters
     ----------
@@ -151,116 +172,15 @@ class Scenario:
     sampled_estimator: str = "paper"
 
     def __post_init__(self):
-        _set = object.__setattr__
         if not isinstance(self.partition, Partition):
             raise ValueError("partition: must be a world.Partition")
-        _check_int(self, "n_robots", 1)
-        _check_int(self, "n_values", 2)
-        if self.n_values > 127:
-            raise ValueError(f"n_values: must be at most 127 (int8 states), got {self.n_values}")
-        _check_int(self, "n_state_samples", 1)
-        _check_int(self, "n_obs_samples", 1)
-        _check_int(self, "n_consensus_rounds", 0)
-        _check_int(self, "physics_substeps", 1)
-        _check_int(self, "release_interval", 0)
-        if self.sampled_estimator not in ESTIMATORS:
-            raise ValueError(
-                f"sampled_estimator: must be one of {ESTIMATORS}, got {self.sampled_estimator!r}"
-            )
-        for name in _PER_ROBOT:
-            val = getattr(self, name)
-            try:
-                arr = np.asarray(val, dtype=np.float64).reshape(-1)
-            except (TypeError, ValueError):
-                raise ValueError(f"{name}: must be a sequence of numbers") from None
-            if len(arr) != self.n_robots:
-                raise ValueError(
-                    f"{name}: needs one value per robot ({self.n_robots}), got {len(arr)}"
-                )
-            _set(self, name, tuple(float(v) for v in arr))
-        if not all(np.isfinite(r) and r > 0 for r in self.sensor_radii):
-            raise ValueError(f"sensor_radii: each must be > 0, got {self.sensor_radii}")
-        # a sensor outside its footprint is uninformative only at q = 1 / V (sensors module)
-        uniform = 1.0 / self.n_values
-        if self.min_accuracy is None:
-            _set(self, "min_accuracy", uniform)
-        else:
-            _check_float(self, "min_accuracy", 0.0, 1.0, open_low=True, open_high=True)
-            if not np.isclose(self.min_accuracy, uniform, rtol=1e-12, atol=0.0):
-                raise ValueError(
-                    f"min_accuracy: must be 1/n_values = {uniform!r} (or None for that value), so "
-                    f"that a sensor outside its footprint carries no information; got "
-                    f"{self.min_accuracy!r}"
-                )
-            _set(self, "min_accuracy", uniform)
-        if not all(uniform < p < 1.0 for p in self.max_accuracy):
-            raise ValueError(
-                f"max_accuracy: each must be in (1/n_values = {uniform:.6g}, 1), "
-                f"got {self.max_accuracy}"
-            )
-        _check_float(self, "comm_radius", 0.0, np.inf, allow_inf=True)
-        _check_float(self, "safety_radius", 0.0, np.inf)
-        _check_float(self, "control_gain", 0.0, np.inf)
-        _check_float(self, "max_speed", 0.0, np.inf, open_low=True)
-        _check_float(self, "sample_period", 0.0, np.inf, open_low=True)
-        _check_float(self, "stay_probability", 0.0, 1.0)
-        _check_float(self, "truth_flip_probability", 0.0, 1.0)
-        _check_float(self, "resample_threshold", 0.0, 1.0)
-        if self.sensor_profile not in PROFILES:
-            raise ValueError(f"sensor_profile: must be one of {PROFILES}, got {self.sensor_profile!r}")
-        if self.consensus_rule not in RULES:
-            raise ValueError(f"consensus_rule: must be one of {RULES}, got {self.consensus_rule!r}")
-        if not isinstance(self.common_random_numbers, (bool, np.bool_)):
-            raise ValueError(
-                f"common_random_numbers: must be True or False, got {self.common_random_numbers!r}"
-            )
-        _set(self, "common_random_numbers", bool(self.common_random_numbers))
-        if not isinstance(self.dtype, str) or self.dtype not in ("float64", "float32"):
-            raise ValueError(f"dtype: must be 'float64' or 'float32', got {self.dtype!r}")
-        if not isinstance(self.resample_sensors, (bool, np.bool_)):
-            raise ValueError(f"resample_sensors: must be True or False, got {self.resample_sensors!r}")
-        _set(self, "resample_sensors", bool(self.resample_sensors))
-        # start
-        if isinstance(self.start, str):
-            if self.start not in NAMED_STARTS:
-                raise ValueError(f"start: must be one of {NAMED_STARTS} or positions, got {self.start!r}")
-        else:
-            try:
-                pts = np.asarray(self.start, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError("start: must be a name or a sequence of (x, y)") from None
-            if pts.shape != (self.n_robots, 2):
-                raise ValueError(
-                    f"start: needs one (x, y) per robot, shape ({self.n_robots}, 2), "
-                    f"got {pts.shape}"
-                )
-            bad = np.argwhere(~np.isfinite(pts))
-            if len(bad):
-                where = ", ".join(f"start[{i}][{k}]={pts[i, k]}" for i, k in bad[:4])
-                raise ValueError(f"start: positions must be finite, got {where}")
-            _set(self, "start", tuple(tuple(map(float, p)) for p in pts))
-        # arena
-        if self.arena is not None:
-            try:
-                arena = np.asarray(self.arena, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ValueError("arena: must be ((x_min, y_min), (x_max, y_max))") from None
-            if arena.shape != (2, 2) or not np.all(np.isfinite(arena)) or not np.all(arena[1] > arena[0]):
-                raise ValueError(
-                    f"arena: must be ((x_min, y_min), (x_max, y_max)) with max > min, got {self.arena}"
-                )
-            _set(self, "arena", (tuple(map(float, arena[0])), tuple(map(float, arena[1]))))
-            pts = start_positions(self)
-            if np.any(pts < arena[0] - 1e-9) or np.any(pts > arena[1] + 1e-9):
-                raise ValueError("arena: the start positions must lie inside the arena")
-        if self.safety_radius > 0:
-            pts = start_positions(self)
-            d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
-            if d.min() < self.safety_radius - 1e-9:
-                raise ValueError(
-                    f"start: robots start {d.min():.3g} m apart, closer than "
-                    f"safety_radius={self.safety_radius}"
-                )
+        _check_counts(self)
+        _check_choices(self)
+        _check_sensors(self)
+        _check_motion_and_rates(self)
+        _check_start(self)
+        _check_arena(self)
+        _check_separation(self)
 
     # ----------------------------------------------------------------- derived
     @property
@@ -299,9 +219,7 @@ class Scenario:
             raise ValueError(f"unknown Scenario field(s): {sorted(unknown)}")
         changes.setdefault("min_accuracy", None)
         if "n_robots" in changes:
-            n = changes["n_robots"]
-            if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-                raise ValueError(f"n_robots: must be an integer >= 1, got {n!r}")
+            n = check_int(changes["n_robots"], "n_robots", 1, MAX_ROBOTS)
             for name in _PER_ROBOT:
                 if name not in changes:
                     old = getattr(self, name)
@@ -311,29 +229,143 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
 
-def _check_int(sc: Scenario, name: str, low: int) -> None:
-    val = getattr(sc, name)
-    if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < low:
-        raise ValueError(f"{name}: must be an integer >= {low}, got {val!r}")
-    object.__setattr__(sc, name, int(val))
+# ----------------------------------------------------------------- validation
+def _set_int(sc: Scenario, name: str, low: int, high: int = INT64_MAX) -> None:
+    object.__setattr__(sc, name, check_int(getattr(sc, name), name, low, high))
 
 
-def _check_float(
-    sc: Scenario, name: str, low: float, high: float, open_low=False, open_high=False,
-    allow_inf=False,
-) -> None:
-    val = getattr(sc, name)
+def _set_real(sc: Scenario, name: str, low: float, high: float = np.inf, **kind) -> None:
+    object.__setattr__(sc, name, check_real(getattr(sc, name), name, low, high, **kind))
+
+
+def _check_counts(sc: Scenario) -> None:
+    """The integer fields; ``release_interval * (n_robots - 1)`` must fit the int64 step count."""
+    _set_int(sc, "n_robots", 1, MAX_ROBOTS)
+    _set_int(sc, "n_values", 2, 127)  # int8 states
+    _set_int(sc, "n_state_samples", 1)
+    _set_int(sc, "n_obs_samples", 1)
+    _set_int(sc, "n_consensus_rounds", 0, MAX_CONSENSUS_ROUNDS)
+    _set_int(sc, "physics_substeps", 1, MAX_PHYSICS_SUBSTEPS)
+    _set_int(sc, "release_interval", 0, INT64_MAX // max(1, sc.n_robots - 1))
+
+
+def _check_choice(sc: Scenario, name: str, choices: Sequence[str]) -> None:
+    value = getattr(sc, name)
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{name}: must be one of {tuple(choices)}, got {value!r}")
+
+
+def _check_choices(sc: Scenario) -> None:
+    """The named options and the flags."""
+    _check_choice(sc, "sampled_estimator", ESTIMATORS)
+    _check_choice(sc, "sensor_profile", PROFILES)
+    _check_choice(sc, "consensus_rule", RULES)
+    _check_choice(sc, "dtype", ("float64", "float32"))
+    for name in ("common_random_numbers", "resample_sensors"):
+        object.__setattr__(sc, name, check_bool(getattr(sc, name), name))
+
+
+def _per_robot(sc: Scenario, name: str, low: float, high: float = np.inf, **kind) -> tuple:
+    """A per-robot field as a tuple of ``n_robots`` floats, each finite and in the range."""
+    arr = check_real_array(getattr(sc, name), name, low, high, **kind)
+    if arr.ndim != 1 or len(arr) != sc.n_robots:
+        raise ValueError(
+            f"{name}: needs one value per robot ({sc.n_robots}), got shape {arr.shape}"
+        )
+    return tuple(arr.tolist())
+
+
+def _check_sensors(sc: Scenario) -> None:
+    """Radii in (0, inf), ``p_max`` in (1/V, 1), ``min_accuracy`` None or 1/V (Table I)."""
+    radii = _per_robot(sc, "sensor_radii", 0.0, open_low=True)
+    # a sensor outside its footprint is uninformative only at q = 1 / V (sensors module)
+    uniform = 1.0 / sc.n_values
     try:
-        f = float(val)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a number, got {val!r}") from None
-    ok = bool(np.isfinite(f)) or (allow_inf and f == np.inf)
-    ok = ok and (f > low if open_low else f >= low) and (f < high if open_high else f <= high)
-    if not ok:
-        lb = "(" if open_low else "["
-        ub = ")" if open_high else "]"
-        raise ValueError(f"{name}: must be in {lb}{low}, {high}{ub}, got {val!r}")
-    object.__setattr__(sc, name, f)
+        p_max = _per_robot(sc, "max_accuracy", uniform, 1.0, open_low=True, open_high=True)
+    except ValueError as err:
+        raise ValueError(f"{err} (1/n_values = {uniform:.6g})") from None
+    object.__setattr__(sc, "sensor_radii", radii)
+    object.__setattr__(sc, "max_accuracy", p_max)
+    if sc.min_accuracy is not None:
+        p_min = check_real(sc.min_accuracy, "min_accuracy", 0.0, 1.0, open_low=True, open_high=True)
+        if not np.isclose(p_min, uniform, rtol=1e-12, atol=0.0):
+            raise ValueError(
+                f"min_accuracy: must be 1/n_values = {uniform!r} (or None for that value), so "
+                f"that a sensor outside its footprint carries no information; got "
+                f"{sc.min_accuracy!r}"
+            )
+    object.__setattr__(sc, "min_accuracy", uniform)
+
+
+def _check_motion_and_rates(sc: Scenario) -> None:
+    """Radii, gain, speed and period (the step ``max_speed * sample_period`` finite), probabilities."""
+    _set_real(sc, "comm_radius", 0.0, allow_inf=True)
+    _set_real(sc, "safety_radius", 0.0)
+    _set_real(sc, "control_gain", 0.0)
+    _set_real(sc, "max_speed", 0.0, open_low=True)
+    _set_real(sc, "sample_period", 0.0, open_low=True)
+    if not np.isfinite(sc.max_speed * sc.sample_period):
+        raise ValueError(
+            f"max_speed, sample_period: the step max_speed * sample_period must be finite, got "
+            f"{sc.max_speed!r} * {sc.sample_period!r}"
+        )
+    for name in ("stay_probability", "truth_flip_probability", "resample_threshold"):
+        _set_real(sc, name, 0.0, 1.0)
+
+
+def _points(value, name: str, shape: tuple[int, int]) -> np.ndarray:
+    """Finite real coordinates of ``shape`` (float64), naming the bad entries."""
+    try:
+        pts = as_real_array(value, name)
+    except ValueError as err:
+        raise ValueError(f"{err} (expected coordinates of shape {shape})") from None
+    if pts.shape != shape:
+        raise ValueError(f"{name}: needs coordinates of shape {shape}, got {pts.shape}")
+    bad = np.argwhere(~np.isfinite(pts))
+    if len(bad):
+        where = ", ".join(f"{name}[{i}][{k}]={pts[i, k]}" for i, k in bad[:4])
+        raise ValueError(f"{name}: positions must be finite, got {where}")
+    return pts
+
+
+def _check_start(sc: Scenario) -> None:
+    """A name in ``NAMED_STARTS`` or one finite (x, y) per robot."""
+    if isinstance(sc.start, str):
+        if sc.start not in NAMED_STARTS:
+            raise ValueError(f"start: must be one of {NAMED_STARTS} or positions, got {sc.start!r}")
+        return
+    pts = _points(sc.start, "start", (sc.n_robots, 2))
+    object.__setattr__(sc, "start", tuple(map(tuple, pts.tolist())))
+
+
+def _check_arena(sc: Scenario) -> None:
+    """``((x_min, y_min), (x_max, y_max))`` with max > min, holding the starts; or None."""
+    if sc.arena is None:
+        return
+    arena = _points(sc.arena, "arena", (2, 2))
+    if not np.all(arena[1] > arena[0]):
+        raise ValueError(
+            f"arena: must be ((x_min, y_min), (x_max, y_max)) with max > min, got {sc.arena}"
+        )
+    object.__setattr__(sc, "arena", (tuple(map(float, arena[0])), tuple(map(float, arena[1]))))
+    pts = start_positions(sc)
+    if np.any(pts < arena[0] - 1e-9) or np.any(pts > arena[1] + 1e-9):
+        raise ValueError("arena: the start positions must lie inside the arena")
+
+
+def _check_separation(sc: Scenario) -> None:
+    """Robots start at least ``safety_radius`` apart (nearest neighbours: O(n_r) memory)."""
+    if sc.safety_radius == 0 or sc.n_robots == 1:
+        return
+    from scipy.spatial import cKDTree
+
+    pts = start_positions(sc)
+    nearest = cKDTree(pts).query(pts, k=2)[0][:, 1]
+    if nearest.min() < sc.safety_radius - 1e-9:
+        raise ValueError(
+            f"start: robots start {nearest.min():.3g} m apart, closer than "
+            f"safety_radius={sc.safety_radius}"
+        )
 
 
 # --------------------------------------------------------------------- starts
@@ -504,6 +536,8 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
             raise ValueError(f"--set: unknown Scenario field {key!r}")
         if raw.strip().lower() in ("true", "false"):
             val = raw.strip().lower() == "true"
+        elif raw.strip().lower().lstrip("+-") in ("inf", "infinity", "nan"):
+            val = float(raw)  # the text of a float that Python's literals cannot spell
         else:
             try:
                 val = ast.literal_eval(raw)

@@ -445,3 +445,130 @@ def test_custom_partition_scenario():
     pts = start_positions(sc)
     lo, hi = np.asarray(sc.bounds)
     assert np.all(pts >= lo) and np.all(pts <= hi)
+
+
+# ------------------------------------------------------------------ kinds refused, never coerced
+FLOAT_FIELDS = ["min_accuracy", "comm_radius", "safety_radius", "control_gain", "max_speed",
+                "sample_period", "stay_probability", "truth_flip_probability", "resample_threshold"]
+INT_FIELDS = ["n_robots", "n_values", "n_state_samples", "n_obs_samples", "n_consensus_rounds",
+              "physics_substeps", "release_interval"]
+NOT_A_FLOAT = [True, np.True_, False, "3.5", "0.5", 0.5 + 0j, 1j, 10**400, -(10**400), 2**63 + 1,
+               np.longdouble("0.1"), [0.5], (0.5,), np.array([0.5]), object()]
+NOT_AN_INT = [True, np.False_, 1.7, 5.0, np.float64(3.0), "3", 3 + 0j, None, 2**63, 10**400,
+              [3], np.array(3.0)]
+
+
+def test_the_kind_tables_cover_every_numeric_field():
+    numeric = {f.name for f in dataclasses.fields(Scenario) if f.type in ("float", "int", "float | None")}
+    assert numeric == set(FLOAT_FIELDS) | set(INT_FIELDS)
+
+
+@pytest.mark.parametrize("value", NOT_A_FLOAT, ids=repr)
+@pytest.mark.parametrize("field", FLOAT_FIELDS)
+def test_float_fields_refuse_other_kinds_by_name(field, value):
+    with pytest.raises(ValueError, match=field):
+        scenarios.get("indoor", **{field: value})
+
+
+@pytest.mark.parametrize("value", NOT_AN_INT, ids=repr)
+@pytest.mark.parametrize("field", INT_FIELDS)
+def test_int_fields_refuse_other_kinds_by_name(field, value):
+    with pytest.raises(ValueError, match=field):
+        scenarios.get("indoor", **{field: value})
+
+
+@pytest.mark.parametrize("field", ["sensor_radii", "max_accuracy"])
+@pytest.mark.parametrize("element", [True, np.True_, "0.9", 0.9 + 0j, None, 10**400, [0.9]], ids=repr)
+def test_per_robot_tuples_refuse_elements_of_other_kinds(field, element):
+    values = list(getattr(scenarios.get("indoor"), field))
+    values[3] = element
+    with pytest.raises(ValueError, match=field):
+        scenarios.get("indoor", **{field: tuple(values)})
+    with pytest.raises(ValueError, match=field):
+        scenarios.get("indoor", **{field: np.array(values, dtype=object)})
+
+
+@pytest.mark.parametrize("element", [True, "1.0", 1j, None, 10**400], ids=repr)
+def test_start_and_arena_refuse_coordinates_of_other_kinds(element):
+    start = [[float(k), -1.0] for k in range(5)]
+    start[2][1] = element
+    with pytest.raises(ValueError, match="start"):
+        scenarios.get("indoor", start=start)
+    with pytest.raises(ValueError, match="arena"):
+        scenarios.get("indoor", arena=[[-5.0, element], [20.0, 20.0]])
+
+
+@pytest.mark.parametrize("field, value", [
+    ("comm_radius", np.float32(2.5)), ("safety_radius", np.int64(0)), ("control_gain", 7),
+    ("n_robots", np.uint8(5)), ("release_interval", np.int32(3)), ("comm_radius", 2**62),
+    ("stay_probability", np.float16(0.5)), ("n_state_samples", 2**40),
+])
+def test_real_numpy_and_python_numbers_are_kept_exactly(field, value):
+    sc = scenarios.get("indoor", **{field: value})
+    stored = getattr(sc, field)
+    assert stored == value and type(stored) is (int if field in INT_FIELDS else float)
+
+
+# ------------------------------------------------------------------ extreme counts
+def test_release_step_must_fit_the_int64_step_count():
+    top = (2**63 - 1) // 4  # five robots: robot 4 is released at step 4 k
+    assert scenarios.get("indoor", release_interval=top).release_interval == top
+    with pytest.raises(ValueError, match="release_interval"):
+        scenarios.get("indoor", release_interval=top + 1)
+
+
+@pytest.mark.parametrize("field, top", [
+    ("n_robots", scenarios.MAX_ROBOTS), ("n_consensus_rounds", scenarios.MAX_CONSENSUS_ROUNDS),
+    ("physics_substeps", scenarios.MAX_PHYSICS_SUBSTEPS),
+])
+def test_counts_whose_cost_grows_with_them_have_a_stated_top(field, top):
+    over = {"n_robots": {"safety_radius": 0.0, "start": "point"}}.get(field, {})
+    with pytest.raises(ValueError, match=f"{field}: must be an integer >= . and <= {top}"):
+        scenarios.get("swarm100", **{field: top + 1}, **over)
+
+
+def test_a_step_longer_than_any_float_is_refused_by_both_names():
+    with pytest.raises(ValueError, match="max_speed, sample_period"):
+        scenarios.get("indoor", max_speed=1e300, sample_period=1e10)
+
+
+def test_parse_overrides_reads_inf_and_nan_as_floats():
+    assert parse_overrides(["comm_radius=inf"]) == {"comm_radius": float("inf")}
+    assert parse_overrides(["comm_radius=-Infinity"]) == {"comm_radius": -float("inf")}
+    assert np.isnan(parse_overrides(["stay_probability=nan"])["stay_probability"])
+    assert scenarios.get("indoor", **parse_overrides(["comm_radius=inf"])).comm_radius == np.inf
+
+
+# ------------------------------------------------------------------ the start separation check
+@pytest.mark.parametrize("seed", range(6))
+def test_separation_check_agrees_with_all_pairs(seed):
+    """Nearest neighbours (O(n_r) memory) against every pair's distance, on random starts."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 40))
+    start = rng.uniform([0.0, -3.0], [11.0, 0.0], size=(n, 2))
+    pairs = np.linalg.norm(start[:, None] - start[None], axis=-1) + np.diag(np.full(n, np.inf))
+    base = scenarios.get("indoor", n_robots=n)
+    for radius in np.quantile(pairs[np.isfinite(pairs)], [0.0, 0.01, 0.5]) + [-1e-6, 1e-3, 0.0]:
+        ok = pairs.min() >= radius - 1e-9
+        try:
+            base.replace(start=start, safety_radius=float(radius))
+        except ValueError as err:
+            assert not ok and "safety_radius" in str(err)
+        else:
+            assert ok
+
+
+def test_many_robots_are_validated_without_pairwise_arrays():
+    import tracemalloc
+
+    n = 30_000  # their (n_r, n_r, 2) float64 distances would be 13 GiB
+    start = np.stack([np.arange(n) * 1e-3, np.full(n, -1.0)], axis=1)  # 1 mm apart, in a row
+    tracemalloc.start()
+    sc = scenarios.get("swarm100", n_robots=n, start=start, safety_radius=1e-3,
+                       sensor_radii=np.full(n, 2.0), max_accuracy=np.full(n, 0.9))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert sc.n_robots == n
+    assert peak < 2**27
+    with pytest.raises(ValueError, match="closer than safety_radius"):
+        sc.replace(safety_radius=1.1e-3)
