@@ -57,14 +57,19 @@ in it, the largest sensor radius. At ``c_k`` the ratio in eq. (11) is 1, so ``U[
 the mutual information between the state-sample index (weights ``w``) and the observation-
 sample index ``l`` (likelihoods ``p̌``, rows normalized over ``l``), and ``p̌[j]`` depends on
 ``x[j]`` only: ``0 <= U <= U_max = log2 min(n_x, n_y, V**n_w)`` (rounding below 0 is clipped).
-For the gradient, eq. (12) reads ``dU/dc = sum_m dq_m/dc / (q_m (1 - q_m)) sum_{j,l} F[j,l]
-[x[j,m] = y[l,m]]`` with ``F = B - p̌ sum_l B`` at ``c_k``; ``sum |B| <= U + 2/e`` nats (each
-negative term ``w p̌ log(p̌/m)`` is at least ``-w m / e``), so ``sum |F| <= 2 (U + 2/e)``,
-while ``|dq/dc| <= 2 (p_max - q_min) / r`` for both profiles (``|g'| <= 2``) and
-``q (1 - q)`` is smallest at an end of ``[q_min, p_max]``, ``q_min = min(p_min, 1/V)``. Hence ``G_max = n_w * max_i 2 (p_max[i]
-- q_min) / r[i] / min q(1 - q) * 2 (U_max + 2/e)`` (in bits): guaranteed, but loose by orders
-of magnitude (indoor: about 1900 bits/m, while random motion sees at most 0.3), so do not
-normalize by it: use running statistics (Stable-Baselines3's ``VecNormalize``) instead.
+For the gradient, eq. (12) reads ``dU/dc = sum_m dq_m/dc / (q_m (1 - q_m)) S_m`` with
+``S_m = sum_{j,l} F[j,l] [x[j,m] = y[l,m]]`` and ``F = B - P̌ sum_l B`` at ``c_k`` (``P̌`` the
+robot's own sampled likelihoods, rows normalized over ``l``, so every row of ``F`` sums to 0
+and a partial sum of a row is at most half its absolute sum): ``|S_m| <= sum_j sum_l |B[j,l]|
+<= U + 2/e`` nats (each negative term ``w p̌ log(p̌/m)`` is at least ``-w m / e``). Only the
+cells within ``r[i]`` enter, at most ``K(r[i])``, the most cell centres within ``2 r[i]`` of
+one; on them ``|dq/dc| / (q (1 - q)) <= phi[i] / r[i]``, the maximum over the footprint of
+``(p_max[i] - 1/V) |g'(d / r[i])| / (q (1 - q))``, found in closed form for each profile
+(``gradient_bound_bits``). Hence ``G_max = max_i K(r[i]) phi[i] / r[i] * (U_max + 2/e)`` (in
+bits): guaranteed, but loose by orders of magnitude (indoor: about 160 bits/m, while random
+motion sees at most 0.3), so do not normalize by it: use running statistics
+(Stable-Baselines3's ``VecNormalize``) instead. A scenario whose bounds exceed float32's range
+(sensor radii of 1e-38 m or arenas of 1e39 m) is refused with a ``ValueError`` naming the fields.
 :func:`observation_bounds` gives the arrays.
 
 Everything in a robot's observation is its own data or its neighbourhood's (the paper's
@@ -110,7 +115,11 @@ that is unknown) is refused with a ``ValueError`` giving the estimate. ``n_state
 (a belief of one state: the utility is identically 0) and ``stay_probability=1`` (no
 transition noise: resampled duplicates never diversify again, so a belief that has lost the
 truth cannot recover it) are degenerate: the env warns once with a ``UserWarning``.
-``reset(seed=...)`` takes ``None`` or any integer >= 0 (Python or numpy). ``copy.deepcopy(env)``
+``reset(seed=...)`` takes ``None`` or any integer >= 0 (Python or numpy), as
+``gymnasium.utils.seeding`` does; ``max_cycles`` and failure steps are integers in
+``[1, 2**63)``. An agent id that is not one of the env's (in actions, ``failures``,
+``observation_space``, ``action_space``, ``utility``, the AEC ``observe``) raises
+``validation.UnknownAgentError``, a ``ValueError`` (and a ``KeyError``) naming it. ``copy.deepcopy(env)``
 copies the whole episode (the pymunk space included): both copies continue identically. To
 that end the original's pymunk space is re-created from the same snapshot; with robots in
 contact this changes its motion at the contact solver's precision (about 1e-3 m) against an
@@ -154,6 +163,14 @@ from .engine import REWARDS, observation_layout  # one layout for the single env
 from .exact import FactoredFilter
 from .physics import BatchedPhysics
 from .scenarios import Scenario, get
+from .validation import (
+    UnknownAgentError,
+    as_real_array,
+    check_actions,
+    check_bool,
+    check_int,
+    check_seed,
+)
 
 __all__ = [
     "InfoGatherEnv",
@@ -166,6 +183,7 @@ __all__ = [
     "check_seed",
     "as_real_array",
     "memory_estimate_bytes",
+    "state_layout",
     "MEMORY_CAP_BYTES",
     "REWARDS",
 ]
@@ -181,14 +199,47 @@ def utility_bound_bits(sc: Scenario) -> float:
 
 
 def gradient_bound_bits(sc: Scenario) -> float:
-    """``G_max``: a guaranteed (loose) bound on ``|dU/dc|`` per axis, bits / m (module docstring)."""
-    p_max = np.asarray(sc.max_accuracy)
-    q_min = min(sc.min_accuracy, 1.0 / sc.n_values)  # the lowest accuracy inside a footprint
-    q_ends = np.array([q_min, p_max.max()])
-    min_var = float((q_ends * (1.0 - q_ends)).min())  # q (1 - q) is concave: least at an end
-    slope = float((2.0 * (p_max - q_min) / np.asarray(sc.sensor_radii)).max())
-    f_sum = 2.0 * (utility_bound_bits(sc) / information.LOG2E + 2.0 / np.e)  # nats
-    return float(sc.n_cells * slope / min_var * f_sum * information.LOG2E)
+    """``G_max``: a guaranteed (loose) bound on ``|dU/dc|`` per axis, bits / m (module docstring).
+
+    ``max_i K(r[i]) phi[i] / r[i] * (U_max + 2/e)``: ``K(r)`` bounds the cells in a footprint of
+    radius ``r`` (:func:`_cells_in_reach`), ``phi[i] / r[i]`` the largest
+    ``|dq/dc| / (q (1 - q))`` over it (:func:`_falloff_factor`), ``U_max + 2/e`` nats the sum in
+    eq. (12) over the state and observation samples.
+    """
+    u_nats = utility_bound_bits(sc) / information.LOG2E
+    per_robot = [
+        _cells_in_reach(sc.partition.centers, r) * _falloff_factor(p, sc.min_accuracy, sc.sensor_profile) / r
+        for r, p in set(zip(sc.sensor_radii, sc.max_accuracy, strict=True))
+    ]
+    return float(max(per_robot) * (u_nats + 2.0 / np.e) * information.LOG2E)
+
+
+def _cells_in_reach(centers: np.ndarray, radius: float) -> int:
+    """Most cell centres a disk of ``radius`` can hold: ``max_m |{m' : |c_m' - c_m| <= 2 radius}|``.
+
+    Centres inside one disk are within ``2 radius`` of each other, so of any one of them.
+    """
+    from scipy.spatial import cKDTree
+
+    counts = cKDTree(centers).query_ball_point(centers, 2.0 * radius, return_length=True)
+    return int(np.max(counts))
+
+
+def _falloff_factor(p_max: float, q_0: float, profile: str) -> float:
+    """``phi = max (p_max - q_0) |g'(s)| / (q (1 - q))`` over ``s`` in ``[0, 1)``, ``q = q(s)``.
+
+    With ``q = q_0 + (p_max - q_0) g(s)`` both profiles give ``phi(q) = 2 sqrt((p_max - q_0)
+    |a - q|) / (q (1 - q))`` on ``q`` in ``[q_0, p_max]``: ``a = p_max`` for ``"quadratic"``
+    (``|g'| = 2 s``, ``s**2 = (p_max - q) / (p_max - q_0)``), ``a = q_0`` for ``"smooth_edge"``
+    (``|g'| = 2 (1 - s)``). ``d log phi / dq = 0`` is ``3 q**2 - (1 + 4 a) q + 2 a = 0``, so the
+    maximum is at an end or at a root of that quadratic inside the interval.
+    """
+    a = p_max if profile == "quadratic" else q_0
+    disc = (1.0 + 4.0 * a) ** 2 - 24.0 * a
+    roots = [((1.0 + 4.0 * a) + sign * np.sqrt(disc)) / 6.0 for sign in (-1.0, 1.0)] if disc >= 0 else []
+    qs = np.array([q_0, p_max, *(q for q in roots if q_0 <= q <= p_max)])
+    phi = 2.0 * np.sqrt((p_max - q_0) * np.abs(a - qs)) / (qs * (1.0 - qs))
+    return float(phi.max())
 
 
 def observation_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
@@ -223,13 +274,46 @@ def state_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(low), np.concatenate(high)
 
 
-def memory_estimate_bytes(sc: Scenario) -> int:
-    """Bytes the env allocates for its largest arrays (a lower estimate of its footprint).
+def state_layout(sc: Scenario) -> dict[str, slice]:
+    """Named slices of ``state()`` (``InfoGatherEnv.state``), in :func:`state_bounds` order."""
+    nr, nw, v = sc.n_robots, sc.n_cells, sc.n_values
+    sizes = {"positions": 2 * nr, "alive": nr, "beta": nr, "marginals": nr * nw * (v - 1),
+             "truth": nw, "time": 1}
+    stops = np.cumsum(list(sizes.values()))
+    return {k: slice(int(b - n), int(b)) for (k, n), b in zip(sizes.items(), stops, strict=True)}
 
-    Particle states ``(n_r, n_x, n_w)`` int8 and their one-hot form ``(n_r, n_x, n_w V)``
-    float64 (eq. 21), eq. (11)'s ``B`` ``(n_r, n_x, n_y)`` float64, the observation samples
-    ``(n_r, n_y, n_w)`` and their log-likelihoods before and after consensus
-    ``2 x (n_r, n_w V, n_y)`` float64, and per-sample weights.
+
+#: the Scenario fields behind each bound, for the message of a bound that does not fit float32
+_BOUND_FIELDS = {
+    "position": "arena, start, safety_radius, sensor_radii, partition",
+    "positions": "arena, start, safety_radius, sensor_radii, partition",
+    "cell_offsets": "arena, start, safety_radius, sensor_radii, partition",
+    "sensor_radius": "sensor_radii",
+    "utility_gradient": "sensor_radii, max_accuracy",
+}
+
+
+def _check_float32(low: np.ndarray, high: np.ndarray, layout: dict[str, slice], what: str) -> None:
+    """``ValueError`` naming the slice (and its fields) whose bounds overflow float32."""
+    big = np.finfo(np.float32).max
+    for key, sl in layout.items():
+        lo, hi = low[sl], high[sl]
+        if not (np.all(np.abs(lo) <= big) and np.all(np.abs(hi) <= big)):
+            fields = _BOUND_FIELDS.get(key, key)
+            raise ValueError(
+                f"{fields}: the {what} bound of {key!r} ({np.abs(np.r_[lo, hi]).max():.3g}) "
+                f"exceeds float32's range ({big:.3g}); choose values of a smaller magnitude"
+            )
+
+
+def memory_estimate_bytes(sc: Scenario, n_worlds: int = 1) -> int:
+    """Bytes ``n_worlds`` worlds allocate for their largest arrays (a lower estimate).
+
+    Per world: particle states ``(n_r, n_x, n_w)`` int8 and their one-hot form
+    ``(n_r, n_x, n_w V)`` float64 (eq. 21), eq. (11)'s ``B`` ``(n_r, n_x, n_y)`` float64, the
+    observation samples ``(n_r, n_y, n_w)`` and their log-likelihoods before and after consensus
+    ``2 x (n_r, n_w V, n_y)`` float64, per-sample weights, and the disk graph ``(n_r, n_r)`` int8
+    with one ``(n_r, n_r)`` float64 of pairwise distances or consensus weights ``psi`` (eq. 17).
     """
     nr, nx, ny = sc.n_robots, sc.n_state_samples, sc.n_obs_samples
     nw, v = sc.n_cells, sc.n_values
@@ -238,7 +322,8 @@ def memory_estimate_bytes(sc: Scenario) -> int:
     b = 8 * nr * nx * ny
     obs = 8 * nr * ny * nw + 2 * 8 * nr * nw * v * ny
     weights = 3 * 8 * nr * nx
-    return int(states + one_hot + b + obs + weights)
+    pairs = 9 * nr * nr
+    return int(n_worlds) * int(states + one_hot + b + obs + weights + pairs)
 
 
 def _available_memory_bytes() -> int | None:
@@ -256,13 +341,15 @@ def _available_memory_bytes() -> int | None:
         return None
 
 
-def _check_memory(sc: Scenario) -> None:
-    need = memory_estimate_bytes(sc)
+def _check_memory(sc: Scenario, n_worlds: int = 1) -> None:
+    """``ValueError`` giving the estimate when ``n_worlds`` worlds would not fit in memory."""
+    need = memory_estimate_bytes(sc, n_worlds)
     avail = _available_memory_bytes()
     limit, what = (avail, "the available memory") if avail else (MEMORY_CAP_BYTES, "MEMORY_CAP_BYTES")
     if need > limit:
+        worlds = f"num_envs={n_worlds}, " if n_worlds != 1 else ""
         raise ValueError(
-            f"n_state_samples={sc.n_state_samples}, n_obs_samples={sc.n_obs_samples}, "
+            f"{worlds}n_state_samples={sc.n_state_samples}, n_obs_samples={sc.n_obs_samples}, "
             f"n_robots={sc.n_robots}, n_cells={sc.n_cells}: the env would allocate about "
             f"{need / 2**30:.3g} GiB, more than {what} ({limit / 2**30:.3g} GiB)"
         )
@@ -282,22 +369,9 @@ def _warn_degenerate(sc: Scenario) -> None:
         )
 
 
-def check_seed(seed) -> int | None:
-    """``seed`` as a Python int (any integer type >= 0 accepted), or None; else ``ValueError``."""
-    if seed is None:
-        return None
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed: must be None or an integer >= 0, got {seed!r}")
-    if seed < 0:
-        raise ValueError(f"seed: must be None or an integer >= 0, got {seed!r}")
-    return int(seed)
-
-
 def _check_max_cycles(value) -> int:
-    """``value`` as an int if it is an integer >= 1 (not a bool), else ``ValueError``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"max_cycles: must be an integer >= 1, got {value!r}")
-    return int(value)
+    """``value`` as an int if it is an integer in ``[1, 2**63)``, else ``ValueError``."""
+    return check_int(value, "max_cycles", 1)
 
 
 def _world_view(name: str, doc: str | None = None) -> property:
@@ -374,19 +448,18 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             raise ValueError("scenario: must be a preset's name or a Scenario")
         self.scenario: Scenario = get(scenario, **scenario_overrides)
         self._max_cycles = _check_max_cycles(max_cycles)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode is not None and (
+            not isinstance(render_mode, str) or render_mode not in self.metadata["render_modes"]
+        ):
             raise ValueError(
                 f"render_mode: must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
-        if reward not in REWARDS:
+        if not isinstance(reward, str) or reward not in REWARDS:
             raise ValueError(f"reward: must be one of {REWARDS}, got {reward!r}")
-        for name, val in (("team_reward", team_reward), ("centralized_reference", centralized_reference)):
-            if not isinstance(val, (bool, np.bool_)):
-                raise ValueError(f"{name}: must be True or False, got {val!r}")
         self.render_mode = render_mode
         self.reward_mode = reward
-        self.team_reward = bool(team_reward)
-        self.centralized_reference = bool(centralized_reference)
+        self.team_reward = check_bool(team_reward, "team_reward")
+        self.centralized_reference = check_bool(centralized_reference, "centralized_reference")
 
         sc = self.scenario
         self.possible_agents = [f"robot_{i}" for i in range(sc.n_robots)]
@@ -418,31 +491,38 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             raise ValueError("failures: must be a dict {agent: step}")
         out = {}
         for agent, step in failures.items():
-            if agent not in self._index:
-                raise ValueError(f"failures: unknown agent {agent!r}")
-            if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 1:
-                raise ValueError(f"failures: step for {agent!r} must be an integer >= 1, got {step!r}")
-            out[self._index[agent]] = int(step)
+            i = self._agent_index(agent, "failures")
+            out[i] = check_int(step, f"failures: step for {agent!r}", 1)
         return out
+
+    def _agent_index(self, agent, name: str = "agent") -> int:
+        """Robot index of ``agent``; :class:`UnknownAgentError` naming it if it is not one of ours."""
+        if not isinstance(agent, str) or agent not in self._index:
+            raise UnknownAgentError(
+                f"{name}: unknown agent {agent!r}; agents are robot_0 .. robot_{len(self._index) - 1}"
+            )
+        return self._index[agent]
 
     def _build_spaces(self) -> None:
         sc = self.scenario
         low, high = observation_bounds(sc)
+        s_low, s_high = state_bounds(sc)
+        _check_float32(low, high, observation_layout(sc.n_cells, sc.n_values), "observation")
+        _check_float32(s_low, s_high, state_layout(sc), "state")
         obs_space = gymnasium.spaces.Box(low.astype(np.float32), high.astype(np.float32))
         act_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
-        s_low, s_high = state_bounds(sc)
         self.state_space = gymnasium.spaces.Box(s_low.astype(np.float32), s_high.astype(np.float32))
         self._utility_max = high[self.layout["utility"]][0]
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
-        """The (shared) observation space."""
-        return self.observation_spaces[agent]
+        """The (shared) observation space; an unknown agent raises :class:`UnknownAgentError`."""
+        return self.observation_spaces[self.possible_agents[self._agent_index(agent)]]
 
     def action_space(self, agent: str) -> gymnasium.spaces.Box:
-        """``Box(-1, 1, (2,), float32)``."""
-        return self.action_spaces[agent]
+        """``Box(-1, 1, (2,), float32)``; an unknown agent raises :class:`UnknownAgentError`."""
+        return self.action_spaces[self.possible_agents[self._agent_index(agent)]]
 
     @property
     def max_cycles(self) -> int:
@@ -547,9 +627,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             u[rows] = np.clip(values, -1.0, 1.0)
             return u
         for agent, act in actions.items():
-            if not isinstance(agent, str) or agent not in self._index:
-                raise ValueError(f"actions: unknown agent {agent!r}")
-            u[self._index[agent]] = check_action(act, f"actions[{agent!r}]")
+            u[self._agent_index(agent, "actions")] = check_action(act, f"actions[{agent!r}]")
         return u
 
     def __deepcopy__(self, memo):
@@ -646,9 +724,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
 
     # ------------------------------------------------------------------ utility API
     def _robot(self, agent: str) -> int:
-        if agent not in self._index:
-            raise ValueError(f"agent: unknown agent {agent!r}")
-        i = self._index[agent]
+        i = self._agent_index(agent)
         if not self._initialized:
             raise RuntimeError("call reset() first")
         if not self.active[i]:
@@ -660,10 +736,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     def _position(self, i: int, position) -> np.ndarray:
         if position is None:
             return self.positions[i][None].copy()
-        try:
-            p = np.asarray(position, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"position: must be a finite (x, y), got {position!r}") from None
+        p = as_real_array(position, "position")
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise ValueError(f"position: must be a finite (x, y), got {position!r}")
         return p[None]
@@ -749,27 +822,4 @@ def check_action(action, name: str = "action") -> np.ndarray:
     ValueError
         Naming ``name`` when ``action`` is not a finite real array-like of shape ``(2,)``.
     """
-    a = as_real_array(action, name)
-    if a.shape != (2,):
-        raise ValueError(f"{name}: must have shape (2,), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name}: must be finite, got {a}")
-    return np.clip(a, -1.0, 1.0)
-
-
-def as_real_array(value, name: str) -> np.ndarray:
-    """``value`` as a float64 array if it holds real numbers (no bool, complex, text, mask)."""
-    if isinstance(value, np.ma.MaskedArray):
-        raise ValueError(f"{name}: masked arrays are not accepted, got {value!r}")
-    if isinstance(value, (list, tuple)) and any(isinstance(v, (bool, np.bool_)) for v in value):
-        raise ValueError(f"{name}: must be real numbers, not booleans, got {value!r}")
-    try:
-        raw = np.asarray(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be real numbers, got {value!r}") from None
-    if raw.dtype.kind not in "iuf":
-        kind = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes"}.get(
-            raw.dtype.kind, f"dtype {raw.dtype}"
-        )
-        raise ValueError(f"{name}: must be real numbers (int or float), got {kind}: {value!r}")
-    return raw.astype(np.float64)
+    return check_actions(action, (2,), name)

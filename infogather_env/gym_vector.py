@@ -40,6 +40,7 @@ from gymnasium.vector.utils import batch_space
 
 from .gym_view import CentralizedGymEnv
 from .scenarios import Scenario
+from .validation import check_actions, check_seed
 from .vector_env import InfoGatherVectorEnv
 
 __all__ = ["CentralizedVectorEnv"]
@@ -102,23 +103,24 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
         infos : dict of arrays with a leading num_envs
         """
         if isinstance(seed, (list, tuple, np.ndarray)):
-            seeds = list(seed)
-            if len(seeds) != self.num_envs or any(s != seeds[0] + k for k, s in enumerate(seeds)):
+            seeds = [check_seed(s, f"seed[{k}]") for k, s in enumerate(list(seed))]
+            if len(seeds) != self.num_envs or None in seeds or any(
+                    s != seeds[0] + k for k, s in enumerate(seeds)):
                 raise ValueError(
                     f"seed: a list must hold {self.num_envs} consecutive seeds s, s + 1, ... "
                     f"(world k is seeded with s + k), got {seed!r}")
-            seed = int(seeds[0])
+            seed = seeds[0]
+        seed = check_seed(seed)  # None or any integer >= 0, as the single view
         if seed is not None:
-            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(int(seed))
+            self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
         obs, infos = self.vector_env.reset(seed=seed, options=options)
         self._alive = infos["active"].copy()
         return obs.reshape(self.num_envs, -1), self._infos(infos, self._alive)
 
     def step(self, actions):
         """Step every world with ``actions`` ``(num_envs, 2 n_robots)``; ended worlds reset."""
-        a = np.asarray(actions)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"actions: must have shape {self.action_space.shape}, got {a.shape}")
+        # the single view's rule: finite reals only (no text, bool, complex or masked arrays)
+        a = check_actions(actions, self.action_space.shape, "actions")
         obs, rewards, terms, truncs, infos = self.vector_env.step(
             a.reshape(self.num_envs, self.n_robots, 2))
         ended = infos["_final"]

@@ -59,8 +59,9 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .env import InfoGatherEnv, as_real_array, check_seed
+from .env import InfoGatherEnv
 from .scenarios import Scenario
+from .validation import check_actions, check_seed
 
 __all__ = ["CentralizedGymEnv", "GYM_IDS", "register_envs"]
 
@@ -150,12 +151,8 @@ class CentralizedGymEnv(gymnasium.Env):
 
     def step(self, action):
         """Split ``action`` into per-robot commands and step every live robot at once."""
-        a = as_real_array(action, "action")  # no text, bool, complex or masked arrays
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action: must have shape {self.action_space.shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action: must be finite, got {a}")
-        a = a.reshape(len(self.agents), 2)
+        # the parallel env's rule: finite reals only (no text, bool, complex or masked arrays)
+        a = check_actions(action, self.action_space.shape, "action").reshape(len(self.agents), 2)
         actions = {ag: a[self._index[ag]] for ag in self.par_env.agents}
         observations, rewards, terms, truncs, infos = self.par_env.step(actions)
         r = np.array(list(rewards.values()), dtype=np.float64)

@@ -12,6 +12,7 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from .env import InfoGatherEnv, check_action, observation_layout
+from .validation import UnknownAgentError
 
 __all__ = [
     "env", "parallel_env", "raw_env", "vector_env", "observation_layout", "InfoGatherEnv",
@@ -36,7 +37,8 @@ class ActionCheckWrapper(wrappers.BaseWrapper):
     on every float64 action (``Box.contains`` checks the dtype): a bad action raises the
     parallel env's ``ValueError`` at once, before the AEC buffer holds it; a good one is clipped
     to ``[-1, 1]`` and cast to the space's float32, silently. Terminated or truncated agents
-    step with ``None`` as PettingZoo requires.
+    step with ``None`` as PettingZoo requires. ``observe`` of an unknown agent raises
+    ``UnknownAgentError`` (a ``ValueError``, and a ``KeyError``) naming it.
     """
 
     def step(self, action) -> None:
@@ -46,6 +48,12 @@ class ActionCheckWrapper(wrappers.BaseWrapper):
         if not dead:
             action = check_action(action, f"action for {agent!r}").astype(np.float32)
         super().step(action)
+
+    def observe(self, agent: str):
+        """``agent``'s observation; an id that is not the env's raises ``UnknownAgentError``."""
+        if not isinstance(agent, str) or agent not in self.possible_agents:
+            raise UnknownAgentError(f"agent: unknown agent {agent!r}")
+        return super().observe(agent)
 
 
 def env(**kwargs):

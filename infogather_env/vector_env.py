@@ -12,10 +12,12 @@
 
 Observations, actions, rewards and the global state have the single environment's layout and
 meaning (``env.py``: ``observation_layout``); ``actions`` are ``(num_envs, n_robots, 2)``
-fractions of ``max_speed``, clipped to [-1, 1]; NaN, infinite or wrongly shaped actions raise
-``ValueError`` before any state changes.
+fractions of ``max_speed``, clipped to [-1, 1]; as in the single env, any real (integer or
+float) array-like is accepted, and NaN, infinite or wrongly shaped actions, strings, booleans,
+complex numbers and masked arrays raise ``ValueError`` before any state changes.
 
-Seeding: ``reset(seed=s)`` seeds world ``k`` with ``s + k``; world ``k`` then follows exactly
+Seeding: ``reset(seed=s)`` (``None`` or any integer ``>= 0``, as the single env) seeds world
+``k`` with ``s + k``; world ``k`` then follows exactly
 the trajectory of ``parallel_env(...)`` reset with seed ``s + k`` under the same actions. Its
 ``e``-th automatic reset (``e = 1, 2, ...``) seeds it with ``s + k + e * num_envs``, so the
 episodes of all worlds together use the seeds ``s, s + 1, s + 2, ...`` once each.
@@ -58,8 +60,9 @@ import numpy as np
 
 from . import engine
 from ._blas import single_threaded
-from .env import InfoGatherEnv
+from .env import InfoGatherEnv, _check_memory
 from .scenarios import Scenario
+from .validation import check_actions, check_int, check_seed
 
 __all__ = ["InfoGatherVectorEnv"]
 
@@ -98,8 +101,7 @@ class InfoGatherVectorEnv:
         failures: dict[str, int] | None = None,
         **scenario_overrides: Any,
     ):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        num_envs = check_int(num_envs, "num_envs", 1)
         # the single environment checks every option and builds the spaces: one source of truth
         single = InfoGatherEnv(
             scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
@@ -107,7 +109,8 @@ class InfoGatherVectorEnv:
             failures=failures, **scenario_overrides,
         )
         sc = single.scenario
-        self.num_envs = int(num_envs)
+        _check_memory(sc, num_envs)  # every world, before anything is allocated
+        self.num_envs = num_envs
         self.scenario = sc
         self.max_cycles = single.max_cycles
         self.render_mode = render_mode
@@ -145,8 +148,7 @@ class InfoGatherVectorEnv:
         obs : (num_envs, n_robots, obs_dim) float32
         infos : dict of arrays with a leading (num_envs, n_robots)
         """
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
-            raise ValueError(f"seed: must be an integer or None, got {seed!r}")
+        seed = check_seed(seed)  # the single env's rule: None or any integer >= 0
         with single_threaded():
             if self._state is None:
                 self._state = engine.make_state(self.config)
@@ -155,23 +157,16 @@ class InfoGatherVectorEnv:
                 self._next_seed = None
                 seeds = None
             else:
-                seeds = int(seed) + np.arange(self.num_envs)
+                # Python ints (object array): s + k + e * num_envs never overflows
+                seeds = seed + np.arange(self.num_envs, dtype=object)
                 self._next_seed = seeds + self.num_envs
             engine.reset_worlds(self.config, self._state, every, seeds)
             live = self._state.active.copy()
             return self._observations(live), self._infos(live)
 
     def _validate_actions(self, actions) -> np.ndarray:
-        shape = (self.num_envs, len(self.possible_agents), 2)
-        try:
-            a = np.asarray(actions, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"actions: must be a numeric array of shape {shape}") from None
-        if a.shape != shape:
-            raise ValueError(f"actions: must have shape {shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError("actions: must be finite (no NaN or infinity)")
-        return np.clip(a, -1.0, 1.0)
+        # the single env's rule: real numbers only (no bool, complex, text, mask), finite
+        return check_actions(actions, (self.num_envs, len(self.possible_agents), 2))
 
     def step(self, actions):
         """Step every world; worlds whose episode ended are reset in the same call.
@@ -268,10 +263,7 @@ class InfoGatherVectorEnv:
             return None
         if self._state is None:
             raise RuntimeError("call reset() before render()")
-        if isinstance(world, bool) or not isinstance(world, (int, np.integer)) or not (
-            0 <= world < self.num_envs
-        ):
-            raise ValueError(f"world: must be an integer in 0..{self.num_envs - 1}, got {world!r}")
+        world = check_int(world, "world", 0, self.num_envs - 1)
         from .render import Renderer
 
         sc, st = self.scenario, self._state

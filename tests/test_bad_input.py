@@ -316,3 +316,109 @@ def test_any_action_dict_steps_or_raises_value_error_leaving_state_unchanged(act
         assert_same_step(env.step(probe), clone.step(probe))
     else:
         assert set(out[1]) == set(clone.agents)  # one reward per live agent
+
+
+# ------------------------------------------------------------------ every face, one rule
+def _faces(**kw):
+    """The five faces, reset: name -> (env, a good action, the name its errors use)."""
+    import gymnasium
+
+    kw = {**SMALL, "max_cycles": 30, **kw}
+    par = infogather_v0.parallel_env(**kw)
+    aec = infogather_v0.env(**kw)
+    vec = infogather_v0.vector_env(2, **kw)
+    gym = gymnasium.make("infogather/Indoor-v0", **kw)
+    gvec = gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **kw)
+    for env in (par, aec, vec, gym, gvec):
+        env.reset(seed=0)
+    return {"parallel": (lambda a: par.step({"robot_0": a}), (2,)), "aec": (aec.step, (2,)),
+            "vector": (vec.step, (2, 5, 2)), "gym": (gym.step, (10,)), "gym_vector": (gvec.step, (2, 10))}
+
+
+def _nested_list_with(shape, element):
+    """Zeros of ``shape`` as nested lists, the last entry replaced by ``element``."""
+    flat = [0.0] * (int(np.prod(shape)) - 1) + [element]
+    for n in reversed(shape[1:]):
+        flat = [flat[k:k + n] for k in range(0, len(flat), n)]
+    return flat
+
+
+def test_tensors_that_require_grad_are_refused_by_name_on_every_face():
+    torch = pytest.importorskip("torch")
+    for face, (step, shape) in _faces().items():
+        with pytest.raises(ValueError, match="action.*detach") as err:
+            step(torch.zeros(shape, requires_grad=True))
+        assert not isinstance(err.value, RuntimeError), face
+        step(torch.zeros(shape))  # a plain tensor is a real array: it steps
+
+
+@pytest.mark.parametrize("bad, words", [
+    (lambda shape: np.full(shape, "0.5"), "strings"),
+    (lambda shape: np.ones(shape, dtype=bool), "booleans"),
+    (lambda shape: np.full(shape, 0.5 + 0.5j), "complex"),
+    (lambda shape: np.ma.masked_array(np.zeros(shape)), "masked"),
+    (lambda shape: _nested_list_with(shape, True), "booleans"),
+], ids=["strings", "bools", "complex", "masked", "nested_bool"])
+def test_every_face_refuses_actions_the_single_env_refuses(bad, words):
+    for step, shape in _faces().values():
+        with pytest.raises(ValueError, match=words):
+            step(bad(shape))
+        step(np.zeros(shape))  # and the face goes on
+
+
+@pytest.mark.parametrize("overrides, fields", [
+    ({"sensor_radii": (1e-38,) * 5}, "sensor_radii"),
+    ({"sensor_radii": (1e40,) * 5}, "sensor_radii"),
+    ({"arena": ((-1e39, -1e39), (1e39, 1e39))}, "arena"),
+    ({"start": [[k * 1e39, -1.0] for k in range(5)], "safety_radius": 0.0}, "start"),
+])
+def test_bounds_beyond_float32_are_refused_naming_the_fields(overrides, fields):
+    import gymnasium
+
+    for make in (lambda: infogather_v0.parallel_env(**SMALL, **overrides),
+                 lambda: infogather_v0.vector_env(2, **SMALL, **overrides),
+                 lambda: gymnasium.make("infogather/Indoor-v0", **SMALL, **overrides)):
+        with pytest.raises(ValueError, match=fields) as err:
+            make()
+        assert "float32" in str(err.value)
+
+
+@pytest.mark.parametrize("overrides", [{"sensor_radii": (1e-6,) * 5}, {"sensor_radii": (1e30,) * 5},
+                                       {"arena": ((-1e30, -1e30), (1e30, 1e30))}])
+def test_extreme_but_representable_values_keep_finite_float32_bounds(overrides):
+    env = make(**overrides)
+    for space in (env.observation_space("robot_0"), env.state_space):
+        assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
+    obs, _ = env.reset(seed=0)
+    assert all(env.observation_space(a).contains(o) for a, o in obs.items())
+
+
+@pytest.mark.parametrize("option, value", [("max_cycles", 2**63), ("failures", {"robot_1": 2**63}),
+                                           ("failures", {"robot_1": np.uint64(2**63)})])
+def test_counts_beyond_int64_are_refused_by_name(option, value):
+    with pytest.raises(ValueError, match=option):
+        make(**{option: value})
+
+
+def test_unknown_agents_raise_an_error_that_is_both_value_and_key_error():
+    from infogather_env.validation import UnknownAgentError
+
+    env = make()
+    env.reset(seed=0)
+    aec = infogather_v0.env(**SMALL)
+    aec.reset(seed=0)
+    for call in (lambda: env.observation_space("robot_9"), lambda: env.action_space("robot_9"),
+                 lambda: env.utility("robot_9"), lambda: aec.observe("robot_9"),
+                 lambda: make(failures={"robot_9": 2}), lambda: env.step({"robot_9": np.zeros(2)})):
+        with pytest.raises(UnknownAgentError, match="unknown agent 'robot_9'") as err:
+            call()
+        assert isinstance(err.value, ValueError) and isinstance(err.value, KeyError)
+        assert str(err.value).startswith(("agent:", "failures:", "actions:"))  # not quoted
+
+
+def test_a_hundred_thousand_robot_env_is_refused_by_its_pairwise_arrays(monkeypatch):
+    # one sample each: only the (n_r, n_r) disk graph and consensus weights are large, 84 GiB
+    monkeypatch.setattr(env_module, "_available_memory_bytes", lambda: 16 * 2**30)
+    with pytest.raises(ValueError, match="n_robots=100000.*GiB"):
+        infogather_v0.parallel_env(scenario="swarm100", n_robots=100_000, n_state_samples=1,
+                                   n_obs_samples=1)

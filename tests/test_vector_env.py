@@ -282,3 +282,68 @@ def test_render_draws_the_worlds_own_resampled_sensors():
     np.testing.assert_array_equal(venv.render(world=1), env.render())
     venv.close()
     env.close()
+
+
+# ------------------------------------------------------------------ dead slots, seeds, memory
+def test_every_info_of_a_dead_slot_is_zero_or_false():
+    """From the step after a robot failed until its world resets, each info key is 0 / False."""
+    venv = infogather_v0.vector_env(2, max_cycles=6, failures={"robot_1": 2, "robot_3": 3},
+                                    centralized_reference=True, **SMALL)
+    venv.reset(seed=0)
+    dead = np.zeros((2, 5), dtype=bool)
+    checked = 0
+    for t in range(1, 7):
+        obs, rewards, terms, truncs, infos = venv.step(np.full((2, 5, 2), 0.5))
+        keys = [k for k in infos if not k.startswith(("_", "final_"))]
+        assert {"entropy_bits", "released", "active", "beta", "position"} <= set(keys)
+        source = infos["final_info"] if infos["_final"].any() else infos  # the ended episode's
+        for key in keys:
+            assert not np.any(source[key][dead]), (t, key)
+            checked += int(dead.sum())
+        last_obs = infos["final_observation"] if infos["_final"].any() else obs
+        assert np.all(last_obs[dead] == 0) and np.all(rewards[dead] == 0) and terms[dead].all()
+        dead = dead | terms  # robots that failed at this step are dead from the next on
+    assert infos["_final"].all() and checked > 0
+    assert infos["active"].all() and infos["released"].all()  # the new episodes: every robot back
+
+
+@pytest.mark.parametrize("seed", [2**63 - 1, 2**64 + 5, np.uint64(2**64 - 1)])
+def test_seeds_beyond_int64_follow_the_single_env(seed):
+    """World k equals parallel_env reset with seed + k for any seed the single env takes."""
+    venv = infogather_v0.vector_env(2, max_cycles=2, **SMALL)
+    obs, _ = venv.reset(seed=seed)
+    for k in range(2):
+        single, _ = infogather_v0.parallel_env(max_cycles=2, **SMALL).reset(seed=int(seed) + k)
+        np.testing.assert_array_equal(obs[k], np.stack([single[a] for a in venv.possible_agents]))
+    for _ in range(2):  # the autoreset's next seeds, s + k + num_envs, are Python ints too
+        _, _, _, _, infos = venv.step(np.zeros((2, 5, 2)))
+    assert infos["_final"].all()
+
+
+@pytest.mark.parametrize("seed", [-1, np.int64(-3), 1.0, True, "1", 2**64 + 0.5])
+def test_bad_seeds_are_refused_alike_by_the_single_and_the_vector_env(seed):
+    messages = []
+    for env in (infogather_v0.parallel_env(**SMALL), infogather_v0.vector_env(2, **SMALL)):
+        with pytest.raises(ValueError, match="seed") as err:
+            env.reset(seed=seed)
+        messages.append(str(err.value))
+    assert messages[0] == messages[1]
+
+
+def test_memory_estimate_covers_every_world_before_anything_is_allocated(monkeypatch):
+    import tracemalloc
+
+    from infogather_env import env as env_module
+    from infogather_env import scenarios
+
+    sc = scenarios.get("indoor")
+    one = env_module.memory_estimate_bytes(sc)
+    assert env_module.memory_estimate_bytes(sc, 7) == 7 * one
+    monkeypatch.setattr(env_module, "_available_memory_bytes", lambda: 100 * one)
+    infogather_v0.vector_env(100)  # fits
+    tracemalloc.start()
+    with pytest.raises(ValueError, match="num_envs=101") as err:
+        infogather_v0.vector_env(101)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert "GiB" in str(err.value) and peak < one  # refused before a single world was allocated
