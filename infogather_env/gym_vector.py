@@ -102,7 +102,7 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
         obs : (num_envs, n_robots * obs_dim) float32
         infos : dict of arrays with a leading num_envs
         """
-        if isinstance(seed, (list, tuple, np.ndarray)):
+        if isinstance(seed, (list, tuple)) or (isinstance(seed, np.ndarray) and seed.ndim > 0):
             seeds = [check_seed(s, f"seed[{k}]") for k, s in enumerate(list(seed))]
             if len(seeds) != self.num_envs or None in seeds or any(
                     s != seeds[0] + k for k, s in enumerate(seeds)):

@@ -422,3 +422,14 @@ def test_a_hundred_thousand_robot_env_is_refused_by_its_pairwise_arrays(monkeypa
     with pytest.raises(ValueError, match="n_robots=100000.*GiB"):
         infogather_v0.parallel_env(scenario="swarm100", n_robots=100_000, n_state_samples=1,
                                    n_obs_samples=1)
+
+
+@pytest.mark.parametrize("seeds", [[0, None], [None, 1], [-1, 0], [0.0, 1.0], [True, 2], [3, 5]])
+def test_gym_vector_seed_lists_hold_consecutive_integers(seeds):
+    import gymnasium
+
+    env = gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **SMALL)
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=seeds)
+    obs, _ = env.reset(seed=[4, 5])
+    np.testing.assert_array_equal(obs, env.reset(seed=4)[0])

@@ -110,6 +110,7 @@ scalars = st.one_of(
     st.complex_numbers(max_magnitude=10),
     st.none(),
     _numpy_scalars,
+    st.sampled_from([np.array(3.0), np.array([0.5, 1.0]), np.array(["paper"]), np.zeros((2, 2))]),
 )
 
 
@@ -138,15 +139,32 @@ def values_for(field):
                              lambda lo: (lo, (-lo[0] + 20, -lo[1] + 20))))
     if field == "partition":
         return st.one_of(scalars, st.just(BASE.partition))
-    return scalars
+    return st.one_of(plausible(field), scalars)
 
 
-def stored_as_given(field, value, stored) -> bool:
-    """The Scenario kept ``value`` exactly, in its normal form (never coerced)."""
+def plausible(field):
+    """Values of the field's kind, in or near its range (valid most of the time)."""
+    from infogather_env import consensus, estimators
+
+    choices = {"sensor_profile": sensors.PROFILES, "consensus_rule": consensus.RULES,
+               "sampled_estimator": estimators.ESTIMATORS, "dtype": ("float64", "float32")}
+    if field in choices:
+        return st.sampled_from(choices[field])
+    if field in BOOL_FIELDS:
+        return st.one_of(st.booleans(), st.just(np.True_))
+    if field in INT_FIELDS:
+        return st.one_of(st.integers(0, 12), st.builds(np.int32, st.integers(0, 12)))
+    return st.one_of(st.floats(0.0, 1.0), st.floats(0.0, 6.0), st.builds(np.float32, st.floats(0.0, 1.0)))
+
+
+def stored_as_given(field, value, sc) -> bool:
+    """Scenario ``sc`` kept ``value`` of ``field`` exactly, in its normal form (never coerced)."""
+    stored = getattr(sc, field)
     if field in INT_FIELDS:
         return is_int(value) and type(stored) is int and stored == value
     if field == "min_accuracy":
-        return value is None or (is_real(value) and stored == float(value))
+        return stored == 1.0 / sc.n_values and (value is None or (
+            is_real(value) and math.isclose(value, stored, rel_tol=1e-12)))
     if field in FLOAT_FIELDS:
         return is_real(value) and exact_float(value) and type(stored) is float and stored == value
     if field in BOOL_FIELDS:
@@ -154,7 +172,8 @@ def stored_as_given(field, value, stored) -> bool:
     if field in CHOICE_FIELDS:
         return isinstance(value, str) and stored == value
     if field in PER_ROBOT:
-        return real_shape(value) == (5,) and stored == tuple(float(v) for v in np.asarray(value))
+        return (real_shape(value) == (sc.n_robots,)
+                and stored == tuple(float(v) for v in np.asarray(value)))
     if field in ("start", "arena"):
         if value is None or isinstance(value, str):
             return stored == value
@@ -163,18 +182,20 @@ def stored_as_given(field, value, stored) -> bool:
 
 
 # ------------------------------------------------------------------ Scenario fields
-@settings(PROPERTY, max_examples=50)
-@given(field=st.sampled_from(sorted(FIELDS)), data=st.data())
-def test_any_scenario_value_is_kept_exactly_or_refused_by_name(field, data):
-    value = data.draw(values_for(field), label="value")
+@settings(PROPERTY, max_examples=80)
+@given(fields=st.lists(st.sampled_from(sorted(FIELDS)), min_size=1, max_size=2, unique=True),
+       data=st.data())
+def test_any_scenario_values_are_kept_exactly_or_refused_by_name(fields, data):
+    values = {f: data.draw(values_for(f), label=f) for f in fields}
     try:
-        sc = BASE.replace(**{field: value})
+        sc = BASE.replace(**values)
     except (ValueError, TypeError) as err:
-        assert field in str(err), str(err)
+        assert any(f in str(err) for f in fields), str(err)
         event("refused")
         return
     event("accepted")
-    assert stored_as_given(field, value, getattr(sc, field)), (value, getattr(sc, field))
+    for f, value in values.items():
+        assert stored_as_given(f, value, sc), (f, value, getattr(sc, f))
     check_env_of(sc)
 
 
