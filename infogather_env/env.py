@@ -796,13 +796,13 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
 def _stack_plain_actions(actions: dict, index: dict):
     """``(rows, (n, 2) float64)`` when every action is a finite real ``(2,)`` ndarray, else None.
 
-    The fast path of the action check: plain (unmasked) numpy arrays of integers or floats of
-    the right shape, for known agents, all finite. Anything else goes through
+    The fast path of the action check: plain (unmasked) numpy arrays of float16/32/64 (which
+    float64 holds exactly) of the right shape, for known agents, all finite. Anything else goes through
     :func:`check_action` one agent at a time, which names what is wrong.
     """
     values = list(actions.values())
-    if not values or not all(type(v) is np.ndarray and v.shape == (2,) and v.dtype.kind in "iuf"
-                             for v in values):
+    if not values or not all(type(v) is np.ndarray and v.shape == (2,) and v.dtype.kind == "f"
+                             and v.dtype.itemsize <= 8 for v in values):
         return None
     try:
         rows = [index[a] for a in actions]

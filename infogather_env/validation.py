@@ -124,6 +124,10 @@ def as_real_array(value, name: str) -> np.ndarray:
             raise ValueError(f"{name}: must be a regular array of real numbers") from None
         if any(isinstance(v, (bool, np.bool_)) for v in leaves):
             raise ValueError(f"{name}: must be real numbers, not booleans, got {_describe(value)}")
+        # numpy would round a Python int beyond 2**53 among floats without a word
+        big = next((v for v in leaves if _is_int(v) and abs(v) > 2**53 and not _exact(v)), None)
+        if big is not None:
+            raise ValueError(f"{name}: {_describe(big)} is not exactly representable as a float64")
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError, RuntimeError, OverflowError):
@@ -136,6 +140,14 @@ def as_real_array(value, name: str) -> np.ndarray:
     if k is not None:
         raise ValueError(f"{name}: {raw.flat[k]!r} is not exactly representable as a float64")
     return out
+
+
+def _exact(value) -> bool:
+    """An integer that float64 holds exactly."""
+    try:
+        return float(value) == value
+    except OverflowError:
+        return False
 
 
 def _first_inexact(raw: np.ndarray, out: np.ndarray) -> int | None:

@@ -433,3 +433,16 @@ def test_gym_vector_seed_lists_hold_consecutive_integers(seeds):
         env.reset(seed=seeds)
     obs, _ = env.reset(seed=[4, 5])
     np.testing.assert_array_equal(obs, env.reset(seed=4)[0])
+
+
+@pytest.mark.parametrize("bad", [np.array([np.longdouble("0.1"), 0.5]), np.array([2**60 + 1, 0]),
+                                 [2**60 + 1, 0.5]], ids=["long_double", "int64", "list"])
+def test_actions_float64_would_round_are_refused_alike_by_the_dict_and_the_array_faces(bad):
+    env = make()
+    env.reset(seed=0)
+    venv = infogather_v0.vector_env(1, **SMALL)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="not exactly representable"):
+        env.step({a: bad for a in env.agents})  # every action a plain ndarray: the fast path
+    with pytest.raises(ValueError, match="not exactly representable"):
+        venv.step([[bad] * 5])

@@ -56,14 +56,16 @@ def exact_float(v) -> bool:
 
 
 def plain_real(v) -> bool:
-    """Real numbers only, at every level: no bool, complex, text, object, mask."""
+    """Real numbers only, at every level, each held exactly by float64: no bool, complex, text,
+    object, mask."""
     if isinstance(v, np.ma.MaskedArray):
         return False
     if isinstance(v, np.ndarray):
-        return v.dtype.kind in "iuf"
+        return v.dtype.kind in "iuf" and all(exact_float(x) for x in v.reshape(-1).tolist()) and (
+            v.dtype.kind != "f" or v.dtype.itemsize <= 8 or bool(np.all(v.astype(float) == v)))
     if isinstance(v, (list, tuple)):
         return all(plain_real(x) for x in v)
-    return is_real(v)
+    return is_real(v) and exact_float(v)
 
 
 def real_shape(v):
@@ -220,7 +222,7 @@ def check_env_of(sc):
 
 
 # ------------------------------------------------------------------ env options, every face
-OPTIONS = ["max_cycles", "reward", "team_reward", "centralized_reference", "failures"]
+OPTIONS = ["max_cycles", "reward", "team_reward", "centralized_reference", "failures", "render_mode"]
 
 
 def option_values(name):
@@ -232,6 +234,7 @@ def option_values(name):
         return st.one_of(good, st.none(), st.dictionaries(keys, st.one_of(steps, scalars), max_size=2),
                          scalars)
     good = {"reward": st.sampled_from(env_module.REWARDS),
+            "render_mode": st.sampled_from([None, "rgb_array"]),
             "max_cycles": st.one_of(st.integers(1, 2**63 - 1), st.builds(np.uint16, st.integers(1, 99))),
             }.get(name, st.one_of(st.booleans(), st.just(np.False_)))
     return st.one_of(good, scalars)
@@ -250,13 +253,16 @@ def outcome(make):
 def test_any_option_is_kept_or_refused_alike_by_every_face(name, data):
     value = data.draw(option_values(name), label="value")
     kw = {**SMALL, name: value}
-    results = {
-        "parallel": outcome(lambda: infogather_v0.parallel_env(**kw)),
-        "aec": outcome(lambda: infogather_v0.env(**kw)),
-        "vector": outcome(lambda: infogather_v0.vector_env(2, **kw)),
-        "gym": outcome(lambda: gymnasium.make("infogather/Indoor-v0", **kw)),
-        "gym_vector": outcome(lambda: gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **kw)),
+    faces = {
+        "parallel": lambda: infogather_v0.parallel_env(**kw),
+        "aec": lambda: infogather_v0.env(**kw),
+        "vector": lambda: infogather_v0.vector_env(2, **kw),
+        "gym": lambda: gymnasium.make("infogather/Indoor-v0", **kw),
+        "gym_vector": lambda: gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **kw),
     }
+    if name == "render_mode":  # gymnasium.make reads render_mode itself before the env exists
+        del faces["gym"]
+    results = {face: outcome(make) for face, make in faces.items()}
     kinds = {face: r[0] for face, r in results.items()}
     event(f"{name}: {kinds['parallel']}")
     assert len(set(kinds.values())) == 1, kinds  # every face accepts, or every face refuses
@@ -271,6 +277,8 @@ def test_any_option_is_kept_or_refused_alike_by_every_face(name, data):
         assert isinstance(value, (bool, np.bool_)) and getattr(env, name) is bool(value)
     elif name == "reward":
         assert isinstance(value, str) and env.reward_mode == value
+    elif name == "render_mode":
+        assert value is None or isinstance(value, str) and env.render_mode == value
     elif value is not None:  # failures
         assert all(isinstance(k, str) and is_int(s) for k, s in value.items())
         assert env.failures == {env.possible_agents.index(a): int(s) for a, s in value.items()}
@@ -296,6 +304,8 @@ _FACES = {
     "gym_vector": gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, max_cycles=50, **SMALL),
 }
 _AEC = infogather_v0.env(max_cycles=50, **SMALL)
+for _face in (*_FACES.values(), _AEC):
+    _face.reset(seed=0)
 _SEEDS = st.one_of(scalars, st.integers(0, 2**80), st.integers(2**63 - 3, 2**64 + 3))
 
 

@@ -478,7 +478,8 @@ def test_int_fields_refuse_other_kinds_by_name(field, value):
 
 
 @pytest.mark.parametrize("field", ["sensor_radii", "max_accuracy"])
-@pytest.mark.parametrize("element", [True, np.True_, "0.9", 0.9 + 0j, None, 10**400, [0.9]], ids=repr)
+@pytest.mark.parametrize("element", [True, np.True_, "0.9", 0.9 + 0j, None, 10**400, 2**53 + 1, [0.9]],
+                         ids=repr)
 def test_per_robot_tuples_refuse_elements_of_other_kinds(field, element):
     values = list(getattr(scenarios.get("indoor"), field))
     values[3] = element
