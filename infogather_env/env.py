@@ -66,8 +66,9 @@ cells within ``r[i]`` enter, at most ``K(r[i])``, the most cell centres within `
 one; on them ``|dq/dc| / (q (1 - q)) <= phi[i] / r[i]``, the maximum over the footprint of
 ``(p_max[i] - 1/V) |g'(d / r[i])| / (q (1 - q))``, found in closed form for each profile
 (``gradient_bound_bits``). Hence ``G_max = max_i K(r[i]) phi[i] / r[i] * (U_max + 2/e)`` (in
-bits): guaranteed, but loose by orders of magnitude (indoor: about 160 bits/m, while random
-motion sees at most 0.3), so do not normalize by it: use running statistics
+bits): guaranteed, but loose by orders of magnitude (indoor: about 160 bits/m, 860 with the
+``"smooth_edge"`` profile, while random motion saw at most 0.4 and 0.5 in three 60-step
+episodes), so do not normalize by it: use running statistics
 (Stable-Baselines3's ``VecNormalize``) instead. A scenario whose bounds exceed float32's range
 (sensor radii of 1e-38 m or arenas of 1e39 m) is refused with a ``ValueError`` naming the fields.
 :func:`observation_bounds` gives the arrays.
