@@ -480,7 +480,8 @@ def test_the_kind_tables_cover_every_numeric_field():
     assert numeric == set(FLOAT_FIELDS) | set(INT_FIELDS)
 
 
-@pytest.mark.parametrize("value", NOT_A_FLOAT, ids=repr)
+@pytest.mark.parametrize("value", NOT_A_FLOAT, ids=lambda v: type(v).__name__ + ":" + str(v)[:20]
+                         if type(v).__module__ != "tests.test_scenarios" else "opaque")
 @pytest.mark.parametrize("field", FLOAT_FIELDS)
 def test_float_fields_refuse_other_kinds_by_name(field, value):
     with pytest.raises(ValueError, match=field):
