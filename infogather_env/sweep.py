@@ -21,7 +21,7 @@ they coincide (more runs, another grid value).
 Layout of the output directory ``DIR``::
 
     DIR/runs/seed{seed}_{key[:16]}.npz   one finished run (EpisodeLog arrays + metadata)
-    DIR/runs/seed{seed}_{key[:16]}.claim a run in progress: the pid and host working on it
+    DIR/runs/seed{seed}_{key[:16]}.claim a run in progress: the pid, host and token of its sweep
     DIR/config.json                      record of the sweep that wrote the summary
     DIR/summary.csv                      one column per grid field, then SUMMARY_COLUMNS, then
                                          METRIC_COLUMNS (+ centralized_gap_bits)
@@ -30,18 +30,34 @@ Layout of the output directory ``DIR``::
 
 **Concurrency.** Claims and writes happen under a file lock (``filelock``), so sweeps started
 together into one directory share the work: each run is done by whoever claims it first, the
-others wait for its file. A claim whose process has died (same host) is taken over. Files are
-written to a temporary file beside their target and moved into place (``os.replace``);
-temporary files of dead processes are removed at the start. A read-only ``DIR`` whose runs are
-all present still gives its summary (printed, not rewritten).
+others wait for its file. A claim is taken over when its owner is gone: on the same host, when
+its process has died (or its pid was reused); from another host, sharing ``DIR`` over a network
+file system, when its file has not been touched for ``CLAIM_EXPIRY_S`` (300 s). A sweep touches
+its claims every ``CLAIM_HEARTBEAT_S`` (30 s) from a thread, however long its runs take, so a
+slow but live sweep keeps them; one stalled longer than the expiry (suspended, cut off from the
+share) loses them, and the run may then be done twice -- with the same result, since a run is a
+pure function of its key, and each sweep removes only its own claim. Ages are read on the file
+system's clock (the mtime of ``DIR/.lock`` just touched), so the hosts' clocks need not agree.
+Files are written to a temporary file beside their target and moved into place
+(``os.replace``); temporary files of dead processes are removed at the start. A directory (or
+anything but a regular file) where a run, claim or result file belongs is refused before any
+run starts. A read-only ``DIR`` whose runs are all present still gives its summary (printed,
+not rewritten).
+
+**Limits.** A sweep plans every run before it starts one: at most ``MAX_RUNS`` (100,000) runs
+(grid cells x runs), ``MAX_JOBS`` (1,024) local workers, seeds ``seed .. seed + runs - 1`` within
+an int64. Grid values that give the same Scenario after validation (``1`` and ``1.0`` for a float
+field) are one grid value, the first given, in the summary and in ``config.json`` alike.
 
 **Backends.** ``"local"`` runs serially in this process (``jobs == 1``) or in a pool of
 ``jobs`` spawned processes that exit when their parent dies (each polls its parent's pid), and
 that are terminated on an interrupt; ``"ray"`` sends one Ray task per run to a local Ray
 instance with ``num_cpus=jobs`` (shut down on an interrupt; a small reaper process stops its
 agents if the driver is killed outright) or to the cluster at ``address`` (the sweep's tasks are
-cancelled on an interrupt). The driver writes every file, so a remote cluster needs no shared
-file system. The command line turns SIGTERM into the same clean interrupt as Ctrl-C.
+cancelled on an interrupt), refused at once if no gRPC server answers there within
+``RAY_CONNECT_TIMEOUT_S`` (10 s; :func:`check_ray_address`). The driver writes every file, so a
+remote cluster needs no shared file system. The command line turns SIGTERM into the same clean
+interrupt as Ctrl-C.
 """
 
 from __future__ import annotations
@@ -82,6 +98,8 @@ __all__ = [
     "policy_identity",
     "scenario_record",
     "parse_grid",
+    "check_ray_address",
+    "check_path",
 ]
 
 SUMMARY_COLUMNS = ("step", "mean_entropy_bits", "ci_low", "ci_high")
@@ -92,7 +110,13 @@ ENV_OPTIONS = ("reward", "team_reward", "failures")
 RUN_FORMAT = 2  # bump when the run file's layout or the meaning of its arrays changes
 NEVER_MOVED_FRACTION = 0.01  # a robot "moved" once it travelled 1 % of one step's max distance
 _Z95 = 1.96
+MAX_INT = 2**63 - 1  # largest int64: seeds and counts beyond it overflow numpy's integers
+MAX_RUNS = 100_000  # runs in one sweep (grid cells x runs): every run's spec is built up front
+MAX_JOBS = 1024  # local worker processes (or CPUs of a local Ray instance)
 _POLL_S = 0.25
+CLAIM_HEARTBEAT_S = 30.0  # a sweep touches its claim files this often while it runs them
+CLAIM_EXPIRY_S = 300.0  # another host's claim untouched this long is taken over
+RAY_CONNECT_TIMEOUT_S = 10.0  # a Ray address must accept a connection within this
 _HOST = socket.gethostname()
 
 
@@ -431,21 +455,88 @@ def _start_time(pid: int) -> str | None:
     return stat[stat.rindex(")") + 2:].split()[19]
 
 
-def _claim_owner(path: Path) -> dict | None:
-    """The live owner of a claim, or None when there is no claim or its process is gone.
+def _fs_now(out: Path) -> float:
+    """Now on the clock of ``out``'s file system: the mtime of ``out/.lock``, just touched.
 
-    A claim of this host whose pid now belongs to a younger process (pid reuse) is stale too.
+    On a shared (NFS) directory the server sets the times, so claims written by hosts whose
+    clocks disagree are aged on one clock.
+    """
+    lock = out / ".lock"
+    try:
+        os.utime(lock)
+        return lock.stat().st_mtime
+    except OSError:
+        return time.time()
+
+
+def _claim_owner(path: Path, now: float) -> dict | None:
+    """The live owner of a claim, or None when there is no claim or its owner is gone.
+
+    A claim of this host is stale when its process is gone, or its pid now belongs to a
+    younger process (pid reuse). A claim of another host is stale when its file has not been
+    touched (the owner's heartbeat) for ``CLAIM_EXPIRY_S`` seconds of ``now``.
     """
     try:
         owner = json.loads(path.read_text())
         pid, host = int(owner["pid"]), str(owner["host"])
-    except (OSError, ValueError, KeyError, TypeError):
+        age = now - path.stat().st_mtime
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
-    if host == _HOST and (pid == os.getpid() or not _pid_alive(pid)):
+    if host != _HOST:
+        return owner if age <= CLAIM_EXPIRY_S else None
+    if pid == os.getpid() or not _pid_alive(pid):
         return None
-    if host == _HOST and owner.get("start") is not None and _start_time(pid) not in (None, owner["start"]):
+    if owner.get("start") is not None and _start_time(pid) not in (None, owner["start"]):
         return None
     return owner
+
+
+def _owns(path: Path, token: str) -> bool:
+    """Whether the claim at ``path`` is still the one written with ``token``."""
+    try:
+        return json.loads(path.read_text()).get("token") == token
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+class _Heartbeat:
+    """Touches this process's claim files every ``CLAIM_HEARTBEAT_S`` seconds, in a thread.
+
+    Parameters
+    ----------
+    token : str
+        Written in every claim of this sweep; a claim taken over by another sweep (this one
+        was stalled past the expiry) carries another token and is left alone.
+    """
+
+    def __init__(self, token: str):
+        self.token = token
+        self.paths: set[Path] = set()
+        self._guard = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._beat, daemon=True, name="claim-heartbeat")
+        self._thread.start()
+
+    def add(self, path: Path) -> None:
+        with self._guard:
+            self.paths.add(path)
+
+    def discard(self, path: Path) -> None:
+        with self._guard:
+            self.paths.discard(path)
+
+    def _beat(self) -> None:
+        while not self._stop.wait(CLAIM_HEARTBEAT_S):
+            with self._guard:
+                paths = list(self.paths)
+            for p in paths:
+                if _owns(p, self.token):
+                    with contextlib.suppress(OSError):
+                        os.utime(p)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 # --------------------------------------------------------------------- summary
@@ -780,36 +871,67 @@ def _grid_values(field: str, values) -> list:
     return vals
 
 
-def _check_int(name: str, val, low: int) -> int:
-    if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < low:
-        raise ValueError(f"{name}: must be an integer >= {low}, got {val!r}")
+def _check_int(name: str, val, low: int, high: int = MAX_INT) -> int:
+    if (isinstance(val, bool) or not isinstance(val, (int, np.integer))
+            or not low <= val <= high):
+        raise ValueError(f"{name}: must be an integer in [{low}, {high}], got {val!r}")
     return int(val)
 
 
-def _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed, overrides,
-          centralized, env_options) -> tuple[list[str], list[tuple], list[list[RunSpec]]]:
-    """Check every argument and build every run's spec; nothing is written or run."""
-    from .scenarios import Scenario, get, names
+def _check_counts(runs, steps, jobs, seed) -> tuple[int, int, int, int]:
+    """``runs, steps, jobs, seed`` as ints in their ranges (the last seed fits an int64)."""
+    runs, steps = _check_int("runs", runs, 1, MAX_RUNS), _check_int("steps", steps, 1)
+    jobs = _check_int("jobs", jobs, 1, MAX_JOBS)
+    seed = _check_int("seed", seed, 0, MAX_INT - runs + 1)  # seeds seed .. seed + runs - 1
+    return runs, steps, jobs, seed
 
-    if not (isinstance(scenario, Scenario) or (isinstance(scenario, str) and scenario in names())):
-        raise ValueError(f"scenario: must be a Scenario or one of {names()}, got {scenario!r}")
-    runs, steps = _check_int("runs", runs, 1), _check_int("steps", steps, 1)
-    jobs, seed = _check_int("jobs", jobs, 1), _check_int("seed", seed, 0)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
-    if address is not None and backend != "ray":
-        raise ValueError("address: only with backend='ray'")
+
+def _check_policy(policy, workers: bool) -> None:
     if policy is None or isinstance(policy, str):
         raise ValueError(
             f"policy: must be a policy factory (env, seed=None) -> policy (e.g. "
             f"baselines.POLICIES['gradient']; the command line takes names), got {policy!r}"
         )
     policy_identity(policy)  # raises for a factory that cannot be identified
-    if jobs > 1 or backend == "ray":
+    if workers:
         try:
             pickle.dumps(policy)
         except Exception as err:  # noqa: BLE001 - any pickling failure
             raise ValueError(f"policy: must be picklable to run in workers ({err})") from None
+
+
+def _cells(scenario, axes, values, overrides) -> tuple[list[tuple], list]:
+    """The grid's points and their Scenarios; points whose Scenarios are equal count once.
+
+    Two values that validate to the same field value (``1`` and ``1.0`` for a float field)
+    give the same Scenario, hence the same runs: the first point given is kept.
+    """
+    from .scenarios import get
+
+    points, scs, seen = [], [], set()
+    for combo in itertools.product(*values):
+        sc = get(scenario, **overrides, **dict(zip(axes, combo)))  # a ValueError names the field
+        ident = _digest(scenario_record(sc))
+        if ident not in seen:
+            seen.add(ident)
+            points.append(combo)
+            scs.append(sc)
+    return points, scs
+
+
+def _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed, overrides,
+          centralized, env_options) -> tuple[list[str], list[tuple], list[list[RunSpec]]]:
+    """Check every argument and build every run's spec; nothing is written or run."""
+    from .scenarios import Scenario, names
+
+    if not (isinstance(scenario, Scenario) or (isinstance(scenario, str) and scenario in names())):
+        raise ValueError(f"scenario: must be a Scenario or one of {names()}, got {scenario!r}")
+    runs, steps, jobs, seed = _check_counts(runs, steps, jobs, seed)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ValueError("address: only with backend='ray'")
+    _check_policy(policy, workers=jobs > 1 or backend == "ray")
     fields = {f.name for f in dataclasses.fields(Scenario)}
     unknown = sorted(set(grid) - fields)
     if unknown:
@@ -823,19 +945,132 @@ def _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed, ove
         raise ValueError(f"env_options: unknown option(s) {bad}; choose from {list(ENV_OPTIONS)}")
     axes = list(grid)
     values = [_grid_values(f, grid[f]) for f in axes]
+    if math.prod(map(len, values)) * runs > MAX_RUNS:
+        raise ValueError(f"runs: {runs} runs x {math.prod(map(len, values))} grid cells is more "
+                         f"than {MAX_RUNS} runs in one sweep")
+    points, scs = _cells(scenario, axes, values, overrides)
     name = scenario if isinstance(scenario, str) else "custom"
-    points, specs = [], []
-    for combo in itertools.product(*values):
-        point = tuple(zip(axes, combo))
-        sc = get(scenario, **overrides, **dict(point))  # raises ValueError naming the field
-        points.append(combo)
-        specs.append([_spec(sc, name, seed + r, steps, centralized, env_options, policy, point)
-                      for r in range(runs)])
+    specs = [[_spec(sc, name, seed + r, steps, centralized, env_options, policy, zip(axes, combo))
+              for r in range(runs)] for combo, sc in zip(points, scs)]
     if env_options:
         from .env import InfoGatherEnv
 
         InfoGatherEnv(scenario=specs[0][0].scenario, max_cycles=steps, **env_options).close()
+    if address is not None:
+        check_ray_address(address)
     return axes, points, specs
+
+
+def _short(path) -> str:
+    text = str(path)
+    return text if len(text) <= 80 else f"{text[:40]}...{text[-30:]} ({len(text)} characters)"
+
+
+def check_path(name: str, path) -> Path:
+    """``path`` as a Path, or a ValueError naming ``name`` for a path the OS would refuse.
+
+    A component longer than the file system's ``NAME_MAX`` or a whole path longer than its
+    ``PATH_MAX`` (read at the nearest existing ancestor) is refused before anything is created.
+    """
+    path = Path(path)
+    absolute = path.absolute()
+    anchor = next((a for a in (absolute, *absolute.parents) if os.path.exists(a)), Path("/"))
+    try:
+        name_max, path_max = os.pathconf(anchor, "PC_NAME_MAX"), os.pathconf(anchor, "PC_PATH_MAX")
+    except (OSError, ValueError):
+        name_max, path_max = 255, 4096
+    longest = max((len(os.fsencode(p)) for p in absolute.parts), default=0)
+    if longest > name_max or len(os.fsencode(absolute)) >= path_max:
+        raise ValueError(f"{name}: {_short(path)} is too long for the file system (names of at "
+                         f"most {name_max} bytes, paths under {path_max})")
+    try:
+        path.exists()
+    except OSError as err:
+        raise ValueError(f"{name}: {_short(path)}: {err.strerror or type(err).__name__}") from None
+    return path
+
+
+def _check_targets(out: Path, specs: Sequence[RunSpec]) -> None:
+    """Refuse a directory (or anything but a regular file) where the sweep reads or writes one."""
+    names = [".lock", "config.json", "summary.csv", "sweep.png"]
+    paths = [out / n for n in names] + [p for s in specs for p in (run_path(out, s),
+                                                                  _claim_path(out, s))]
+    for p in paths:
+        if p.exists() and not p.is_file():
+            what = "a directory" if p.is_dir() else "not a regular file"
+            raise ValueError(f"out: {_short(p)} is {what}, where the sweep keeps a file; "
+                             "remove it")
+
+
+#: HTTP/2's client connection preface and an empty SETTINGS frame (RFC 9113, 3.4 and 6.5)
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def _parse_ray_address(address, name: str) -> tuple[str, int] | None:
+    """``(host, port)`` of ``[ray://]HOST:PORT``, None for ``"auto"`` without ``RAY_ADDRESS``."""
+    import re
+
+    if address == "auto":
+        address = os.environ.get("RAY_ADDRESS", "auto")
+        if address in ("auto", "local", ""):
+            return None
+    m = re.fullmatch(r"(?:ray://)?(\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+):([0-9]{1,5})",
+                     address if isinstance(address, str) else "")
+    if m is None or not 1 <= int(m.group(2)) <= 65535:
+        shown = _short(address) if isinstance(address, str) else address
+        raise ValueError(f"{name}: expected HOST:PORT, ray://HOST:PORT or auto (a port in "
+                         f"1..65535), got {shown!r}")
+    return m.group(1).strip("[]"), int(m.group(2))
+
+
+def check_ray_address(address, name: str = "address") -> None:
+    """Refuse a Ray address where no gRPC server answers within ``RAY_CONNECT_TIMEOUT_S``.
+
+    ``ray.init(address=...)`` retries an address where nothing listens, or where something
+    listens that never answers, for many minutes. Here a TCP connection is opened to it (the
+    head's GCS port, or the Ray Client port of ``ray://HOST:PORT``) and HTTP/2's connection
+    preface sent: a gRPC server answers with its SETTINGS frame (with ``RAY_USE_TLS`` set, the
+    connection alone is checked). ``"auto"`` is checked through ``RAY_ADDRESS`` when that
+    names an address.
+
+    Parameters
+    ----------
+    address : str
+        ``HOST:PORT``, ``ray://HOST:PORT`` or ``"auto"``.
+    name : str
+        The argument's name in the error (``--address`` on the command line).
+
+    Raises
+    ------
+    ValueError
+        A malformed address, or one that does not answer as a gRPC server in time.
+    """
+    parsed = _parse_ray_address(address, name)
+    if parsed is None:
+        return
+    host, port = parsed
+    tls = os.environ.get("RAY_USE_TLS", "0").lower() in ("1", "true")
+    deadline = time.monotonic() + RAY_CONNECT_TIMEOUT_S
+    try:
+        with socket.create_connection((host, port), timeout=RAY_CONNECT_TIMEOUT_S) as conn:
+            if tls:
+                return
+            conn.sendall(_H2_PREFACE)
+            reply = b""
+            while len(reply) < 9:  # a frame header: length (3 bytes), type, flags, stream (4)
+                conn.settimeout(max(deadline - time.monotonic(), 1e-3))
+                chunk = conn.recv(9 - len(reply))
+                if not chunk:
+                    break
+                reply += chunk
+    except OSError as err:
+        why = (f"no answer within {RAY_CONNECT_TIMEOUT_S:g} s" if isinstance(err, TimeoutError)
+               else err.strerror or str(err))
+        raise ValueError(f"{name}: no Ray cluster answers at {host}:{port} ({why}); start one "
+                         "(ray start --head) or fix the address") from None
+    if len(reply) < 9 or reply[3] != 4:
+        raise ValueError(f"{name}: {host}:{port} accepts connections but does not answer as a "
+                         "Ray cluster (no gRPC handshake); check the address and port")
 
 
 # --------------------------------------------------------------------- the sweep
@@ -889,7 +1124,8 @@ def run_sweep(
         Track the exact centralized reference; the summary gains ``centralized_gap_bits``.
     grid : dict of str -> sequence, optional
         Scenario fields and their values; the sweep runs their product. Numeric values are
-        sorted, duplicates dropped.
+        sorted; values giving the same Scenario (``1`` and ``1.0`` for a float field) count
+        once, as the first given.
     env_options : dict, optional
         ``InfoGatherEnv`` options for every run: ``reward``, ``team_reward``, ``failures``.
 
@@ -922,9 +1158,10 @@ def run_sweep(
         raise ValueError("overrides: n_consensus_rounds is the swept variable; use rounds")
     axes, points, cells = _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed,
                                 overrides, centralized, env_options)
-    out = Path(out)
+    out = check_path("out", out)
     writable = prepare_out(out, subdirs=("runs",), missing_ok_readonly=True)
     specs = [s for cell in cells for s in cell]
+    _check_targets(out, specs)
     curves: dict[str, dict] = {}
 
     def scan(lock_held: bool) -> list[RunSpec]:
@@ -982,13 +1219,21 @@ def _drive(out: Path, lock, todo: list[RunSpec], curves: dict, jobs: int, backen
 
     remaining = {s.key: s for s in todo}
     mine: set[str] = set()
+    heart = _Heartbeat(uuid.uuid4().hex)
     bar = tqdm(total=total, initial=total - len(todo), desc=desc, unit="run", disable=not progress)
+
+    def release(spec: RunSpec) -> None:
+        """Under the lock: remove this sweep's claim of ``spec`` (not one taken over since)."""
+        claim = _claim_path(out, spec)
+        heart.discard(claim)
+        if _owns(claim, heart.token):
+            with contextlib.suppress(OSError):
+                claim.unlink()
 
     def on_done(spec: RunSpec, arrays: dict) -> None:
         with lock:
             _write_atomic(run_path(out, spec), lambda fh: np.savez_compressed(fh, **arrays))
-            with contextlib.suppress(OSError):
-                _claim_path(out, spec).unlink()
+            release(spec)
         mine.discard(spec.key)
         remaining.pop(spec.key, None)
         tol = NEVER_MOVED_FRACTION * spec.scenario.max_step
@@ -1000,10 +1245,11 @@ def _drive(out: Path, lock, todo: list[RunSpec], curves: dict, jobs: int, backen
         while remaining:
             claimed, others = [], set()
             with lock:
+                now = _fs_now(out)
                 for key, spec in list(remaining.items()):
-                    owner = _claim_owner(_claim_path(out, spec))
+                    owner = _claim_owner(_claim_path(out, spec), now)
                     if owner is not None:
-                        others.add(owner.get("pid"))
+                        others.add(f"{owner.get('pid')}@{owner.get('host')}")
                         continue
                     path = run_path(out, spec)
                     if key not in mine and path.exists():
@@ -1014,8 +1260,9 @@ def _drive(out: Path, lock, todo: list[RunSpec], curves: dict, jobs: int, backen
                             bar.update()
                             continue
                     text = json.dumps({"pid": os.getpid(), "host": _HOST, "time": time.time(),
-                                       "start": _start_time(os.getpid())})
+                                       "start": _start_time(os.getpid()), "token": heart.token})
                     _write_atomic(_claim_path(out, spec), lambda fh, t=text: fh.write(t.encode()))
+                    heart.add(_claim_path(out, spec))
                     mine.add(key)
                     claimed.append(spec)
             if claimed:
@@ -1026,17 +1273,17 @@ def _drive(out: Path, lock, todo: list[RunSpec], curves: dict, jobs: int, backen
                 else:
                     _execute_pool(claimed, jobs, on_done)
             elif remaining:
-                bar.set_postfix_str(f"waiting for {len(remaining)} run(s) claimed by pid "
-                                    f"{', '.join(map(str, sorted(others, key=str)))}")
+                bar.set_postfix_str(f"waiting for {len(remaining)} run(s) claimed by "
+                                    f"{', '.join(sorted(others))}")
                 time.sleep(_POLL_S)
     finally:
+        heart.close()
         bar.close()
         if mine:
             with lock:
                 for spec in todo:
                     if spec.key in mine:
-                        with contextlib.suppress(OSError):
-                            _claim_path(out, spec).unlink()
+                        release(spec)
 
 
 def _write_results(out, lock, rows, axes, points, cells, scenario, runs, steps, seed, overrides,
@@ -1113,6 +1360,8 @@ def sweep_command(args, policy: Callable) -> int:
         grid = {**parse_grid([f"n_consensus_rounds={args.rounds}"]), **grid}
     elif not grid:
         grid = {"n_consensus_rounds": [0, 3, 10]}
+    if args.address is not None and args.backend == "ray":
+        check_ray_address(args.address, "--address")  # before ray.init, which retries for minutes
     t0 = time.perf_counter()
     rows = run_sweep(
         args.scenario, runs=args.runs, steps=args.steps, out=args.out, jobs=args.jobs,

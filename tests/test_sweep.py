@@ -521,3 +521,245 @@ def test_read_only_finished_sweep_still_prints_its_summary(local_sweep, tmp_path
     assert r.returncode == 2 and "read-only" in r.stderr and "missing" in r.stderr
     assert "Traceback" not in r.stderr
     os.chmod(out, 0o755)
+
+
+# --------------------------------------------------------------------- equal grid values
+def test_grid_values_equal_after_validation_are_one_cell_in_summary_and_config(tmp_path, capsys):
+    out = tmp_path / "dup"
+    assert main(["sweep", "indoor", "--grid", "comm_radius=2,2.0,3,3.00", "--runs", "1", "--steps",
+                 "2", "--out", str(out), *TINY_ARGS]) == 0
+    capsys.readouterr()
+    config = json.loads((out / "config.json").read_text())
+    assert [c["point"] for c in config["cells"]] == [{"comm_radius": 2}, {"comm_radius": 3}]
+    assert config["grid"] == {"comm_radius": [2, 3]}
+    rows = _csv_rows(out / "summary.csv")
+    assert sorted({r[0] for r in rows[1:]}) == ["2", "3"] and len(rows) == 1 + 2 * 3
+    assert len(list((out / "runs").glob("*.npz"))) == 2
+    # the same runs as the grid written once: the stored names do not depend on the spelling
+    again = run_sweep("indoor", grid={"comm_radius": [2.0, 3.0]}, runs=1, steps=2, out=out,
+                      overrides=TINY, policy=GRADIENT, progress=False)
+    assert len(list((out / "runs").glob("*.npz"))) == 2 and len(again) == 2 * 3
+    # a two-field grid: the duplicate spelling drops out of the product
+    rows = run_sweep("indoor", grid={"comm_radius": [2, 2.0], "n_consensus_rounds": [0, 1]}, runs=1,
+                     steps=2, out=out, overrides=TINY, policy=GRADIENT, progress=False)
+    cells = json.loads((out / "config.json").read_text())["cells"]
+    assert len(cells) == 2 == len({(r["comm_radius"], r["n_consensus_rounds"]) for r in rows})
+
+
+def test_sweep_limits_are_checked_before_anything_is_planned(tmp_path):
+    for kw, match in [
+        (dict(runs=sweep.MAX_RUNS, rounds=[0, 1]), "runs: .* 2 grid cells"),
+        (dict(runs=sweep.MAX_RUNS + 1), r"runs: must be an integer in \[1, 100000\]"),
+        (dict(runs=2, seed=2**63 - 1), r"seed: must be an integer in \[0, 9223372036854775806\]"),
+        (dict(jobs=sweep.MAX_JOBS + 1), "jobs"),
+        (dict(steps=2**63), "steps"),
+        (dict(runs=2.0), "runs"),
+    ]:
+        args = dict(scenario="indoor", rounds=[0], runs=1, steps=2, out=tmp_path / "x",
+                    policy=GRADIENT, progress=False)
+        args.update(kw)
+        with pytest.raises(ValueError, match=match):
+            run_sweep(**args)
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(ValueError, match="out: .* too long"):
+        run_sweep("indoor", [0], 1, 2, tmp_path / ("x" * 300), policy=GRADIENT, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------- files where they belong
+@pytest.mark.parametrize("where", ["run", "claim", "summary.csv", "config.json", ".lock",
+                                   "run-fifo"])
+def test_a_directory_or_fifo_where_a_file_belongs_is_refused_before_any_run(local_sweep, tmp_path,
+                                                                            monkeypatch, where):
+    out = _copy(local_sweep, tmp_path / "odd")
+    target = {"run": _spec_path(out, 3, 1), "claim": _spec_path(out, 3, 1).with_suffix(".claim"),
+              "run-fifo": _spec_path(out, 3, 1)}.get(where, out / where)
+    if target.exists():
+        target.unlink()
+    if where == "run-fifo":
+        os.mkfifo(target)  # reading it would block forever
+    else:
+        target.mkdir()
+        (target / "inside").write_text("kept")
+    ran = []
+    monkeypatch.setattr(sweep, "_simulate", lambda spec: ran.append(spec) or {})
+    with pytest.raises(ValueError, match=f"out: .*{target.name}.* (a directory|not a regular file)"):
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert ran == []
+    assert where == "run-fifo" or (target / "inside").read_text() == "kept"
+
+
+# --------------------------------------------------------------------- claims across hosts
+def _foreign_claim(path, age_s, host="elsewhere.invalid", pid=4242):
+    claim = path.with_suffix(".claim")
+    claim.write_text(json.dumps({"pid": pid, "host": host, "time": time.time() - age_s,
+                                 "start": "17", "token": "theirs"}))
+    old = time.time() - age_s
+    os.utime(claim, (old, old))
+    return claim
+
+
+def test_a_dead_hosts_claim_expires_and_the_sweep_takes_the_run_over(local_sweep, tmp_path, monkeypatch):
+    out = _copy(local_sweep, tmp_path / "expired")
+    path = _spec_path(out, 3, 1)
+    data = path.read_bytes()
+    path.unlink()
+    claim = _foreign_claim(path, age_s=sweep.CLAIM_EXPIRY_S + 60)
+    ran = []
+    simulate = sweep._simulate
+    monkeypatch.setattr(sweep, "_simulate", lambda spec: ran.append(spec.stem) or simulate(spec))
+    rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert ran == [path.stem] and not claim.exists()
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
+                             progress=False)
+    with np.load(path) as new, np.load(__import__("io").BytesIO(data)) as before:
+        np.testing.assert_array_equal(new["mean_entropy_bits"], before["mean_entropy_bits"])
+
+
+def test_a_fresh_claim_of_another_host_is_waited_for(local_sweep, tmp_path, monkeypatch):
+    out = _copy(local_sweep, tmp_path / "fresh")
+    path = _spec_path(out, 3, 1)
+    data = path.read_bytes()
+    path.unlink()
+    # younger than the expiry: a live sweep elsewhere whose heartbeat has not come yet
+    claim = _foreign_claim(path, age_s=sweep.CLAIM_EXPIRY_S - 60)
+    import threading
+
+    def finish():
+        time.sleep(1.5)
+        path.write_bytes(data)
+        claim.unlink()
+
+    ran = []
+    monkeypatch.setattr(sweep, "_simulate", lambda spec: ran.append(spec.stem) or {})
+    t = threading.Thread(target=finish)
+    t.start()
+    try:
+        rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT,
+                         progress=False)
+    finally:
+        t.join()
+    assert ran == [] and path.read_bytes() == data
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
+                             progress=False)
+
+
+def test_claim_age_is_read_on_the_directory_clock(tmp_path):
+    out = tmp_path
+    (out / ".lock").touch()
+    os.utime(out / ".lock", (5.0, 5.0))
+    path = out / "x.claim"
+    _foreign_claim(path.with_suffix(".npz"), age_s=0)
+    now = sweep._fs_now(out)  # touches the lock: its new mtime is the directory's now
+    assert now == (out / ".lock").stat().st_mtime and now > 5.0
+    assert sweep._claim_owner(path, now)["host"] == "elsewhere.invalid"
+    later = now + sweep.CLAIM_EXPIRY_S + 1
+    assert sweep._claim_owner(path, later) is None  # untouched past the expiry: stale
+    os.utime(path, (later, later))  # a heartbeat
+    assert sweep._claim_owner(path, later)["host"] == "elsewhere.invalid"
+
+
+def test_a_running_sweep_heartbeats_its_claims_and_removes_only_its_own(local_sweep, tmp_path,
+                                                                       monkeypatch):
+    out = _copy(local_sweep, tmp_path / "beat")
+    paths = [_spec_path(out, 3, 1), _spec_path(out, 0, 1)]
+    for p in paths:
+        p.unlink()
+    monkeypatch.setattr(sweep, "CLAIM_HEARTBEAT_S", 0.05)
+    simulate, seen = sweep._simulate, {}
+
+    def slow(spec):
+        claim = out / "runs" / f"{spec.stem}.claim"
+        mine = json.loads(claim.read_text())
+        assert mine["host"] == sweep._HOST and mine["pid"] == os.getpid()
+        os.utime(claim, (1.0, 1.0))  # as if its last touch were long ago
+        deadline = time.monotonic() + 30
+        while claim.stat().st_mtime == 1.0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        seen[spec.stem] = claim.stat().st_mtime
+        if spec.stem == paths[1].stem:  # meanwhile another sweep took this run over
+            claim.write_text(json.dumps({**mine, "token": "another sweep's"}))
+        return simulate(spec)
+
+    monkeypatch.setattr(sweep, "_simulate", slow)
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    assert sorted(seen) == sorted(p.stem for p in paths)
+    assert all(t > 1.0 for t in seen.values()), "the heartbeat touched the claims"
+    assert not paths[0].with_suffix(".claim").exists()  # its own claim: removed when done
+    taken = paths[1].with_suffix(".claim")
+    assert json.loads(taken.read_text())["token"] == "another sweep's"  # not its own: left alone
+
+
+# --------------------------------------------------------------------- Ray addresses
+def _free_loopback_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_ray_address_where_nothing_listens_is_refused_before_ray_init(tmp_path, capsys,
+                                                                       monkeypatch):
+    ray = pytest.importorskip("ray")
+
+    def init(*args, **kwargs):
+        raise AssertionError("ray.init was called")
+
+    monkeypatch.setattr(ray, "init", init)
+    port = _free_loopback_port()
+    for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}", "127.0.0.1",
+                    "127.0.0.1:0", "127.0.0.1:65536", "http://127.0.0.1:80", ""):
+        rc = main(["sweep", "indoor", "--runs", "1", "--steps", "2", "--backend", "ray",
+                   "--address", address, "--out", str(tmp_path / "never"), *TINY_ARGS])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and len(err.splitlines()) == 1, err
+        assert err.startswith("infogather sweep: error: --address: "), err
+    with pytest.raises(ValueError, match=f"address: no Ray cluster answers at 127.0.0.1:{port}"):
+        run_sweep("indoor", [0], 1, 2, tmp_path / "never", backend="ray",
+                  address=f"127.0.0.1:{port}", policy=GRADIENT, progress=False)
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")
+    with pytest.raises(ValueError, match="address: no Ray cluster"):
+        sweep.check_ray_address("auto")
+    assert not (tmp_path / "never").exists()
+
+
+def test_a_ray_address_that_listens_but_never_answers_is_refused_in_bounded_time(tmp_path,
+                                                                                monkeypatch):
+    import socket
+
+    monkeypatch.setattr(sweep, "RAY_CONNECT_TIMEOUT_S", 0.5)
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen()
+        address = f"127.0.0.1:{silent.getsockname()[1]}"
+        with pytest.raises(ValueError, match="address: no Ray cluster answers .*no answer within 0.5 s"):
+            sweep.check_ray_address(address)
+
+
+def test_the_address_probe_accepts_a_grpc_server_and_refuses_other_servers(monkeypatch):
+    import socket
+    import threading
+
+    def serve(listener, reply):
+        conn, _ = listener.accept()
+        with conn:
+            conn.recv(64)
+            conn.sendall(reply)
+
+    settings = bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])  # an HTTP/2 server's first frame: SETTINGS
+    for reply, ok in ((settings, True), (b"HTTP/1.1 400 Bad Request\r\n\r\n", False), (b"", False)):
+        with socket.socket() as listener:
+            listener.bind(("127.0.0.1", 0))
+            listener.listen()
+            t = threading.Thread(target=serve, args=(listener, reply))
+            t.start()
+            address = f"127.0.0.1:{listener.getsockname()[1]}"
+            try:
+                if ok:
+                    sweep.check_ray_address(address)
+                else:
+                    with pytest.raises(ValueError, match="does not answer as a Ray cluster"):
+                        sweep.check_ray_address(address, "--address")
+            finally:
+                t.join()
