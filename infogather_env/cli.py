@@ -190,6 +190,93 @@ def _check_bench(args) -> None:
     overrides = parse_overrides(args.overrides)
     for name, _ in specs:
         get(name, **overrides)  # names an unknown preset or a bad field
+    _check_bench_lists(args, overrides)
+
+
+def _check_int(flag: str, value, low: int, high: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{flag}: must be an integer in [{low}, {high}], got {value!r}")
+
+
+def _int_bounds(args) -> dict[str, tuple[int, int]]:
+    """``dest -> (low, high)`` of the integer flags of ``args.command``.
+
+    Counts fit an int64; a sweep's runs and an evaluation's episodes are planned (and kept) up
+    front, so they are bounded by ``sweep.MAX_RUNS``; every seed a command uses fits an int64
+    (``--seed`` up to ``2**63 - runs``), or SB3's 32-bit seed for ``train``.
+    """
+    from .sweep import MAX_INT, MAX_JOBS, MAX_RUNS
+
+    bounds = {name: (1, MAX_INT) for name in (
+        "steps", "timesteps", "max_cycles", "envs", "samples", "vector_steps", "swarm_steps",
+        "repeats")}
+    bounds.update(runs=(1, MAX_RUNS), episodes=(1, MAX_RUNS), jobs=(1, MAX_JOBS), seed=(0, MAX_INT))
+    if args.command == "train":
+        bounds.update(num_envs=(1, MAX_INT), seed=(0, 2**32 - 1))
+    used = getattr(args, "runs", None) or getattr(args, "episodes", None)
+    if isinstance(used, int) and not isinstance(used, bool) and 1 <= used <= MAX_RUNS:
+        bounds["seed"] = (0, MAX_INT - used + 1)
+    return bounds
+
+
+def _check_worlds(flag: str, worlds: int, scenario: str, overrides: dict) -> None:
+    """Refuse more worlds of ``scenario`` than the available memory holds."""
+    from .env import MEMORY_CAP_BYTES, _available_memory_bytes, memory_estimate_bytes
+    from .scenarios import get
+
+    need = worlds * memory_estimate_bytes(get(scenario, **overrides))
+    limit = _available_memory_bytes() or MEMORY_CAP_BYTES
+    if need > limit:
+        raise ValueError(f"{flag}: {worlds} worlds of {scenario} would allocate about "
+                         f"{need / 2**30:.3g} GiB, more than the available {limit / 2**30:.3g} GiB")
+
+
+def _check_args(args) -> None:
+    """Refuse bad flags of any subcommand with a ValueError naming the flag, before any work."""
+    from .scenarios import parse_overrides
+    from .sweep import check_path
+
+    overrides = parse_overrides(args.overrides)
+    for dest, (low, high) in _int_bounds(args).items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            _check_int("--" + dest.replace("_", "-"), value, low, high)
+    if getattr(args, "out", None) is not None:
+        out = check_path("--out", args.out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out: {args.out} is a file, not a directory")
+        if args.command == "run":
+            for name in ("entropy.png", "episode.csv", "episode.npz", "episode.gif", "frame.png"):
+                if (out / name).exists() and not (out / name).is_file():
+                    raise ValueError(f"--out: {out / name} is not a file (run writes its "
+                                     f"{name} there); remove it")
+    if args.command == "train":
+        worlds = args.envs if args.num_envs is None else args.num_envs
+        _check_worlds("--num-envs" if args.num_envs is not None else "--envs", worlds,
+                      args.scenario, overrides)
+    peers = getattr(args, "peers_seconds", None)
+    if peers is not None and not 0 < peers <= 3600:
+        raise ValueError(f"--peers-seconds: must be in (0, 3600] seconds, got {peers}")
+
+
+def _check_bench_lists(args, overrides: dict) -> None:
+    """``--num-envs`` and ``--swarm-scaling``: when given, lists of integers in range."""
+    from .bench import _parse_int_list, _parse_spec
+    from .sweep import MAX_INT
+
+    for flag, text, low in (("--num-envs", args.num_envs, 1), ("--swarm-scaling", args.swarm_scaling, 2)):
+        if text is None:
+            continue
+        values = _parse_int_list(text, flag, low, "integers")
+        if max(values) > MAX_INT:
+            raise ValueError(f"{flag}: must be integers in [{low}, {MAX_INT}], got {text!r}")
+        if flag == "--num-envs":
+            try:
+                name, samples = _parse_spec(args.vector_scenario, args.samples)
+            except ValueError as err:
+                raise ValueError(f"--vector-scenario: {err}") from None
+            sized = {"n_state_samples": samples, "n_obs_samples": samples} if samples else {}
+            _check_worlds(flag, max(values), name, {**sized, **overrides})
 
 
 def _interrupt_on_sigterm() -> None:
@@ -204,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``infogather`` console script."""
     args = build_parser().parse_args(argv)
     try:
+        _check_args(args)
         if args.command == "run":
             from .runner import run_command
 

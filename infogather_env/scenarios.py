@@ -490,7 +490,13 @@ def get(name: str, **overrides) -> Scenario:
 
 
 def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
-    """Parse ``FIELD=VALUE`` strings (the CLI's ``--set``) into typed overrides."""
+    """Parse ``FIELD=VALUE`` strings (the CLI's ``--set``) into typed overrides.
+
+    Raises
+    ------
+    ValueError
+        A string without ``=``, an unknown field, or a field given twice (naming it).
+    """
     import ast
 
     fields = {f.name for f in dataclasses.fields(Scenario)}
@@ -502,6 +508,8 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
         key = key.strip()
         if key not in fields:
             raise ValueError(f"--set: unknown Scenario field {key!r}")
+        if key in out:
+            raise ValueError(f"--set: {key} given twice; give each field once")
         if raw.strip().lower() in ("true", "false"):
             val = raw.strip().lower() == "true"
         else:

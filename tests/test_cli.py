@@ -127,3 +127,114 @@ def test_policy_names_and_checkpoints_become_identified_factories(tmp_path):
     assert policy_identity(CheckpointPolicy(run / "model.zip")) != by_file
     with pytest.raises(ValueError, match="neither a baseline"):
         policy_factory(str(tmp_path / "missing"))
+
+
+# --------------------------------------------------------------------- every flag, every subcommand
+BIG = str(2**63)  # one more than the largest int64
+
+
+def _refused_before_work(capsys, argv, *words):
+    """Refused as `_refused` says, and nothing printed on stdout: no work started."""
+    rc = main(argv)
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert rc == 2, (argv, captured.out[-500:], err)
+    assert len(err.splitlines()) == 1 and err.startswith(f"infogather {argv[0]}: error: "), err
+    assert captured.out == "", captured.out[-500:]
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["run", "indoor", "--seed", BIG], "--seed"),
+    (["run", "indoor", "--steps", BIG], "--steps"),
+    (["sweep", "indoor", "--runs", BIG], "--runs"),
+    (["sweep", "indoor", "--runs", "100001"], "--runs"),
+    (["sweep", "indoor", "--steps", BIG], "--steps"),
+    (["sweep", "indoor", "--jobs", BIG], "--jobs"),
+    (["sweep", "indoor", "--jobs", "1025"], "--jobs"),
+    (["sweep", "indoor", "--seed", BIG], "--seed"),
+    (["sweep", "indoor", "--seed", str(2**63 - 2), "--runs", "3"], "--seed"),  # seed + 2 overflows
+    (["eval", "random", "--episodes", BIG], "--episodes"),
+    (["eval", "random", "--seed", str(2**63 - 1), "--episodes", "2"], "--seed"),
+    (["eval", "random", "--max-cycles", BIG], "--max-cycles"),
+    (["train", "indoor", "--seed", str(2**32)], "--seed"),  # SB3 seeds with 32 bits
+    (["train", "indoor", "--timesteps", BIG], "--timesteps"),
+    (["train", "indoor", "--max-cycles", BIG], "--max-cycles"),
+    (["train", "indoor", "--envs", BIG], "--envs"),
+    (["train", "indoor", "--num-envs", BIG], "--num-envs"),
+    (["train", "indoor", "--num-envs", "0"], "--num-envs"),
+    (["bench", "--repeats", BIG], "--repeats"),
+    (["bench", "--samples", BIG], "--samples"),
+    (["bench", "--vector-steps", BIG, "--num-envs", "1"], "--vector-steps"),
+    (["bench", "--swarm-steps", BIG, "--swarm-scaling", "2"], "--swarm-steps"),
+    (["bench", "--num-envs", BIG], "--num-envs"),
+])
+def test_integer_flags_out_of_range_are_refused_naming_the_flag(capsys, tmp_path, argv, flag):
+    out = ["--out", str(tmp_path / "never")] if argv[0] in ("run", "sweep", "train") else []
+    _refused_before_work(capsys, [*argv, *out], flag)
+    assert not (tmp_path / "never").exists()
+
+
+def test_the_largest_seeds_still_run(capsys, tmp_path):
+    assert main(["run", "indoor", "--seed", str(2**63 - 1), "--steps", "1", "--no-gif",
+                 "--no-centralized", "--out", str(tmp_path / "run"), *TINY]) == 0
+    assert main(["sweep", "indoor", "--seed", str(2**63 - 2), "--runs", "2", "--steps", "1",
+                 "--rounds", "0", "--out", str(tmp_path / "sweep"), *TINY]) == 0
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("head", [["run", "indoor"], ["sweep", "indoor"], ["train", "indoor"],
+                                  ["eval", "random"], ["bench"]])
+def test_a_field_set_twice_is_refused_naming_it(capsys, tmp_path, head):
+    err = _refused_before_work(capsys, [*head, "--set", "comm_radius=2", "--set", "n_robots=3",
+                                        "--set", " comm_radius = 3"], "comm_radius", "twice")
+    assert "n_robots" not in err
+
+
+@pytest.mark.parametrize("head", [["run", "indoor"], ["sweep", "indoor"], ["train", "indoor"],
+                                  ["eval", "random"]])
+def test_an_out_too_long_for_the_os_is_refused_and_nothing_created(capsys, tmp_path, head):
+    _refused_before_work(capsys, [*head, "--out", str(tmp_path / ("d" * 5000))], "--out", "too long")
+    # one component over NAME_MAX under a parent that does not exist yet: the parent is not made
+    _refused_before_work(capsys, [*head, "--out", str(tmp_path / "parent" / ("d" * 300))],
+                         "--out", "too long")
+    deep = tmp_path / "/".join(["d" * 200] * 25)  # every name fits, the path is over PATH_MAX
+    err = _refused_before_work(capsys, [*head, "--out", str(deep)], "--out", "too long")
+    assert len(err) < 300  # the path is shortened in the message
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("head", [["train", "indoor"], ["eval", "random"]])
+def test_train_and_eval_refuse_an_out_that_is_a_file(capsys, a_file, head):
+    _refused_before_work(capsys, [*head, "--out", str(a_file)], "--out", "is a file")
+
+
+def test_run_refuses_a_directory_where_it_writes_a_file(capsys, tmp_path):
+    out = tmp_path / "out"
+    (out / "episode.csv").mkdir(parents=True)
+    _refused_before_work(capsys, ["run", "indoor", "--steps", "2", "--no-gif", "--out", str(out),
+                                  *TINY], "--out", "episode.csv", "not a file")
+    assert sorted(p.name for p in out.iterdir()) == ["episode.csv"]  # nothing was written
+
+
+@pytest.mark.parametrize("flag, text", [("--num-envs", ""), ("--num-envs", " , "), ("--num-envs", "0"),
+                                        ("--num-envs", "2,x"), ("--swarm-scaling", ""),
+                                        ("--swarm-scaling", "1")])
+def test_bench_refuses_empty_or_bad_lists_instead_of_running_the_default(capsys, flag, text):
+    _refused_before_work(capsys, ["bench", flag, text], flag)
+
+
+def test_bench_and_train_refuse_more_worlds_than_memory_holds(capsys, tmp_path):
+    _refused_before_work(capsys, ["bench", "--num-envs", "1,10000000000"], "--num-envs", "GiB")
+    _refused_before_work(capsys, ["train", "indoor", "--num-envs", "10000000000", "--out",
+                                  str(tmp_path / "t")], "--num-envs", "GiB")
+    _refused_before_work(capsys, ["train", "indoor", "--envs", "10000000000", "--out",
+                                  str(tmp_path / "t")], "--envs", "GiB")
+    assert not (tmp_path / "t").exists()
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "0", "-1", "1e9"])
+def test_bench_refuses_peer_budgets_that_never_end(capsys, value):
+    _refused_before_work(capsys, ["bench", "--peers", "--peers-seconds", value], "--peers-seconds")
