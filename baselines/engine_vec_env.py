@@ -59,6 +59,8 @@ import numpy as np
 
 from infogather_env import infogather_v0
 
+from .arguments import check_bool, check_int, check_seed
+
 __all__ = ["make_engine_vec_env", "engine_vec_env_class"]
 
 
@@ -92,9 +94,11 @@ def engine_vec_env_class():
         def __init__(self, scenario="indoor", num_envs: int = 1, max_cycles: int = 100,
                      seed: int | None = None, bootstrap_truncation: bool = True,
                      render_mode: str | None = None, critic_state: bool = False, **options):
-            if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
-                                     or seed < 0):
-                raise ValueError(f"seed: must be a non-negative integer or None, got {seed!r}")
+            num_envs = check_int("num_envs", num_envs, 1)
+            seed = check_seed("seed", seed, n=num_envs)  # world k is reset with seed + k
+            max_cycles = check_int("max_cycles", max_cycles, 1)
+            bootstrap_truncation = check_bool("bootstrap_truncation", bootstrap_truncation)
+            critic_state = check_bool("critic_state", critic_state)
             self.vector_env = infogather_v0.vector_env(
                 num_envs, scenario=scenario, max_cycles=max_cycles, render_mode=render_mode,
                 **options,
@@ -102,10 +106,8 @@ def engine_vec_env_class():
             self.scenario = self.vector_env.scenario
             self.n_worlds = self.vector_env.num_envs
             self.n_robots = len(self.vector_env.possible_agents)
-            self.bootstrap_truncation = bool(bootstrap_truncation)
-            if not isinstance(critic_state, (bool, np.bool_)):
-                raise ValueError(f"critic_state: must be True or False, got {critic_state!r}")
-            self.critic_state = bool(critic_state)
+            self.bootstrap_truncation = bootstrap_truncation
+            self.critic_state = critic_state
             space = self.vector_env.single_observation_space
             self.actor_dim = space.shape[0]
             if self.critic_state:
@@ -122,10 +124,10 @@ def engine_vec_env_class():
         # ------------------------------------------------------------ reset / step
         def seed(self, seed: int | None = None) -> list[int | None]:
             """Seed the next ``reset``: world ``k`` with ``seed + k``; returns each slot's seed."""
-            self._next_seed = None if seed is None else int(seed)
+            self._next_seed = seed = check_seed("seed", seed, n=self.n_worlds)
             if seed is None:
                 return [None] * self.num_envs
-            return list(np.repeat(int(seed) + np.arange(self.n_worlds), self.n_robots).tolist())
+            return list(np.repeat(seed + np.arange(self.n_worlds), self.n_robots).tolist())
 
         def reset(self) -> np.ndarray:
             """Reset every world (seeded by the last ``seed()``); ``(num_envs, obs_dim) float32``."""
@@ -244,6 +246,7 @@ def make_engine_vec_env(scenario="indoor", num_envs: int = 1, seed: int | None =
     """
     from stable_baselines3.common.vec_env import VecMonitor
 
+    monitor = check_bool("monitor", monitor)
     vec = engine_vec_env_class()(scenario, num_envs=num_envs, max_cycles=max_cycles, seed=seed,
                                  **options)
     sc = vec.scenario

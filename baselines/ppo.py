@@ -61,6 +61,7 @@ from typing import Any
 from infogather_env import rollout
 
 from . import POLICIES, callbacks, make_policy
+from .arguments import SB3_MAX_SEED, check_bool, check_int
 from .callbacks import check_checkpoint_every, make_callbacks
 from .engine_vec_env import make_engine_vec_env
 from .policy_io import (  # re-exported: ppo.load_policy(...) etc.
@@ -161,7 +162,8 @@ def train(
     total_timesteps : int
         Budget in agent-steps (one env step of ``n_r`` robots counts ``n_r``).
     seed : int
-        PPO's seed and the first env reset seed (world ``k`` gets ``seed + k``).
+        PPO's seed and the first env reset seed (world ``k`` gets ``seed + k``); in
+        ``[0, 2**32 - 1]``, the range of SB3's seeding.
     out : str or Path, optional
         Folder for ``policy.npz``, ``model.zip``, ``vecnormalize.pkl``, the learning curve
         (CSV + PNG), checkpoints and TensorBoard logs. ``None``: nothing is written.
@@ -203,6 +205,12 @@ def train(
         Env options (``reward``, ``team_reward``, ``failures``) and Scenario fields, passed to
         ``infogather_v0.vector_env`` (or ``parallel_env``).
 
+    Raises
+    ------
+    ValueError
+        An argument of the wrong type (``n_envs='2'``, ``seed=1.5``, ``normalize='no'``) or out of
+        its range, named, before any env is built.
+
     Returns
     -------
     stable_baselines3.PPO
@@ -212,20 +220,12 @@ def train(
     torch, sb3, _ = require_rl()
     from stable_baselines3.common.vec_env import VecNormalize
 
-    if isinstance(total_timesteps, bool) or int(total_timesteps) < 1:
-        raise ValueError(f"total_timesteps: must be a positive integer, got {total_timesteps!r}")
-    if n_envs is not None and num_envs is not None and int(n_envs) != int(num_envs):
-        raise ValueError(f"n_envs, num_envs: give one of them, got {n_envs!r} and {num_envs!r}")
-    n_envs = num_envs if num_envs is not None else (n_envs if n_envs is not None else 2)
-    if isinstance(n_envs, bool) or int(n_envs) < 1:
-        raise ValueError(f"num_envs: must be an integer >= 1, got {n_envs!r}")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
-    if backend == "engine" and int(n_cpus) > 1:
-        raise ValueError("n_cpus: worker processes are SuperSuit's (backend='supersuit'); the "
-                         f"engine steps every world in this process, got n_cpus={n_cpus!r}")
-    if not isinstance(centralized_critic, bool):
-        raise ValueError(f"centralized_critic: must be True or False, got {centralized_critic!r}")
+    n_envs, seed, n_cpus = _check_train_args(total_timesteps, seed, n_envs, num_envs, backend,
+                                             n_cpus, max_cycles, torch_threads, verbose)
+    tensorboard, normalize, centralized_critic, progress_bar = (
+        check_bool(name, value) for name, value in (
+            ("tensorboard", tensorboard), ("normalize", normalize),
+            ("centralized_critic", centralized_critic), ("progress_bar", progress_bar)))
     if centralized_critic and backend != "engine":
         raise ValueError("centralized_critic: needs backend='engine' (the engine appends each "
                          f"world's state() to the observations), got backend={backend!r}")
@@ -303,6 +303,29 @@ def train(
         _write_curve(curve.rows, out)
         (out / "train.json").write_text(json.dumps(model.train_stats, indent=2))
     return model
+
+
+def _check_train_args(total_timesteps, seed, n_envs, num_envs, backend, n_cpus, max_cycles,
+                      torch_threads, verbose) -> tuple[int, int, int]:
+    """:func:`train`'s integer arguments checked (``ValueError`` naming one); ``(n_envs, seed, n_cpus)``."""
+    check_int("total_timesteps", total_timesteps, 1)
+    check_int("max_cycles", max_cycles, 1)
+    check_int("verbose", verbose, 0, 2)
+    if torch_threads is not None:
+        check_int("torch_threads", torch_threads, 1, 4096)
+    given = {k: check_int(k, v, 1) for k, v in (("n_envs", n_envs), ("num_envs", num_envs))
+             if v is not None}
+    if len(set(given.values())) > 1:
+        raise ValueError(f"n_envs, num_envs: give one of them, got {n_envs!r} and {num_envs!r}")
+    n_envs = next(iter(given.values()), 2)
+    seed = check_int("seed", seed, 0, SB3_MAX_SEED)  # PPO's seed (32 bits); worlds get seed + k
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: must be one of {BACKENDS}, got {backend!r}")
+    n_cpus = check_int("n_cpus", n_cpus, 0, max(n_envs, 1))
+    if backend == "engine" and n_cpus > 1:
+        raise ValueError("n_cpus: worker processes are SuperSuit's (backend='supersuit'); the "
+                         f"engine steps every world in this process, got n_cpus={n_cpus!r}")
+    return n_envs, seed, n_cpus
 
 
 def _write_curve(rows: list[dict], out: Path) -> None:

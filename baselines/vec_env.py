@@ -20,6 +20,8 @@ from infogather_env import infogather_v0
 from infogather_env.belief import entropy_bits
 from infogather_env.env import observation_layout
 
+from .arguments import check_bool, check_int, check_seed
+
 __all__ = ["make_vec_env", "final_entropy_from_obs", "require_rl"]
 
 
@@ -84,8 +86,8 @@ def _seeded_wrapper_class():
             self._last_obs = None
 
         def seed(self, seed=None):
-            self._next_seed = None if seed is None else int(seed)
-            return [None if seed is None else int(seed) + i for i in range(self.num_envs)]
+            self._next_seed = seed = check_seed("seed", seed, n=self.num_envs)
+            return [None if seed is None else seed + i for i in range(self.num_envs)]
 
         def get_attr(self, attr_name, indices=None):
             if attr_name == "render_mode":
@@ -137,12 +139,13 @@ def make_vec_env(
     n_envs : int
         Env copies concatenated by SuperSuit; the VecEnv has ``n_envs * n_robots`` slots.
     seed : int, optional
-        Seed of the next ``reset`` (copy ``j`` gets ``seed + j``); ``venv.seed(s)`` sets it
-        again, as ``PPO(seed=s)`` does.
+        Seed of the next ``reset`` (copy ``j`` gets ``seed + j``, at most ``2**63 - 1``);
+        ``venv.seed(s)`` sets it again, as ``PPO(seed=s)`` does.
     max_cycles : int
         Episode length (env steps).
     n_cpus : int
-        SuperSuit ``num_cpus``: 0 or 1 steps the copies in this process (reproducible).
+        SuperSuit ``num_cpus``, at most ``n_envs``: 0 or 1 steps the copies in this process
+        (reproducible).
     monitor : bool
         Wrap in SB3's ``VecMonitor`` (episode returns and ``final_entropy_bits`` in the infos).
     **overrides
@@ -159,19 +162,20 @@ def make_vec_env(
     _, _, ss = require_rl()
     from stable_baselines3.common.vec_env import VecMonitor
 
-    if isinstance(n_envs, bool) or int(n_envs) < 1:
-        raise ValueError(f"n_envs: must be an integer >= 1, got {n_envs!r}")
-    if seed is not None and (isinstance(seed, bool) or int(seed) < 0):
-        raise ValueError(f"seed: must be a non-negative integer or None, got {seed!r}")
+    n_envs = check_int("n_envs", n_envs, 1)
+    seed = check_seed("seed", seed, n=n_envs)  # copy j is reset with seed + j
+    max_cycles = check_int("max_cycles", max_cycles, 1)
+    n_cpus = check_int("n_cpus", n_cpus, 0, max(n_envs, 1))  # a worker process per copy at most
+    monitor = check_bool("monitor", monitor)
     penv = infogather_v0.parallel_env(scenario=scenario, max_cycles=max_cycles, **overrides)
     sc = penv.unwrapped.scenario
     if overrides.get("failures"):
         penv = ss.black_death_v3(penv)
     vec = ss.pettingzoo_env_to_vec_env_v1(penv)
-    vec = ss.concat_vec_envs_v1(vec, int(n_envs), num_cpus=int(n_cpus), base_class="gymnasium")
+    vec = ss.concat_vec_envs_v1(vec, n_envs, num_cpus=n_cpus, base_class="gymnasium")
     vec = _seeded_wrapper_class()(vec, sc.n_cells, sc.n_values)
     if seed is not None:
-        vec.seed(int(seed))
+        vec.seed(seed)
     if monitor:
         vec = VecMonitor(vec, info_keywords=("final_entropy_bits",))
     vec.scenario = sc

@@ -285,3 +285,89 @@ def test_ppo_learns_to_beat_random_on_held_out_seeds():
     # and it learned from the robots' own utility: more reward than random too
     assert trained["mean_reward"] > random["mean_reward"] + 3.0, (
         trained["episode_rewards"], random["episode_rewards"])
+
+
+# --------------------------------------------------------------------- argument checks of the helpers
+def _no_env(monkeypatch):
+    """Make building any env fail loudly: a refused argument must be refused before that."""
+    def built(*args, **kwargs):
+        raise AssertionError("an env was built before the arguments were checked")
+
+    from baselines import engine_vec_env, vec_env
+
+    monkeypatch.setattr(vec_env.infogather_v0, "parallel_env", built)
+    monkeypatch.setattr(engine_vec_env.infogather_v0, "vector_env", built)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(n_envs="2"), "n_envs"), (dict(n_envs=1.7), "n_envs"), (dict(n_envs=True), "n_envs"),
+    (dict(n_envs=2.0), "n_envs"), (dict(n_envs=0), "n_envs"),
+    (dict(seed="5"), "seed"), (dict(seed=5.0), "seed"), (dict(seed=False), "seed"),
+    (dict(seed=-1), "seed"), (dict(seed=2**63), "seed"),
+    (dict(n_envs=2, seed=2**63 - 1), "seed"),  # copy 1 would get 2**63
+    (dict(max_cycles="10"), "max_cycles"), (dict(max_cycles=0), "max_cycles"),
+    (dict(n_cpus="0"), "n_cpus"), (dict(n_cpus=-1), "n_cpus"), (dict(n_envs=2, n_cpus=3), "n_cpus"),
+    (dict(monitor="no"), "monitor"), (dict(monitor=1), "monitor"),
+])
+def test_make_vec_env_refuses_coerced_arguments(monkeypatch, kwargs, name):
+    _no_env(monkeypatch)
+    with pytest.raises(ValueError, match=f"^{name}: "):
+        ppo.make_vec_env("indoor", **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(num_envs="2"), "num_envs"), (dict(num_envs=1.7), "num_envs"), (dict(num_envs=False), "num_envs"),
+    (dict(seed="5"), "seed"), (dict(seed=np.float64(5)), "seed"), (dict(seed=True), "seed"),
+    (dict(num_envs=3, seed=2**63 - 2), "seed"),  # world 2 would get 2**63
+    (dict(max_cycles=2.5), "max_cycles"),
+    (dict(bootstrap_truncation="no"), "bootstrap_truncation"),
+    (dict(bootstrap_truncation=0), "bootstrap_truncation"),
+    (dict(bootstrap_truncation=None), "bootstrap_truncation"),
+    (dict(critic_state="yes"), "critic_state"), (dict(monitor="no"), "monitor"),
+])
+def test_engine_vec_env_refuses_coerced_arguments(monkeypatch, kwargs, name):
+    _no_env(monkeypatch)
+    with pytest.raises(ValueError, match=f"^{name}: "):
+        ppo.make_engine_vec_env("indoor", **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    (dict(n_envs="2"), "n_envs"), (dict(num_envs=1.7), "num_envs"), (dict(num_envs=True), "num_envs"),
+    (dict(seed="5"), "seed"), (dict(seed=1.0), "seed"), (dict(seed=None), "seed"),
+    (dict(seed=2**32), "seed"),  # SB3's set_random_seed takes 32 bits
+    (dict(total_timesteps="100"), "total_timesteps"), (dict(total_timesteps=1e3), "total_timesteps"),
+    (dict(max_cycles="10"), "max_cycles"), (dict(n_cpus="0"), "n_cpus"),
+    (dict(backend="supersuit", n_envs=2, n_cpus=3), "n_cpus"),
+    (dict(normalize="no"), "normalize"), (dict(tensorboard=1), "tensorboard"),
+    (dict(progress_bar="yes"), "progress_bar"), (dict(centralized_critic="no"), "centralized_critic"),
+    (dict(torch_threads=0), "torch_threads"), (dict(torch_threads=True), "torch_threads"),
+    (dict(verbose="1"), "verbose"),
+])
+def test_train_refuses_coerced_arguments_before_building_anything(monkeypatch, tmp_path, kwargs, name):
+    _no_env(monkeypatch)
+    with pytest.raises(ValueError, match=f"^{name}: "):
+        ppo.train("indoor", total_timesteps=kwargs.pop("total_timesteps", 100),
+                  out=tmp_path / "never", **kwargs)
+    assert not (tmp_path / "never").exists()
+
+
+def test_the_helpers_take_numpy_integers_and_booleans_and_the_largest_seeds():
+    vec = ppo.make_engine_vec_env("indoor", num_envs=np.int64(2), seed=np.int64(2**63 - 2),
+                                  max_cycles=np.int32(5), bootstrap_truncation=np.bool_(False),
+                                  **{k: v for k, v in TINY.items() if k != "max_cycles"})
+    try:
+        assert vec.seed(np.int64(7)) == [7] * 5 + [8] * 5
+        with pytest.raises(ValueError, match="^seed: "):
+            vec.seed("7")
+        with pytest.raises(ValueError, match="^seed: "):
+            vec.seed(2**63 - 1)  # world 1 would get 2**63
+    finally:
+        vec.close()
+    vec = ppo.make_vec_env("indoor", n_envs=np.int64(2), seed=np.int64(3), monitor=np.bool_(False),
+                           **TINY)
+    try:
+        assert vec.seed(np.int64(4))[:2] == [4, 5]
+        with pytest.raises(ValueError, match="^seed: "):
+            vec.seed(4.0)
+    finally:
+        vec.close()
