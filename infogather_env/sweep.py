@@ -44,7 +44,7 @@ anything but a regular file) where a run, claim or result file belongs is refuse
 run starts. A read-only ``DIR`` whose runs are all present still gives its summary (printed,
 not rewritten).
 
-**Limits.** A sweep plans every run before it starts one: at most ``MAX_RUNS`` (100,000) runs
+**Limits.** A sweep plans every run before it starts one: at most ``MAX_RUNS`` (10,000) runs
 (grid cells x runs), ``MAX_JOBS`` (1,024) local workers, seeds ``seed .. seed + runs - 1`` within
 an int64. Grid values that give the same Scenario after validation (``1`` and ``1.0`` for a float
 field) are one grid value, the first given, in the summary and in ``config.json`` alike.
@@ -111,7 +111,7 @@ RUN_FORMAT = 2  # bump when the run file's layout or the meaning of its arrays c
 NEVER_MOVED_FRACTION = 0.01  # a robot "moved" once it travelled 1 % of one step's max distance
 _Z95 = 1.96
 MAX_INT = 2**63 - 1  # largest int64: seeds and counts beyond it overflow numpy's integers
-MAX_RUNS = 100_000  # runs in one sweep (grid cells x runs): every run's spec is built up front
+MAX_RUNS = 10_000  # runs in one sweep (cells x runs): each run's key is hashed before any starts
 MAX_JOBS = 1024  # local worker processes (or CPUs of a local Ray instance)
 _POLL_S = 0.25
 CLAIM_HEARTBEAT_S = 30.0  # a sweep touches its claim files this often while it runs them

@@ -150,7 +150,7 @@ def _refused_before_work(capsys, argv, *words):
     (["run", "indoor", "--seed", BIG], "--seed"),
     (["run", "indoor", "--steps", BIG], "--steps"),
     (["sweep", "indoor", "--runs", BIG], "--runs"),
-    (["sweep", "indoor", "--runs", "100001"], "--runs"),
+    (["sweep", "indoor", "--runs", "10001"], "--runs"),
     (["sweep", "indoor", "--steps", BIG], "--steps"),
     (["sweep", "indoor", "--jobs", BIG], "--jobs"),
     (["sweep", "indoor", "--jobs", "1025"], "--jobs"),

@@ -549,7 +549,7 @@ def test_grid_values_equal_after_validation_are_one_cell_in_summary_and_config(t
 def test_sweep_limits_are_checked_before_anything_is_planned(tmp_path):
     for kw, match in [
         (dict(runs=sweep.MAX_RUNS, rounds=[0, 1]), "runs: .* 2 grid cells"),
-        (dict(runs=sweep.MAX_RUNS + 1), r"runs: must be an integer in \[1, 100000\]"),
+        (dict(runs=sweep.MAX_RUNS + 1), r"runs: must be an integer in \[1, 10000\]"),
         (dict(runs=2, seed=2**63 - 1), r"seed: must be an integer in \[0, 9223372036854775806\]"),
         (dict(jobs=sweep.MAX_JOBS + 1), "jobs"),
         (dict(steps=2**63), "steps"),
