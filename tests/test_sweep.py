@@ -612,7 +612,9 @@ def test_a_dead_hosts_claim_expires_and_the_sweep_takes_the_run_over(local_sweep
     assert ran == [path.stem] and not claim.exists()
     assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
                              progress=False)
-    with np.load(path) as new, np.load(__import__("io").BytesIO(data)) as before:
+    import io
+
+    with np.load(path) as new, np.load(io.BytesIO(data)) as before:
         np.testing.assert_array_equal(new["mean_entropy_bits"], before["mean_entropy_bits"])
 
 
