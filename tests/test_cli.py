@@ -384,7 +384,7 @@ def test_an_out_too_long_for_the_os_is_refused_and_nothing_created(capsys, tmp_p
 
 
 @pytest.mark.parametrize("head", [["train", "indoor"], ["eval", "random"]])
-def test_train_and_eval_refuse_an_out_that_is_a_file(capsys, a_file, head):
+def test_train_and_eval_refuse_an_out_file_before_any_work(capsys, a_file, head):
     _refused_before_work(capsys, [*head, "--out", str(a_file)], "--out", "is a file")
 
 
