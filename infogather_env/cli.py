@@ -295,7 +295,7 @@ def _check_args(args) -> None:
     from .scenarios import parse_overrides
     from .sweep import check_path
 
-    overrides = parse_overrides(args.overrides)
+    overrides = parse_overrides(getattr(args, "overrides", None) or [])  # benchmark has no --set
     for dest, (low, high) in _int_bounds(args).items():
         value = getattr(args, dest, None)
         if value is not None:
