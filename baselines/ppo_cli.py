@@ -107,3 +107,4 @@ def eval_command(args) -> int:
     plot_entropy_curves(results, out / "eval_entropy.png")
     print(f"wrote {out / 'eval.csv'}, {out / 'eval_curves.csv'} and {out / 'eval_entropy.png'}")
     return 0
+

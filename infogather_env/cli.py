@@ -2,95 +2,31 @@
 
 Every subcommand takes ``--set FIELD=VALUE`` (repeatable) to override Scenario fields. Bad input
 ends with a one-line message naming what was wrong and exit code 2, before anything long starts.
-The command line is the one place that turns a policy's name (``baselines.POLICIES``) or a saved
-model's path into the policy factory the runner, the sweep and the benchmark take.
+Policies and the ``train`` / ``eval`` commands come from the entry points that ``baselines`` (or
+any other package) registers (:mod:`.registry`): this package never imports them. The command
+line turns a policy's name, a saved model's path or ``module:factory`` into the policy factory
+the runner, the sweep and the benchmark take.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import signal
 import sys
-from pathlib import Path
+from types import SimpleNamespace
+
+from . import registry
+from .registry import CheckpointPolicy
 
 __all__ = ["main", "build_parser", "policy_factory", "CheckpointPolicy"]
 
 
-class CheckpointPolicy:
-    """A policy factory ``(env, seed=None) -> policy`` for a trained model saved on disk.
-
-    Identified in a sweep's run keys by the SHA-256 of the files it is loaded from: a
-    directory's regular files, or a model file and the ``vecnormalize.pkl`` beside it. The key
-    does not depend on ``trust_pickle``, which changes what may be read, not what a run does.
-
-    Parameters
-    ----------
-    path : str or Path
-        A training run's directory (its ``policy.npz``, else its ``model.zip``), its
-        ``policy.npz``, or its ``model.zip``.
-    trust_pickle : bool
-        Allow SB3's ``model.zip`` and ``vecnormalize.pkl``, whose loading unpickles (runs code
-        from the files): ``--trust-pickle``.
-    """
-
-    def __init__(self, path, trust_pickle: bool = False):
-        self.path = Path(path)
-        if not self.path.exists():
-            raise ValueError(f"policy: no saved model at {str(self.path)!r}")
-        if not isinstance(trust_pickle, bool):
-            raise ValueError(f"trust_pickle: must be True or False, got {trust_pickle!r}")
-        self.trust_pickle = trust_pickle
-        self._key = None
-
-    def _files(self) -> list[Path]:
-        if self.path.is_dir():
-            return sorted(p for p in self.path.iterdir() if p.is_file())
-        stats = self.path.parent / "vecnormalize.pkl"
-        return [self.path] + ([stats] if stats.exists() else [])
-
-    @property
-    def policy_key(self) -> dict:
-        """``{"checkpoint_sha256": ...}`` over the names and contents of the model's files."""
-        if self._key is None:
-            h = hashlib.sha256()
-            for f in self._files():
-                h.update(f.name.encode() + b"\0")
-                with open(f, "rb") as fh:
-                    for block in iter(lambda: fh.read(1 << 20), b""):
-                        h.update(block)
-            self._key = {"checkpoint_sha256": h.hexdigest()}
-        return self._key
-
-    def __call__(self, env, seed: int | None = None):
-        """Load the policy and bind it to ``env`` (deterministic: ``seed`` is unused).
-
-        ``baselines.policy_io.load_policy``, then ``check(env)``: an env whose observation
-        layout or width is not the policy's is refused (``ValueError``) before the first action.
-        """
-        from baselines.policy_io import load_policy
-
-        return load_policy(self.path, trust_pickle=self.trust_pickle).check(env)
-
-    def __repr__(self) -> str:
-        return f"CheckpointPolicy({str(self.path)!r})"
-
-
 def policy_factory(spec: str, trust_pickle: bool = False):
-    """The policy factory for ``--policy NAME|PATH``: a baseline's name, else a saved model.
+    """The policy factory for ``--policy NAME|PATH|module:factory`` (:mod:`.registry`).
 
     ``trust_pickle`` (``--trust-pickle``) is passed to :class:`CheckpointPolicy`.
     """
-    from baselines import POLICIES
-
-    from .paper import BaselinePolicy
-
-    if spec in POLICIES:
-        return BaselinePolicy(spec)
-    if not Path(spec).exists():
-        raise ValueError(f"--policy: {spec!r} is neither a baseline ({', '.join(sorted(POLICIES))}) "
-                         "nor a saved model's path")
-    return CheckpointPolicy(spec, trust_pickle=trust_pickle)
+    return registry.policy_factory(spec, trust_pickle=trust_pickle)
 
 
 def _policy_of(args):
@@ -172,37 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", default="runs/sweep")
     _add_trust_pickle(sweep)
 
-    train = sub.add_parser("train", help="train PPO with one shared policy (SB3, engine or SuperSuit)")
-    _add_common(train)
-    train.add_argument("--timesteps", type=int, default=100_000)
-    train.add_argument("--seed", type=int, default=0)
-    train.add_argument("--out", default="runs/train")
-    train.add_argument("--max-cycles", type=int, default=100)
-    train.add_argument("--envs", type=int, default=2, help="vectorized env copies")
-    train.add_argument("--num-envs", type=int, default=None, metavar="N",
-                       help="worlds stepped together by the vector engine (replaces --envs)")
-    train.add_argument("--tensorboard", action="store_true")
-    train.add_argument("--reward", choices=("utility", "entropy_drop"), default="utility")
-    train.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS",
-                       help="save a checkpoint every STEPS agent-steps (a positive integer)")
-    train.add_argument("--team-reward", action="store_true",
-                       help="every robot gets the team's mean reward (env option team_reward)")
-    train.add_argument("--centralized-critic", action="store_true",
-                       help="MAPPO-style value function on the world's state() (engine only)")
-
-    ev = sub.add_parser("eval", help="evaluate a saved model against baselines")
-    _add_common(ev, scenario=False)
-    ev.add_argument("model", help="a trained policy (DIR/policy.npz, read without pickle; or "
-                    "its folder; or SB3's model.zip, with --trust-pickle, for your own runs "
-                    "only), or a baseline name")
-    ev.add_argument("--scenario", default="indoor")
-    ev.add_argument("--against", default="gradient,random,lawnmower")
-    ev.add_argument("--episodes", type=int, default=5)
-    ev.add_argument("--seed", type=int, default=1000)
-    ev.add_argument("--max-cycles", type=int, default=100)
-    ev.add_argument("--out", default=None, help="directory for the table and the plot")
-    ev.add_argument("--reward", choices=("utility", "entropy_drop"), default="utility")
-    _add_trust_pickle(ev)
+    common = SimpleNamespace(add_common=_add_common, add_trust_pickle=_add_trust_pickle)
+    for command in registry.commands().values():  # train, eval, ...: registered by baselines
+        command.add_parser(sub, common)
 
     bench = sub.add_parser("bench", help="time the inference step and the env step vs the floor")
     _add_common(bench, scenario=False)
@@ -371,9 +279,7 @@ def main(argv: list[str] | None = None) -> int:
 
             _check_bench(args)
             return bench_command(args, policy_factory("gradient"))
-        from baselines.ppo_cli import eval_command, train_command
-
-        return train_command(args) if args.command == "train" else eval_command(args)
+        return registry.commands()[args.command].run(args)
     except ValueError as err:
         print(f"infogather {args.command}: error: {err}", file=sys.stderr)
         return 2

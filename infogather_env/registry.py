@@ -17,6 +17,7 @@ Every policy factory is called as ``factory(env, seed=None)`` and returns an obj
 from __future__ import annotations
 
 import functools
+import hashlib
 import importlib
 import inspect
 from importlib.metadata import entry_points
@@ -30,7 +31,7 @@ __all__ = [
     "policy_names",
     "commands",
     "NamedPolicy",
-    "FilePolicy",
+    "CheckpointPolicy",
     "policy_factory",
 ]
 
@@ -55,8 +56,12 @@ def policy_names() -> list[str]:
 
 
 def commands() -> dict:
-    """``{name: (add_parser, run)}`` of the registered extra commands (``train``, ``eval``, ...)."""
-    return {name: ep.load() for name, ep in _group(COMMAND_GROUP).items()}
+    """``{name: command}`` of the registered extra subcommands (``train``, ``eval``, ...).
+
+    A command has ``add_parser(subparsers, common)`` (``common.add_common(parser, scenario=True)``
+    adds ``--set``, ``common.add_trust_pickle(parser)`` the pickle opt-in) and ``run(args) -> int``.
+    """
+    return {name: ep.load() for name, ep in sorted(_group(COMMAND_GROUP).items())}
 
 
 class NamedPolicy:
@@ -97,33 +102,63 @@ class NamedPolicy:
         return f"NamedPolicy({self.name!r}{params})"
 
 
-class FilePolicy:
-    """A policy factory for a saved policy file, read by the registered loader.
+class CheckpointPolicy:
+    """A policy factory ``(env, seed=None) -> policy`` for a policy saved on disk.
 
-    The loader (``infogather.policy_loaders``, entry ``file``) reads data-only files without
-    unpickling; the policy it returns is checked against each env it is bound to (``check``).
+    The registered loader (``infogather.policy_loaders``, entry ``file``) reads it: data-only
+    ``policy.npz`` files without unpickling; SB3's ``model.zip`` / ``vecnormalize.pkl`` only with
+    ``trust_pickle=True`` (``--trust-pickle``), since loading them runs code from the files. The
+    policy is bound to each env with ``check(env)``, which refuses another observation layout.
+
+    Identified in a sweep's run keys by the SHA-256 of the files it is loaded from: a
+    directory's regular files, or a model file and the ``vecnormalize.pkl`` beside it. The key
+    does not depend on ``trust_pickle``, which changes what may be read, not what a run does.
 
     Parameters
     ----------
     path : str or Path
+        A training run's directory (its ``policy.npz``, else its ``model.zip``), its
+        ``policy.npz``, or its ``model.zip``.
+    trust_pickle : bool
     """
 
-    def __init__(self, path):
+    def __init__(self, path, trust_pickle: bool = False):
         self.path = Path(path)
         if not self.path.exists():
-            raise ValueError(f"policy: no saved policy at {str(self.path)!r}")
+            raise ValueError(f"policy: no saved model at {str(self.path)!r}")
+        if not isinstance(trust_pickle, bool):
+            raise ValueError(f"trust_pickle: must be True or False, got {trust_pickle!r}")
+        self.trust_pickle = trust_pickle
+        self._key = None
+
+    def _files(self) -> list[Path]:
+        if self.path.is_dir():
+            return sorted(p for p in self.path.iterdir() if p.is_file())
+        stats = self.path.parent / "vecnormalize.pkl"
+        return [self.path] + ([stats] if stats.exists() else [])
+
+    @property
+    def policy_key(self) -> dict:
+        """``{"checkpoint_sha256": ...}`` over the names and contents of the model's files."""
+        if self._key is None:
+            h = hashlib.sha256()
+            for f in self._files():
+                h.update(f.name.encode() + b"\0")
+                with open(f, "rb") as fh:
+                    for block in iter(lambda: fh.read(1 << 20), b""):
+                        h.update(block)
+            self._key = {"checkpoint_sha256": h.hexdigest()}
+        return self._key
+
+    def __call__(self, env, seed: int | None = None):
+        """Load the policy and bind it to ``env`` (deterministic: ``seed`` is unused)."""
         loaders = _group(LOADER_GROUP)
         if "file" not in loaders:
             raise ValueError("policy: no policy loader is registered (install the baselines package)")
-        self._loaded = loaders["file"].load()(self.path)
-
-    def __call__(self, env, seed: int | None = None):
-        """The loaded policy, checked against ``env`` (``ValueError`` on a layout mismatch)."""
-        check = getattr(self._loaded, "check", None)
-        return check(env) if check is not None else self._loaded
+        return loaders["file"].load()(self.path, trust_pickle=self.trust_pickle).check(env)
 
     def __repr__(self) -> str:
-        return f"FilePolicy({str(self.path)!r})"
+        return f"CheckpointPolicy({str(self.path)!r})"
 
 
 def _import_factory(spec: str):
@@ -139,19 +174,19 @@ def _import_factory(spec: str):
     return obj
 
 
-def policy_factory(spec):
+def policy_factory(spec, trust_pickle: bool = False):
     """The policy factory for ``NAME``, ``PATH`` (a saved policy) or ``module:factory``.
 
-    A callable is returned as it is.
+    A callable is returned as it is; ``trust_pickle`` is passed to :class:`CheckpointPolicy`.
     """
     if callable(spec) and not isinstance(spec, str):
         return spec
     spec = str(spec)
     if spec in _group(POLICY_GROUP):
         return NamedPolicy(spec)
-    if Path(spec).exists():
-        return FilePolicy(spec)
+    if spec and Path(spec).exists():
+        return CheckpointPolicy(spec, trust_pickle=trust_pickle)
     if ":" in spec:
         return _import_factory(spec)
-    raise ValueError(f"policy: {spec!r} is neither a registered policy ({', '.join(policy_names())}), "
-                     "a saved policy's path nor module:factory")
+    raise ValueError(f"--policy: {spec!r} is neither a baseline or other registered policy "
+                     f"({', '.join(policy_names())}), a saved model's path nor module:factory")
