@@ -156,14 +156,14 @@ def _imports(path):
     return found - {None}
 
 
-def test_layers_no_cycles_and_only_the_top_imports_baselines():
+def test_layers_no_cycles_and_nothing_imports_baselines():
     from pathlib import Path
 
     pkg = Path(plots.__file__).parent
     modules = {p.stem: p for p in pkg.glob("*.py")}
     graph = {m: sorted(i for i in _imports(p) if i in modules and i != m) for m, p in modules.items()}
     importers = sorted(m for m, p in modules.items() if "baselines" in _imports(p))
-    assert importers == ["cli", "paper"], importers
+    assert importers == [], importers  # policies and commands come by entry points (registry)
     for low in ("plots", "rollout", "env", "sweep", "runner", "bench"):  # below the paper drivers
         assert "paper" not in graph[low] and "figures" not in graph[low] and "cli" not in graph[low]
     state = {}
