@@ -87,6 +87,7 @@ __all__ = [
     "PPO_DEFAULTS",
     "BASELINES",
     "train",
+    "minibatch_size",
     "evaluate",
     "compare",
     "make_vec_env",
@@ -115,11 +116,13 @@ BACKENDS = ("engine", "supersuit")
 
 #: PPO hyperparameters used by :func:`train` (any of them can be replaced by ``ppo_kwargs``).
 #: A rollout is ``n_steps`` x ``n_envs`` x ``n_robots`` agent-steps (2560 for 2 indoor copies),
-#: cut into minibatches of 256; episodes are ``max_cycles`` steps long, so ``gamma = 0.99``
-#: reaches over most of one.
+#: cut into minibatches of ``batch_size``; ``None`` means 1/32 of the rollout and at least 256
+#: (256 for small rollouts; 2560 for 64 indoor worlds, so that the update does not cap the
+#: engine's rate); episodes are ``max_cycles`` steps long, so ``gamma = 0.99`` reaches over most
+#: of one.
 PPO_DEFAULTS: dict[str, Any] = {
     "n_steps": 256,
-    "batch_size": 256,
+    "batch_size": None,
     "n_epochs": 10,
     "learning_rate": 3e-4,
     "gamma": 0.99,
@@ -130,6 +133,13 @@ PPO_DEFAULTS: dict[str, Any] = {
     "max_grad_norm": 0.5,
     "policy_kwargs": {"net_arch": [64, 64]},
 }
+
+
+def minibatch_size(batch_size: int | None, rollout: int) -> int:
+    """PPO's minibatch: ``batch_size``, or 1/32 of the rollout and at least 256; at most a rollout."""
+    if batch_size is None:
+        batch_size = max(256, rollout // 32)
+    return min(int(batch_size), int(rollout))
 
 
 def train(
@@ -148,7 +158,7 @@ def train(
     ppo_kwargs: dict | None = None,
     normalize: bool = True,
     centralized_critic: bool = False,
-    torch_threads: int | None = 1,
+    torch_threads: int | None = None,
     progress_bar: bool = False,
     verbose: int = 0,
     **overrides,
@@ -196,7 +206,9 @@ def train(
         robot's own observation (:mod:`baselines.central_critic`; ``backend="engine"`` only).
         ``policy.npz`` holds the actor, which acts on the plain env.
     torch_threads : int, optional
-        Torch threads while training (restored afterwards); ``None`` leaves torch's setting.
+        Torch threads while training (restored afterwards); ``None`` leaves torch's setting
+        (every core). The env's kernels (numba) run during the rollout and torch's during the
+        update, one after the other, so both may use every core without oversubscribing them.
     progress_bar : bool
         Show a progress bar (SB3's with ``rich`` installed, else tqdm).
     verbose : int
@@ -251,8 +263,8 @@ def train(
     if normalize:
         vec = VecNormalize(vec, norm_obs=True, norm_reward=True, gamma=hp["gamma"])
     num_envs = vec.num_envs
-    # batch_size must not exceed a rollout
-    hp["batch_size"] = min(hp["batch_size"], hp["n_steps"] * num_envs)
+    rollout = hp["n_steps"] * num_envs
+    hp["batch_size"] = minibatch_size(hp["batch_size"], rollout)
     policy = "MlpPolicy"
     if centralized_critic:
         from .central_critic import CentralCriticPolicy
@@ -264,8 +276,7 @@ def train(
         policy, vec, seed=int(seed), verbose=verbose, device="cpu",
         tensorboard_log=str(out) if tensorboard else None, **hp,
     )
-    rollout_size = hp["n_steps"] * num_envs  # SB3 learns in whole rollouts
-    planned = -(-int(total_timesteps) // rollout_size) * rollout_size
+    planned = -(-int(total_timesteps) // rollout) * rollout  # SB3 learns in whole rollouts
     curve, cbs, sb3_bar = make_callbacks(
         out, checkpoint_every, num_envs, sc.n_robots, planned, progress_bar
     )

@@ -56,11 +56,19 @@ def check_threads(threads) -> int | None:
 
 @contextlib.contextmanager
 def kernel_threads(threads: int | None):
-    """Context manager: numba's parallel kernels on ``threads`` threads (None: all) in the block."""
+    """Context manager: numba's parallel kernels on ``threads`` threads in the block.
+
+    ``None`` keeps the calling thread's setting: every core (``NUMBA_NUM_THREADS``) unless the
+    process chose fewer with ``numba.set_num_threads`` (as a sweep's worker processes do, so that
+    ``jobs`` workers share the cores without oversubscribing them).
+    """
+    if threads is None:
+        yield
+        return
     import numba
 
     before = numba.get_num_threads()
-    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS if threads is None else threads)
+    numba.set_num_threads(threads)
     try:
         yield
     finally:

@@ -670,9 +670,27 @@ def load_runs(out, rounds: Sequence | None = None, seeds: Sequence[int] | None =
 
 
 # --------------------------------------------------------------------- backends
-def _watch_parent(parent: int) -> None:
-    """In a worker: ignore SIGINT (the driver decides) and exit as soon as the driver is gone."""
+def worker_threads(jobs: int, cores: int | None = None) -> int:
+    """Numba threads of each of ``jobs`` worker processes: ``max(1, cores // jobs)``.
+
+    The workers together never run more kernel threads than there are cores (``cores``: the
+    process's usable CPUs by default).
+    """
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, int(cores) // max(1, int(jobs)))
+
+
+def _watch_parent(parent: int, threads: int | None = None) -> None:
+    """In a worker: ignore SIGINT, exit when the driver is gone, set the kernels' threads.
+
+    SIGINT is the driver's to decide; ``threads`` is :func:`worker_threads`' share of the cores.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if threads is not None:
+        import numba
+
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
     def watch():
         while True:
@@ -692,7 +710,8 @@ def _execute_pool(specs, jobs: int, on_done) -> None:
     import multiprocessing
 
     ctx = multiprocessing.get_context("spawn")
-    pool = ctx.Pool(min(jobs, len(specs)), initializer=_watch_parent, initargs=(os.getpid(),))
+    workers = min(jobs, len(specs))
+    pool = ctx.Pool(workers, initializer=_watch_parent, initargs=(os.getpid(), worker_threads(workers)))
     try:
         for spec, arrays in pool.imap_unordered(_run_spec, specs):
             on_done(spec, arrays)

@@ -360,3 +360,22 @@ def test_threads_refuses_bad_values(bad):
         infogather_v0.vector_env(2, threads=bad)
     with pytest.raises(ValueError, match="threads"):
         infogather_v0.parallel_env(threads=bad)
+
+
+def test_kernel_threads_none_keeps_the_callers_setting():
+    import numba
+
+    from infogather_env._blas import kernel_threads
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two numba threads")
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        with kernel_threads(None):
+            assert numba.get_num_threads() == 1  # a sweep worker's share is kept
+        with kernel_threads(2):
+            assert numba.get_num_threads() == 2
+        assert numba.get_num_threads() == 1
+    finally:
+        numba.set_num_threads(before)

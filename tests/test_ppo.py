@@ -372,3 +372,12 @@ def test_the_helpers_take_numpy_integers_and_booleans_and_the_largest_seeds():
             vec.seed(4.0)
     finally:
         vec.close()
+
+
+def test_the_minibatch_scales_with_the_rollout():
+    from baselines.ppo import minibatch_size
+
+    assert minibatch_size(None, 2 * 5 * 256) == 256  # two indoor copies: as before
+    assert minibatch_size(None, 64 * 5 * 256) == 2560  # 64 worlds: 1/32 of the rollout
+    assert minibatch_size(None, 40) == 40 and minibatch_size(100, 50) == 50
+    assert minibatch_size(512, 81920) == 512

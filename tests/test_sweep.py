@@ -765,3 +765,16 @@ def test_the_address_probe_accepts_a_grpc_server_and_refuses_other_servers(monke
                         sweep.check_ray_address(address, "--address")
             finally:
                 t.join()
+
+
+def test_workers_share_the_cores_without_oversubscribing_them():
+    import multiprocessing
+    import os
+
+    import numba
+
+    assert sweep.worker_threads(2, cores=2) == 1 and sweep.worker_threads(1, cores=8) == 8
+    assert sweep.worker_threads(3, cores=8) == 2 and sweep.worker_threads(16, cores=2) == 1
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(1, initializer=sweep._watch_parent, initargs=(os.getpid(), 1)) as pool:
+        assert pool.apply(numba.get_num_threads) == 1
