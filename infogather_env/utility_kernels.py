@@ -243,6 +243,19 @@ _MAX_CODES = 1024  # V**K up to which patterns are found through a table of code
 
 
 @numba.njit(**_JIT)
+def _pattern_table(samples, cells, first, index, n_p):
+    """Each pattern's values on the footprint ``(n_p, K)`` int8 and its count ``(n_p,)``."""
+    values = np.empty((n_p, len(cells)), np.int8)
+    count = np.zeros(n_p)
+    for u in range(n_p):
+        for kk in range(len(cells)):
+            values[u, kk] = samples[first[u], cells[kk]]
+    for p in range(len(index)):
+        count[index[p]] += 1.0
+    return values, count
+
+
+@numba.njit(**_JIT)
 def _patterns(samples, cells, n_values):
     """Distinct rows of ``samples[:, cells]``: a table of codes for few cells, else a radix sort.
 
@@ -293,13 +306,7 @@ def _patterns(samples, cells, n_values):
             first[n_p] = order[p]
             n_p += 1
         index[order[p]] = n_p - 1
-    values = np.empty((n_p, k), np.int8)
-    count = np.zeros(n_p)
-    for u in range(n_p):
-        for kk in range(k):
-            values[u, kk] = samples[first[u], cells[kk]]
-    for p in range(n):
-        count[index[p]] += 1.0
+    values, count = _pattern_table(samples, cells, first, index, n_p)
     return index, values, count
 
 
@@ -323,13 +330,7 @@ def _coded_patterns(samples, cells, n_values):
             first[u] = p
             n_p += 1
         index[p] = u
-    values = np.empty((n_p, k), np.int8)
-    count = np.zeros(n_p)
-    for u in range(n_p):
-        for kk in range(k):
-            values[u, kk] = samples[first[u], cells[kk]]
-    for p in range(n):
-        count[index[p]] += 1.0
+    values, count = _pattern_table(samples, cells, first, index, n_p)
     return index, values, count
 
 
