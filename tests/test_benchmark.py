@@ -225,3 +225,12 @@ def test_the_command_refuses_bad_arguments(argv, match, capsys, tmp_path):
 
     assert main(["benchmark", "--out", str(tmp_path / "o"), *argv]) == 2
     assert match in capsys.readouterr().err
+
+
+def test_saved_policies_are_labelled_by_their_file(tmp_path):
+    (tmp_path / "run7").mkdir()
+    assert runner.policy_label(str(tmp_path / "run7" / "policy.npz")) == "run7"
+    assert runner.policy_label(str(tmp_path / "ppo_team_s1.npz")) == "ppo_team_s1"
+    assert runner.policy_label(str(tmp_path / "run7")) == "run7"
+    assert runner.policy_label("lawnmower") == "lawnmower"
+    assert runner.policy_label("pkg.mod:make") == "pkg.mod:make"

@@ -10,6 +10,7 @@ instance per world, fed that world's observations.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -124,8 +125,14 @@ def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | 
 
 
 def policy_label(spec) -> str:
-    """A short name for a policy spec (its name, file name or ``module:factory``)."""
+    """A short name for a policy spec: its name, ``module:factory`` or a saved policy's stem.
+
+    A saved policy is named by its file stem, or by its folder for ``DIR`` and ``DIR/policy.npz``.
+    """
     if isinstance(spec, str):
+        path = Path(spec)
+        if spec and (path.suffix == ".npz" or path.is_dir()):
+            return path.name if path.is_dir() else (path.parent.name if path.stem == "policy" else path.stem)
         return spec
     return getattr(spec, "name", None) or repr(spec)
 
