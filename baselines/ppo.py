@@ -116,13 +116,13 @@ BACKENDS = ("engine", "supersuit")
 
 #: PPO hyperparameters used by :func:`train` (any of them can be replaced by ``ppo_kwargs``).
 #: A rollout is ``n_steps`` x ``n_envs`` x ``n_robots`` agent-steps (2560 for 2 indoor copies),
-#: cut into minibatches of ``batch_size``; ``None`` means 1/32 of the rollout and at least 256
-#: (256 for small rollouts; 2560 for 64 indoor worlds, so that the update does not cap the
-#: engine's rate); episodes are ``max_cycles`` steps long, so ``gamma = 0.99`` reaches over most
-#: of one.
+#: cut into minibatches of ``batch_size`` (``None``: 1/32 of the rollout, at least 256; with 64
+#: indoor worlds that is 2560 and the update no longer caps the engine's rate, but each rollout
+#: then gives a tenth of the gradient steps: see docs/TRAINING.md); episodes are ``max_cycles``
+#: steps long, so ``gamma = 0.99`` reaches over most of one.
 PPO_DEFAULTS: dict[str, Any] = {
     "n_steps": 256,
-    "batch_size": None,
+    "batch_size": 256,
     "n_epochs": 10,
     "learning_rate": 3e-4,
     "gamma": 0.99,
@@ -158,7 +158,7 @@ def train(
     ppo_kwargs: dict | None = None,
     normalize: bool = True,
     centralized_critic: bool = False,
-    torch_threads: int | None = None,
+    torch_threads: int | None = 1,
     progress_bar: bool = False,
     verbose: int = 0,
     **overrides,
@@ -208,7 +208,8 @@ def train(
     torch_threads : int, optional
         Torch threads while training (restored afterwards); ``None`` leaves torch's setting
         (every core). The env's kernels (numba) run during the rollout and torch's during the
-        update, one after the other, so both may use every core without oversubscribing them.
+        update, one after the other, so both may use every core without oversubscribing them;
+        with the default minibatch of 256 one torch thread is faster (docs/TRAINING.md).
     progress_bar : bool
         Show a progress bar (SB3's with ``rich`` installed, else tqdm).
     verbose : int
