@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from infogather_env.validation import check_int_in
+
 __all__ = ["MAX_INT", "SB3_MAX_SEED", "check_int", "check_bool", "check_seed"]
 
 #: largest int64: counts and seeds beyond it overflow numpy's integers
@@ -22,10 +24,7 @@ SB3_MAX_SEED = 2**32 - 1
 
 def check_int(name: str, value, low: int, high: int = MAX_INT) -> int:
     """``value`` as a Python int in ``[low, high]``; else a ``ValueError`` naming ``name``."""
-    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer))
-            or not low <= value <= high):
-        raise ValueError(f"{name}: must be an integer in [{low}, {high}], got {value!r}")
-    return int(value)
+    return check_int_in(value, name, low, high)
 
 
 def check_bool(name: str, value) -> bool:

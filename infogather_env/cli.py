@@ -17,6 +17,7 @@ from types import SimpleNamespace
 
 from . import registry
 from .registry import CheckpointPolicy
+from .validation import check_int_in
 
 __all__ = ["main", "build_parser", "policy_factory", "CheckpointPolicy"]
 
@@ -160,11 +161,6 @@ def _check_bench(args) -> None:
     _check_bench_lists(args, overrides)
 
 
-def _check_int(flag: str, value, low: int, high: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise ValueError(f"{flag}: must be an integer in [{low}, {high}], got {value!r}")
-
-
 def _int_bounds(args) -> dict[str, tuple[int, int]]:
     """``dest -> (low, high)`` of the integer flags of ``args.command``.
 
@@ -207,7 +203,7 @@ def _check_args(args) -> None:
     for dest, (low, high) in _int_bounds(args).items():
         value = getattr(args, dest, None)
         if value is not None:
-            _check_int("--" + dest.replace("_", "-"), value, low, high)
+            check_int_in(value, "--" + dest.replace("_", "-"), low, high)
     if getattr(args, "out", None) is not None:
         out = check_path("--out", args.out)
         if out.exists() and not out.is_dir():

@@ -83,6 +83,7 @@ from pathlib import Path
 import numpy as np
 
 from .runner import prepare_out
+from .validation import check_int_in
 
 __all__ = [
     "SUMMARY_COLUMNS",
@@ -912,18 +913,11 @@ def _grid_values(field: str, values) -> list:
     return vals
 
 
-def _check_int(name: str, val, low: int, high: int = MAX_INT) -> int:
-    if (isinstance(val, bool) or not isinstance(val, (int, np.integer))
-            or not low <= val <= high):
-        raise ValueError(f"{name}: must be an integer in [{low}, {high}], got {val!r}")
-    return int(val)
-
-
 def _check_counts(runs, steps, jobs, seed) -> tuple[int, int, int, int]:
     """``runs, steps, jobs, seed`` as ints in their ranges (the last seed fits an int64)."""
-    runs, steps = _check_int("runs", runs, 1, MAX_RUNS), _check_int("steps", steps, 1)
-    jobs = _check_int("jobs", jobs, 1, MAX_JOBS)
-    seed = _check_int("seed", seed, 0, MAX_INT - runs + 1)  # seeds seed .. seed + runs - 1
+    runs, steps = check_int_in(runs, "runs", 1, MAX_RUNS), check_int_in(steps, "steps", 1)
+    jobs = check_int_in(jobs, "jobs", 1, MAX_JOBS)
+    seed = check_int_in(seed, "seed", 0, MAX_INT - runs + 1)  # seeds seed .. seed + runs - 1
     return runs, steps, jobs, seed
 
 

@@ -31,6 +31,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from .infogather_v0 import vector_env
+from .validation import check_seed
 
 __all__ = ["InfoGatherTorchEnv", "GROUP"]
 
@@ -153,10 +154,7 @@ class InfoGatherTorchEnv(EnvBase):
         return self._out(obs, state, rewards, term, trunc, ended)
 
     def _set_seed(self, seed: int | None) -> None:
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
-                                 or seed < 0):
-            raise ValueError(f"seed: must be an integer >= 0 or None, got {seed!r}")
-        self._seed = None if seed is None else int(seed)
+        self._seed = check_seed(seed)
 
     def state_array(self) -> np.ndarray:
         """Every world's global state now: ``(num_envs, state_dim)`` float32."""

@@ -31,6 +31,7 @@ __all__ = [
     "check_actions",
     "check_bool",
     "check_int",
+    "check_int_in",
     "check_real",
     "check_real_array",
     "check_seed",
@@ -67,6 +68,13 @@ def check_int(value, name: str, low: int, high: int = INT64_MAX) -> int:
     if not _is_int(value) or not low <= value <= high:
         top = " and < 2**63" if high == INT64_MAX else f" and <= {high}"
         raise ValueError(f"{name}: must be an integer >= {low}{top}, got {_describe(value)}")
+    return int(value)
+
+
+def check_int_in(value, name: str, low: int, high: int = INT64_MAX) -> int:
+    """:func:`check_int` with the range written ``[low, high]`` (the command line's wording)."""
+    if not _is_int(value) or not low <= value <= high:
+        raise ValueError(f"{name}: must be an integer in [{low}, {high}], got {value!r}")
     return int(value)
 
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from .. import __version__, registry
 from ..infogather_v0 import vector_env
+from ..validation import check_int, check_seed
 from .metrics import EpisodeBatch, curve_band, episode_metrics, paired, summarize
 from .tasks import TASKS, Task, get_task
 
@@ -157,11 +158,9 @@ def _task_result(task: Task, batch: EpisodeBatch, reference: EpisodeBatch | None
 
 def _check_run_args(tasks, episodes, seed) -> list[str]:
     keys = list(TASKS) if tasks is None else [get_task(k).key for k in tasks]
-    if episodes is not None and (isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer))
-                                 or episodes < 1):
-        raise ValueError(f"episodes: must be an integer >= 1, got {episodes!r}")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-        raise ValueError(f"seed: must be an integer >= 0, got {seed!r}")
+    if episodes is not None:
+        check_int(episodes, "episodes", 1)
+    check_seed(seed)
     return keys
 
 
