@@ -11,9 +11,11 @@ from . import infogather_v0, scenarios, world
 from .env import InfoGatherEnv, observation_layout
 from .gym_view import GYM_IDS  # noqa: F401  (import registers infogather/Indoor-v0 ...)
 from .scenarios import Scenario
+from .spec import EnvSpec
 from .vector_env import InfoGatherVectorEnv
 
 __all__ = [
+    "EnvSpec",
     "InfoGatherEnv",
     "InfoGatherVectorEnv",
     "Scenario",

@@ -184,8 +184,8 @@ def _int_bounds(args) -> dict[str, tuple[int, int]]:
 
 def _check_worlds(flag: str, worlds: int, scenario: str, overrides: dict) -> None:
     """Refuse more worlds of ``scenario`` than the available memory holds."""
-    from .env import MEMORY_CAP_BYTES, _available_memory_bytes, memory_estimate_bytes
     from .scenarios import get
+    from .spec import MEMORY_CAP_BYTES, _available_memory_bytes, memory_estimate_bytes
 
     need = worlds * memory_estimate_bytes(get(scenario, **overrides))
     limit = _available_memory_bytes() or MEMORY_CAP_BYTES

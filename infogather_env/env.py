@@ -152,8 +152,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import os
-import warnings
 from typing import Any
 
 import gymnasium
@@ -167,6 +165,18 @@ from .engine import REWARDS, observation_layout  # one layout for the single env
 from .exact import FactoredFilter
 from .physics import BatchedPhysics
 from .scenarios import Scenario, get
+from .spec import (  # the bounds and the memory check, re-exported: env.py was their home
+    MEMORY_CAP_BYTES,
+    _check_float32,
+    _check_memory,
+    _warn_degenerate,
+    gradient_bound_bits,
+    memory_estimate_bytes,
+    observation_bounds,
+    state_bounds,
+    state_layout,
+    utility_bound_bits,
+)
 from .validation import (
     UnknownAgentError,
     as_real_array,
@@ -191,187 +201,6 @@ __all__ = [
     "MEMORY_CAP_BYTES",
     "REWARDS",
 ]
-
-#: memory limit of an env where the machine's available memory cannot be read
-MEMORY_CAP_BYTES = 64 * 2**30
-
-
-def utility_bound_bits(sc: Scenario) -> float:
-    """``U_max = log2 min(n_x, n_y, V**n_w)``: the mutual information's bound (module docstring)."""
-    return float(min(np.log2(sc.n_state_samples), np.log2(sc.n_obs_samples),
-                     sc.n_cells * np.log2(sc.n_values)))
-
-
-def gradient_bound_bits(sc: Scenario) -> float:
-    """``G_max``: a guaranteed (loose) bound on ``|dU/dc|`` per axis, bits / m (module docstring).
-
-    ``max_i K(r[i]) phi[i] / r[i] * (U_max + 2/e)``: ``K(r)`` bounds the cells in a footprint of
-    radius ``r`` (:func:`_cells_in_reach`), ``phi[i] / r[i]`` the largest
-    ``|dq/dc| / (q (1 - q))`` over it (:func:`_falloff_factor`), ``U_max + 2/e`` nats the sum in
-    eq. (12) over the state and observation samples.
-    """
-    u_nats = utility_bound_bits(sc) / information.LOG2E
-    per_robot = [
-        _cells_in_reach(sc.partition.centers, r) * _falloff_factor(p, sc.min_accuracy, sc.sensor_profile) / r
-        for r, p in set(zip(sc.sensor_radii, sc.max_accuracy, strict=True))
-    ]
-    return float(max(per_robot) * (u_nats + 2.0 / np.e) * information.LOG2E)
-
-
-def _cells_in_reach(centers: np.ndarray, radius: float) -> int:
-    """Most cell centres a disk of ``radius`` can hold: ``max_m |{m' : |c_m' - c_m| <= 2 radius}|``.
-
-    Centres inside one disk are within ``2 radius`` of each other, so of any one of them.
-    """
-    from scipy.spatial import cKDTree
-
-    counts = cKDTree(centers).query_ball_point(centers, 2.0 * radius, return_length=True)
-    return int(np.max(counts))
-
-
-def _falloff_factor(p_max: float, q_0: float, profile: str) -> float:
-    """``phi = max (p_max - q_0) |g'(s)| / (q (1 - q))`` over ``s`` in ``[0, 1)``, ``q = q(s)``.
-
-    With ``q = q_0 + (p_max - q_0) g(s)`` both profiles give ``phi(q) = 2 sqrt((p_max - q_0)
-    |a - q|) / (q (1 - q))`` on ``q`` in ``[q_0, p_max]``: ``a = p_max`` for ``"quadratic"``
-    (``|g'| = 2 s``, ``s**2 = (p_max - q) / (p_max - q_0)``), ``a = q_0`` for ``"smooth_edge"``
-    (``|g'| = 2 (1 - s)``). ``d log phi / dq = 0`` is ``3 q**2 - (1 + 4 a) q + 2 a = 0``, so the
-    maximum is at an end or at a root of that quadratic inside the interval.
-    """
-    a = p_max if profile == "quadratic" else q_0
-    disc = (1.0 + 4.0 * a) ** 2 - 24.0 * a
-    roots = [((1.0 + 4.0 * a) + sign * np.sqrt(disc)) / 6.0 for sign in (-1.0, 1.0)] if disc >= 0 else []
-    qs = np.array([q_0, p_max, *(q for q in roots if q_0 <= q <= p_max)])
-    phi = 2.0 * np.sqrt((p_max - q_0) * np.abs(a - qs)) / (qs * (1.0 - qs))
-    return float(phi.max())
-
-
-def observation_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper bounds of an agent's observation, ``(obs_size,)`` float64 each."""
-    lay = observation_layout(sc.n_cells, sc.n_values)
-    lo_xy, hi_xy = (np.asarray(b, dtype=np.float64) for b in sc.bounds)
-    centers = sc.partition.centers
-    n = lay["time"].stop
-    low, high = np.zeros(n), np.zeros(n)
-    low[lay["position"]], high[lay["position"]] = lo_xy, hi_xy
-    high[lay["sensor_radius"]] = max(sc.sensor_radii)
-    high[lay["max_accuracy"]] = 1.0
-    high[lay["marginals"]] = 1.0
-    low[lay["cell_offsets"]] = (centers - hi_xy).ravel()
-    high[lay["cell_offsets"]] = (centers - lo_xy).ravel()
-    high[lay["n_neighbors"]] = high[lay["beta"]] = sc.n_robots
-    high[lay["utility"]] = utility_bound_bits(sc)
-    g = gradient_bound_bits(sc)
-    low[lay["utility_gradient"]], high[lay["utility_gradient"]] = -g, g
-    high[lay["time"]] = 1.0
-    return low, high
-
-
-def state_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper bounds of ``state()``, ``(state_size,)`` float64 each."""
-    nr, nw, v = sc.n_robots, sc.n_cells, sc.n_values
-    lo_xy, hi_xy = (np.asarray(b, dtype=np.float64) for b in sc.bounds)
-    low = [np.tile(lo_xy, nr), np.zeros(nr), np.zeros(nr), np.zeros(nr * nw * (v - 1)),
-           np.zeros(nw), [0.0]]
-    high = [np.tile(hi_xy, nr), np.ones(nr), np.full(nr, float(nr)), np.ones(nr * nw * (v - 1)),
-            np.full(nw, v - 1.0), [1.0]]
-    return np.concatenate(low), np.concatenate(high)
-
-
-def state_layout(sc: Scenario) -> dict[str, slice]:
-    """Named slices of ``state()`` (``InfoGatherEnv.state``), in :func:`state_bounds` order."""
-    nr, nw, v = sc.n_robots, sc.n_cells, sc.n_values
-    sizes = {"positions": 2 * nr, "alive": nr, "beta": nr, "marginals": nr * nw * (v - 1),
-             "truth": nw, "time": 1}
-    stops = np.cumsum(list(sizes.values()))
-    return {k: slice(int(b - n), int(b)) for (k, n), b in zip(sizes.items(), stops, strict=True)}
-
-
-#: the Scenario fields behind each bound, for the message of a bound that does not fit float32
-_BOUND_FIELDS = {
-    "position": "arena, start, safety_radius, sensor_radii, partition",
-    "positions": "arena, start, safety_radius, sensor_radii, partition",
-    "cell_offsets": "arena, start, safety_radius, sensor_radii, partition",
-    "sensor_radius": "sensor_radii",
-    "utility_gradient": "sensor_radii, max_accuracy",
-}
-
-
-def _check_float32(low: np.ndarray, high: np.ndarray, layout: dict[str, slice], what: str) -> None:
-    """``ValueError`` naming the slice (and its fields) whose bounds overflow float32."""
-    big = np.finfo(np.float32).max
-    for key, sl in layout.items():
-        lo, hi = low[sl], high[sl]
-        if not (np.all(np.abs(lo) <= big) and np.all(np.abs(hi) <= big)):
-            fields = _BOUND_FIELDS.get(key, key)
-            raise ValueError(
-                f"{fields}: the {what} bound of {key!r} ({np.abs(np.r_[lo, hi]).max():.3g}) "
-                f"exceeds float32's range ({big:.3g}); choose values of a smaller magnitude"
-            )
-
-
-def memory_estimate_bytes(sc: Scenario, n_worlds: int = 1) -> int:
-    """Bytes ``n_worlds`` worlds allocate for their largest arrays (a lower estimate).
-
-    Per world: particle states ``(n_r, n_x, n_w)`` int8 and their one-hot form
-    ``(n_r, n_x, n_w V)`` float64 (eq. 21), eq. (11)'s ``B`` ``(n_r, n_x, n_y)`` float64, the
-    observation samples ``(n_r, n_y, n_w)`` and their log-likelihoods before and after consensus
-    ``2 x (n_r, n_w V, n_y)`` float64, per-sample weights, and the disk graph ``(n_r, n_r)`` int8
-    with one ``(n_r, n_r)`` float64 of pairwise distances or consensus weights ``psi`` (eq. 17).
-    """
-    nr, nx, ny = sc.n_robots, sc.n_state_samples, sc.n_obs_samples
-    nw, v = sc.n_cells, sc.n_values
-    states = 2 * nr * nx * nw  # int8, before and after resampling
-    one_hot = 8 * nr * nx * nw * v
-    b = 8 * nr * nx * ny
-    obs = 8 * nr * ny * nw + 2 * 8 * nr * nw * v * ny
-    weights = 3 * 8 * nr * nx
-    pairs = 9 * nr * nr
-    return int(n_worlds) * int(states + one_hot + b + obs + weights + pairs)
-
-
-def _available_memory_bytes() -> int | None:
-    """``MemAvailable`` from /proc/meminfo (Linux), else None."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
-def _check_memory(sc: Scenario, n_worlds: int = 1) -> None:
-    """``ValueError`` giving the estimate when ``n_worlds`` worlds would not fit in memory."""
-    need = memory_estimate_bytes(sc, n_worlds)
-    avail = _available_memory_bytes()
-    limit, what = (avail, "the available memory") if avail else (MEMORY_CAP_BYTES, "MEMORY_CAP_BYTES")
-    if need > limit:
-        worlds = f"num_envs={n_worlds}, " if n_worlds != 1 else ""
-        raise ValueError(
-            f"{worlds}n_state_samples={sc.n_state_samples}, n_obs_samples={sc.n_obs_samples}, "
-            f"n_robots={sc.n_robots}, n_cells={sc.n_cells}: the env would allocate about "
-            f"{need / 2**30:.3g} GiB, more than {what} ({limit / 2**30:.3g} GiB)"
-        )
-
-
-def _warn_degenerate(sc: Scenario) -> None:
-    if sc.n_state_samples == 1:
-        warnings.warn(
-            "n_state_samples=1: the belief is a single state, so the utility is identically 0 "
-            "and the marginals carry no uncertainty", UserWarning, stacklevel=3,
-        )
-    if sc.stay_probability == 1.0:
-        warnings.warn(
-            "stay_probability=1: the transition model adds no noise, so resampled duplicate "
-            "states never diversify and a belief that has lost the truth cannot recover it",
-            UserWarning, stacklevel=3,
-        )
-
 
 def _check_max_cycles(value) -> int:
     """``value`` as an int if it is an integer in ``[1, 2**63)``, else ``ValueError``."""

@@ -66,8 +66,9 @@ import numpy as np
 
 from . import engine
 from ._blas import check_threads, kernel_threads, single_threaded
-from .env import InfoGatherEnv, _check_memory
+from .env import InfoGatherEnv
 from .scenarios import Scenario
+from .spec import _check_memory
 from .validation import check_actions, check_int, check_seed
 
 __all__ = ["InfoGatherVectorEnv"]

@@ -13,6 +13,7 @@ from pettingzoo.test.seed_test import data_equivalence
 
 from infogather_env import env as env_module
 from infogather_env import infogather_v0, scenarios
+from infogather_env import spec as spec_module
 
 SMALL = {"n_state_samples": 32, "n_obs_samples": 32}
 
@@ -148,7 +149,7 @@ def test_absurd_sample_counts_are_refused_with_an_estimate():
 
 @pytest.mark.parametrize("available", [2**30, None])
 def test_the_memory_limit_is_the_available_memory_or_the_cap(monkeypatch, available):
-    monkeypatch.setattr(env_module, "_available_memory_bytes", lambda: available)
+    monkeypatch.setattr(spec_module, "_available_memory_bytes", lambda: available)
     limit = available or env_module.MEMORY_CAP_BYTES
     # just above and below the limit: B (n_r n_x n_y float64) dominates with n_y = 4096
     sizes = {n: env_module.memory_estimate_bytes(scenarios.get("indoor", n_state_samples=n,
@@ -418,7 +419,7 @@ def test_unknown_agents_raise_an_error_that_is_both_value_and_key_error():
 
 def test_a_hundred_thousand_robot_env_is_refused_by_its_pairwise_arrays(monkeypatch):
     # one sample each: only the (n_r, n_r) disk graph and consensus weights are large, 84 GiB
-    monkeypatch.setattr(env_module, "_available_memory_bytes", lambda: 16 * 2**30)
+    monkeypatch.setattr(spec_module, "_available_memory_bytes", lambda: 16 * 2**30)
     with pytest.raises(ValueError, match="n_robots=100000.*GiB"):
         infogather_v0.parallel_env(scenario="swarm100", n_robots=100_000, n_state_samples=1,
                                    n_obs_samples=1)

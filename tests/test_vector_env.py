@@ -335,11 +335,12 @@ def test_memory_estimate_covers_every_world_before_anything_is_allocated(monkeyp
 
     from infogather_env import env as env_module
     from infogather_env import scenarios
+    from infogather_env import spec as spec_module
 
     sc = scenarios.get("indoor")
     one = env_module.memory_estimate_bytes(sc)
     assert env_module.memory_estimate_bytes(sc, 7) == 7 * one
-    monkeypatch.setattr(env_module, "_available_memory_bytes", lambda: 100 * one)
+    monkeypatch.setattr(spec_module, "_available_memory_bytes", lambda: 100 * one)
     infogather_v0.vector_env(100)  # fits
     tracemalloc.start()
     with pytest.raises(ValueError, match="num_envs=101") as err:
