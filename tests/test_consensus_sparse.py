@@ -30,11 +30,11 @@ def form(request, monkeypatch):
     weights (what components above ``DENSE_BLOCK_MAX`` use).
     """
     if request.param == "blocks":
-        monkeypatch.setattr(consensus, "_SMALL_BLOCK", 0)
+        monkeypatch.setattr(consensus.sparse, "_SMALL_BLOCK", 0)
     elif request.param == "blocks+csr_product":
-        monkeypatch.setattr(consensus, "_SMALL_BLOCK", 10**9)
+        monkeypatch.setattr(consensus.sparse, "_SMALL_BLOCK", 10**9)
     else:
-        monkeypatch.setattr(consensus, "DENSE_BLOCK_MAX", 0)
+        monkeypatch.setattr(consensus.sparse, "DENSE_BLOCK_MAX", 0)
     return request.param
 
 
@@ -75,7 +75,7 @@ def test_sparse_equals_dense_on_a_mixed_size_network(form):
 
 def test_default_thresholds_mix_batched_and_csr_products():
     """With the default thresholds a network with small and large components uses both products."""
-    n_big = consensus._SMALL_BLOCK + 8
+    n_big = consensus.sparse._SMALL_BLOCK + 8
     path = np.diag(np.ones(n_big - 1), 1) + np.diag(np.ones(n_big - 1), -1)  # connected, > small
     parts = [np.ones((3, 3)) - np.eye(3), path, np.zeros((1, 1)), random_disk_graph(20, 18, 3.0)]
     a = block_diagonal(parts).toarray()
@@ -110,7 +110,7 @@ def test_block_diagonal_worlds_equal_each_world_alone(rule, form):
 
 def test_identical_connected_worlds_take_the_contiguous_path(monkeypatch):
     """Equal connected worlds in order (the batched engine's layout) give each world's result."""
-    monkeypatch.setattr(consensus, "_SMALL_BLOCK", 0)  # batched products even for these small worlds
+    monkeypatch.setattr(consensus.sparse, "_SMALL_BLOCK", 0)  # batched products even for these small worlds
     world = np.ones((6, 6)) - np.eye(6)
     world[0, 5] = world[5, 0] = 0  # not complete: consensus takes more than one round
     pair = np.ones((2, 2)) - np.eye(2)  # a smaller world first: the equal ones start at robot 2
