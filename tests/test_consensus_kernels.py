@@ -75,9 +75,32 @@ def test_block_adjacency_is_the_live_robots_block_diagonal_graph():
     flat = np.flatnonzero(member.ravel())
     block = consensus.block_adjacency(kernel, degree, flat)
     assert sp.issparse(block) and block.has_canonical_format
-    expect = consensus.block_disk_graph(pos, 2.5, member).toarray()[np.ix_(flat, flat)]
+    expect = sp.block_diag(list(adj)).toarray()[np.ix_(flat, flat)]  # the numpy oracle's graphs
     np.testing.assert_array_equal(block.toarray(), expect)
     assert expect.any()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_disk_graph_shapes_are_the_numpy_oracle(seed):
+    """One network (dense and CSR) and the block-diagonal worlds: the oracle's links exactly."""
+    pos, member, adj, _ = random_worlds(seed, n_worlds=3, n=11, radius=1.8)
+    for w in range(3):
+        for active in (None, member[w]):
+            expect = oracle.disk_graphs(pos[w : w + 1], np.ones((1, 11), bool) if active is None
+                                        else member[w : w + 1], 1.8)[0]
+            dense = consensus.disk_graph(pos[w], 1.8, active)
+            csr = consensus.disk_graph(pos[w], 1.8, active, sparse=True)
+            assert dense.dtype == np.int8 and csr.dtype == np.int8 and csr.has_canonical_format
+            np.testing.assert_array_equal(dense, expect)
+            np.testing.assert_array_equal(csr.toarray(), expect)
+    block = consensus.block_disk_graph(pos, 1.8, member)
+    assert block.has_canonical_format and block.shape == (33, 33)
+    np.testing.assert_array_equal(block.toarray(), sp.block_diag(list(adj)).toarray())
+    assert adj.any() and not adj.all()
+    with pytest.raises(ValueError, match="positions"):
+        consensus.disk_graph(np.zeros((4, 3)), 1.0)
+    with pytest.raises(ValueError, match="active"):
+        consensus.disk_graph(np.zeros((4, 2)), 1.0, active=np.ones(3, bool))
 
 
 # --------------------------------------------------------------------------- dense weights

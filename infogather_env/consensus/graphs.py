@@ -1,10 +1,12 @@
 """Communication graphs: ideal disk graphs and their checks (Sec. IV).
 
 Robots closer than the communication radius (inclusive) are linked; failed or absent robots have
-no links. :func:`disk_graph` (one network, dense or CSR), :func:`block_disk_graph` (several worlds as one
-block-diagonal CSR adjacency), :func:`disk_graphs` (compiled, parallel over the robots of all
-worlds: the engine's) and :func:`block_adjacency` (a world-batched graph as the block-diagonal
-CSR adjacency of the robots taking part).
+no links. There is one computation of the links, compiled and parallel over the robots of all
+worlds (:func:`disk_graphs`, the engine's); :func:`disk_graph` (one network, dense or CSR) and
+:func:`block_disk_graph` (several worlds as one block-diagonal CSR adjacency) are its other
+shapes, and :func:`block_adjacency` turns a world-batched graph into the block-diagonal CSR
+adjacency of the robots taking part. The plain numpy form is the tests' oracle
+(``tests/oracle_consensus.py``).
 """
 
 from __future__ import annotations
@@ -24,7 +26,9 @@ __all__ = [
 def disk_graph(
     positions: np.ndarray, radius: float, active: np.ndarray | None = None, sparse: bool = False
 ):
-    """Ideal disk communication graph.
+    """Ideal disk communication graph of one network.
+
+    The one-world case of :func:`disk_graphs` (the same links bit for bit).
 
     Parameters
     ----------
@@ -34,43 +38,25 @@ def disk_graph(
     active : (n_robots,) bool, optional
         Inactive (failed) robots have no links.
     sparse : bool
-        Return a ``scipy.sparse`` CSR matrix, found with a k-d tree in ``O(n_r log n_r + edges)``
-        instead of all ``n_r^2`` distances; the same links.
+        Return a ``scipy.sparse`` CSR matrix (built from the dense graph, so its memory is
+        ``n_robots^2`` bytes while it is formed, as in the engine).
 
     Returns
     -------
-    (n_robots, n_robots) int8 array, or CSR int8 matrix if ``sparse``
+    (n_robots, n_robots) int8 array, or canonical CSR int8 matrix if ``sparse``
         Symmetric 0/1 adjacency without self loops.
     """
     positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 2 or positions.shape[1] != 2:
+        raise ValueError(f"positions: expected shape (n_robots, 2), got {positions.shape}")
     n = len(positions)
     keep = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
+    if keep.shape != (n,):
+        raise ValueError(f"active: expected shape ({n},), got {keep.shape}")
+    adjacency, degree = disk_graphs(positions[None], keep[None], radius)
     if sparse:
-        from scipy.spatial import cKDTree
-
-        if n == 0 or not np.isfinite(radius):
-            i, j = np.nonzero(~np.eye(n, dtype=bool))
-        else:
-            # candidates from the tree, then the same squared-distance test as the dense form
-            pairs = cKDTree(positions).query_pairs(radius * (1.0 + 1e-9) + 1e-300, output_type="ndarray")
-            i, j = pairs[:, 0], pairs[:, 1]
-        diff = positions[i] - positions[j]
-        ok = ((diff * diff).sum(axis=-1) <= radius * radius) & keep[i] & keep[j] & (i != j)
-        i, j = i[ok], j[ok]
-        rows, cols = np.concatenate([i, j]), np.concatenate([j, i])
-        adj = sp.csr_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n, n))
-        adj.sum_duplicates()
-        adj.data[:] = 1
-        return adj
-    # per axis: the (n, n, 2) difference array and its sum over a length-2 axis cost 3x more
-    dx = positions[:, None, 0] - positions[None, :, 0]
-    d2 = np.multiply(dx, dx, out=dx)
-    dy = positions[:, None, 1] - positions[None, :, 1]
-    d2 += np.multiply(dy, dy, out=dy)
-    adj = d2 <= radius * radius
-    np.fill_diagonal(adj, False)
-    adj &= keep[:, None] & keep[None, :]
-    return adj.astype(np.int8)
+        return block_adjacency(adjacency, degree, np.arange(n))
+    return adjacency[0]
 
 
 def block_disk_graph(positions: np.ndarray, radius: float, active: np.ndarray | None = None):
@@ -88,20 +74,13 @@ def block_disk_graph(positions: np.ndarray, radius: float, active: np.ndarray | 
 
     Returns
     -------
-    (n_worlds * n_robots, n_worlds * n_robots) CSR int8
+    (n_worlds * n_robots, n_worlds * n_robots) canonical CSR int8
         Block ``w`` equals ``disk_graph(positions[w], radius, active[w])``.
     """
     positions = np.asarray(positions, dtype=np.float64)
-    nw, n = positions.shape[:2]
-    diff = positions[:, :, None, :] - positions[:, None, :, :]
-    link = (diff * diff).sum(axis=-1) <= radius * radius  # (n_worlds, n, n)
-    link[:, np.arange(n), np.arange(n)] = False
-    if active is not None:
-        act = np.asarray(active, dtype=bool).reshape(nw, n)
-        link &= act[:, :, None] & act[:, None, :]
-    w, i, j = np.nonzero(link)
-    rows, cols = w * n + i, w * n + j
-    return sp.csr_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(nw * n, nw * n))
+    member = np.ones(positions.shape[:2], bool) if active is None else np.asarray(active, dtype=bool)
+    adjacency, degree = disk_graphs(positions, member, radius)
+    return block_adjacency(adjacency, degree, np.arange(adjacency.shape[0] * adjacency.shape[1]))
 
 
 def validate_adjacency(adjacency, n_robots: int | None = None):
