@@ -8,21 +8,16 @@ edge, the swarm from a single point). Re-exported by :mod:`infogather_env.scenar
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from .world import Partition
-
-if TYPE_CHECKING:
-    from .scenarios import Scenario
 
 __all__ = ["NAMED_STARTS", "start_positions"]
 
 NAMED_STARTS = ("bottom_edge", "bottom_boundary", "point", "spread", "center")
 
 
-def start_positions(sc: Scenario) -> np.ndarray:
+def start_positions(sc) -> np.ndarray:
     """Start configurations ``(n_robots, 2)`` float64 for the scenario's ``start``.
 
     ``"bottom_edge"``: spread evenly along the partition's bottom edge, a quarter of the mean
@@ -35,6 +30,15 @@ def start_positions(sc: Scenario) -> np.ndarray:
     ``"point"``: a single location outside the environment, below the middle of the bottom edge,
     that sees exactly the nearest cell (robots packed around it when the safety radius is > 0).
     ``"center"``: packed around the centre of the environment.
+
+    Parameters
+    ----------
+    sc : Scenario
+        Read: ``start``, ``n_robots``, ``partition``, ``sensor_radii``, ``safety_radius``.
+
+    Returns
+    -------
+    (n_robots, 2) float64
     """
     if not isinstance(sc.start, str):
         return np.array(sc.start, dtype=np.float64)
