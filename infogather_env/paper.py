@@ -64,17 +64,8 @@ def _episode_figure(scenario, name, snapshot_file, title, out, runs, steps, jobs
     }
 
 
-def fig10(
-    out="docs/figures",
-    runs: int = 10,
-    steps: int = 100,
-    jobs: int = 1,
-    seed: int = 0,
-    overrides: dict | None = None,
-    work=None,
-    backend: str = "local",
-    progress: bool = True,
-) -> dict:
+def fig10(out="docs/figures", runs: int = 10, steps: int = 100, jobs: int = 1, seed: int = 0,
+          overrides: dict | None = None, work=None, backend: str = "local", progress: bool = True) -> dict:
     """Fig. 10: the indoor experiment, decentralized against centralized entropy.
 
     Runs ``runs`` seeded episodes of ``"indoor"`` (``n_pi = 3``, Table I) under the gradient
@@ -105,17 +96,8 @@ def fig10(
                            overrides, work, backend, progress, trails=False)
 
 
-def fig11(
-    out="docs/figures",
-    runs: int = 3,
-    steps: int = 200,
-    jobs: int = 1,
-    seed: int = 0,
-    overrides: dict | None = None,
-    work=None,
-    backend: str = "local",
-    progress: bool = True,
-) -> dict:
+def fig11(out="docs/figures", runs: int = 3, steps: int = 200, jobs: int = 1, seed: int = 0,
+          overrides: dict | None = None, work=None, backend: str = "local", progress: bool = True) -> dict:
     """Fig. 11: the outdoor experiment (58 Voronoi cells, Table III), entropy over time.
 
     Writes ``fig11_outdoor.png`` (entropy, with the centralized reference) and
@@ -129,20 +111,10 @@ def fig11(
                            overrides, work, backend, progress, trails=True)
 
 
-def fig13(
-    scenario: str = "swarm100",
-    out="docs/figures",
-    rounds: Sequence[int] = _ROUNDS_PAPER,
-    runs: int = 10,
-    steps: int = 200,
-    jobs: int = 1,
-    seed: int = 0,
-    overrides: dict | None = None,
-    work=None,
-    backend: str = "local",
-    snapshot_rounds: int | None = 10,
-    progress: bool = True,
-) -> dict:
+def fig13(scenario: str = "swarm100", out="docs/figures", rounds: Sequence[int] = _ROUNDS_PAPER,
+          runs: int = 10, steps: int = 200, jobs: int = 1, seed: int = 0, overrides: dict | None = None,
+          work=None, backend: str = "local", snapshot_rounds: int | None = 10,
+          progress: bool = True) -> dict:
     """Fig. 13: the swarm's mean entropy against time for several consensus round sizes.
 
     Writes ``fig13_{scenario}.png`` (the sweep with 95 % bands) and
