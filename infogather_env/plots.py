@@ -29,6 +29,7 @@ import numpy as np
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
+from .consensus import disk_graph
 from .rollout import EpisodeLog
 
 __all__ = [
@@ -343,7 +344,8 @@ def plot_snapshots(
     truth : (n_cells,) or (T + 1, n_cells) int, optional
         True cell states (black 1, white 0); default: the log's, else none.
     comm_radius : float, optional
-        Draw links (green) between robots closer than this (the ideal disk graph).
+        Draw the links (green) of the ideal disk graph of this radius
+        (:func:`infogather_env.consensus.disk_graph`, the engine's).
     sensor_radii : (n_robots,) float, optional
         Draw each sensor footprint as a dashed red circle.
     trails : bool
@@ -398,8 +400,7 @@ def plot_snapshots(
                 ax.plot(path_i[:, 0], path_i[:, 1], color="tab:blue", lw=0.8, alpha=0.7)
         if comm_radius is not None:
             p = pos[alive]
-            d = np.linalg.norm(p[:, None] - p[None], axis=-1)
-            ii, jj = np.nonzero(np.triu(d <= comm_radius, 1))
+            ii, jj = np.nonzero(np.triu(disk_graph(p, comm_radius), 1))  # the engine's link test
             segs = np.stack([p[ii], p[jj]], axis=1)
             ax.add_collection(LineCollection(segs, colors="tab:green", lw=0.8))
         if sensor_radii is not None:

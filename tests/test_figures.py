@@ -73,6 +73,27 @@ def test_plot_snapshots(tmp_path):
         figures.plot_snapshots(log, sc.partition, [99])
 
 
+def test_plot_snapshots_draws_the_disk_graph_links():
+    """The green links are consensus.disk_graph's, also where rounding decides a pair at the radius."""
+    from matplotlib.collections import LineCollection
+
+    from infogather_env import consensus
+
+    # robots 0 and 1 are 7.770116850412122 apart by np.linalg.norm, but their squared distance is
+    # above the radius squared: the engine does not link them (robots 1 and 2 are linked)
+    pos = np.array([[[4.348999931723383, 7.480579390302146], [6.526828432972257, 0.02190800136118476],
+                     [14.0, 0.0], [np.nan, np.nan]]])
+    radius = 7.770116850412122
+    for r in (radius, 7.6):
+        fig = figures.plot_snapshots(pos, scenarios.get("indoor").partition, [0], comm_radius=r)
+        (links,) = [c for c in fig.axes[0].collections if isinstance(c, LineCollection)]
+        drawn = {tuple(sorted(map(tuple, np.round(seg, 12).tolist()))) for seg in links.get_segments()}
+        adj = consensus.disk_graph(pos[0, :3], r)
+        expect = {tuple(sorted(map(tuple, np.round(pos[0, [i, j]], 12).tolist())))
+                  for i, j in zip(*np.nonzero(np.triu(adj, 1)))}
+        assert drawn == expect and len(expect) == 1
+
+
 def _grid_rows():
     """A two-field summary: entropy = 10 - k * radius / robots, CI +/- 0.5."""
     rows = []
