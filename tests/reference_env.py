@@ -17,6 +17,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 import oracle_belief as oracle
+import oracle_consensus
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
@@ -29,6 +30,11 @@ from infogather_env.scenarios import Scenario, start_positions
 from infogather_env.world import evolve_truth, sample_truth
 
 __all__ = ["ReferenceEnv"]
+
+
+def _disk_graph(positions, radius):
+    """The numpy oracle's disk graph ``(n, n)`` int8 of the robots at ``positions`` ``(n, 2)``."""
+    return oracle_consensus.disk_graphs(positions[None], np.ones((1, len(positions)), bool), radius)[0]
 
 
 class ReferenceEnv(ParallelEnv):
@@ -216,7 +222,7 @@ class ReferenceEnv(ParallelEnv):
         truth = np.broadcast_to(self.truth, (len(idx), sc.n_cells))
         y = oracle.sample_observations(truth, q, sc.n_values, rng)
         # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
-        adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
+        adj = _disk_graph(self.positions[idx], sc.comm_radius)
         l0 = oracle.observation_log_likelihood(y, q, sc.n_values)
         lpi, beta = consensus.belief_consensus(l0, adj, sc.n_consensus_rounds, sc.consensus_rule)
         log_p = oracle.observed_log_likelihood(self.states[idx], lpi, beta, sc.n_values)  # eq. (21)
@@ -241,7 +247,7 @@ class ReferenceEnv(ParallelEnv):
             self.gradient_k = np.zeros((sc.n_robots, 2))
             return
         q = self.sensors.accuracy(self.positions[idx], idx)
-        adj = consensus.disk_graph(self.positions[idx], sc.comm_radius)
+        adj = _disk_graph(self.positions[idx], sc.comm_radius)
         if sc.sampled_estimator == "shared_draws":
             drawn = estimators.shared_state_draws(
                 self.states[idx], self.log_weights[idx], adj, sc.n_obs_samples, self.np_random
