@@ -224,18 +224,18 @@ def _check_args(args) -> None:
 
 def _check_bench_lists(args, overrides: dict) -> None:
     """``--num-envs`` and ``--swarm-scaling``: when given, lists of integers in range."""
-    from .bench import _parse_int_list, _parse_spec
+    from .bench import parse_int_list, parse_spec
     from .sweep import MAX_INT
 
     for flag, text, low in (("--num-envs", args.num_envs, 1), ("--swarm-scaling", args.swarm_scaling, 2)):
         if text is None:
             continue
-        values = _parse_int_list(text, flag, low, "integers")
+        values = parse_int_list(text, flag, low, "integers")
         if max(values) > MAX_INT:
             raise ValueError(f"{flag}: must be integers in [{low}, {MAX_INT}], got {text!r}")
         if flag == "--num-envs":
             try:
-                name, samples = _parse_spec(args.vector_scenario, args.samples)
+                name, samples = parse_spec(args.vector_scenario, args.samples)
             except ValueError as err:
                 raise ValueError(f"--vector-scenario: {err}") from None
             sized = {"n_state_samples": samples, "n_obs_samples": samples} if samples else {}

@@ -45,7 +45,7 @@ def test_dense_floor_does_the_dense_formulation_s_work(V):
     env = InfoGatherEnv("indoor", n_state_samples=40, n_obs_samples=30, n_values=V)
     env.reset(seed=0)
     sc = env.scenario
-    width = bench._reduction_width(env)
+    width = bench.reduction_width(env.positions, np.arange(sc.n_robots), env.sensors, V)
     inner = sc.n_cells * (V - 1) + 1
     arrays = bench.floor_arrays(sc.n_robots, 40, 30, sc.n_cells, V, width, np.random.default_rng(1))
     assert arrays["h"].shape == (sc.n_robots, 40, inner)
@@ -88,11 +88,11 @@ def test_compiled_floor_runs_the_factored_chain_on_the_given_robots(monkeypatch)
 # --------------------------------------------------------------------------- vector engine rows
 def test_bench_num_envs_prints_vector_rows_beside_the_floor_per_agent(capsys, monkeypatch):
     seen = []
-    real = bench.floor_time
-    monkeypatch.setattr(bench, "floor_time", lambda n, *a, **k: seen.append(n) or real(n, *a, **k))
+    real = bench.floors.floor_time
+    monkeypatch.setattr(bench.floors, "floor_time", lambda n, *a, **k: seen.append(n) or real(n, *a, **k))
     compiled = []
-    real_compiled = bench.compiled_floor_time
-    monkeypatch.setattr(bench, "compiled_floor_time",
+    real_compiled = bench.floors.compiled_floor_time
+    monkeypatch.setattr(bench.floors, "compiled_floor_time",
                         lambda st, *a, **k: compiled.append(len(st)) or real_compiled(st, *a, **k))
     rc = cli.main(["bench", "--num-envs", "1,3", "--vector-scenario", "indoor@12",
                    "--vector-steps", "2", "--repeats", "1", "--set", "n_robots=4"])
@@ -124,17 +124,18 @@ def test_vector_bench_reports_consistent_rates():
 
 
 def test_bench_peers_rows_are_printed(capsys, monkeypatch):
-    from infogather_env import bench_peers
+    from infogather_env.bench import peers
 
     budgets = []
     row = {"peer": "pursuit", "env": "sisl.pursuit", "status": "not installed (pettingzoo)"}
-    monkeypatch.setattr(bench_peers, "peer_rows", lambda seconds: budgets.append(seconds) or [row])
+    monkeypatch.setattr(peers, "peer_rows", lambda seconds: budgets.append(seconds) or [row])
     assert cli.main(["bench", "--num-envs", "1", "--vector-scenario", "indoor@8", "--vector-steps",
                      "1", "--repeats", "1", "--set", "n_robots=2", "--peers",
                      "--peers-seconds", "0.5"]) == 0
     out = capsys.readouterr().out
     assert budgets == [0.5]
     assert "pursuit" in out and "not installed (pettingzoo)" in out and "indoor@8" in out
+    assert out.index("indoor@8") < out.index("pursuit")  # the peers after the package's rows
 
 
 @pytest.mark.parametrize("argv", [["--num-envs", "0"], ["--num-envs", "a,2"], ["--num-envs", ","],
@@ -290,3 +291,72 @@ def test_bench_contacts_prints_the_contact_rows(capsys):
     assert cli.main(["bench", "--contacts", "0", "--scenarios", "indoor"]) == 2
     captured = capsys.readouterr()
     assert "--contacts" in captured.err and "floor ms" not in captured.out  # refused before any row
+
+
+# --------------------------------------------------------------------------- timing, without patching
+def test_phase_seconds_counts_a_nested_listed_call_once():
+    """``floor_time`` calls ``floor_arrays`` itself: listed together, the inner call counts for the
+    outer part only; listed alone, it has time of its own. Parts never exceed the total."""
+    from infogather_env.bench import floors, timing
+
+    def call():
+        floors.floor_time(3, 8, 6, 4, 2, 2, np.random.default_rng(0))
+
+    stats = timing.profile_call(call)
+    both = timing.phase_seconds(stats, {"time": ("bench.floors:floor_time",),
+                                        "arrays": ("bench.floors:floor_arrays",)})
+    alone = timing.phase_seconds(stats, {"arrays": ("bench.floors:floor_arrays",)})
+    assert both["arrays"] == 0.0 and alone["arrays"] > 0
+    assert 0 < both["time"] <= stats.total_tt
+    assert both["other"] == pytest.approx(stats.total_tt - both["time"])
+    assert timing.was_called(stats, ["bench.floors:floor_kernels"])
+    assert not timing.was_called(stats, ["bench.floors:compiled_floor_time"])
+    assert timing.phase_seconds(stats, {"none": ("bench.floors:compiled_floor_time",)})["none"] == 0.0
+
+
+def test_every_split_part_names_a_function_a_step_calls():
+    """Each part of SPLIT_PARTS resolves to the package's functions, and a step of a vector env
+    (failures off, dense consensus) calls every part's functions."""
+    from infogather_env import infogather_v0
+    from infogather_env.bench import timing
+
+    venv = infogather_v0.vector_env(2, n_state_samples=8, n_obs_samples=8)
+    venv.reset(seed=0)
+    stats = timing.profile_call(lambda: venv.step(np.zeros((2, 5, 2))))
+    split = timing.phase_seconds(stats)
+    assert set(split) == {*timing.SPLIT_PARTS, "other"}
+    assert all(split[part] > 0 for part in timing.SPLIT_PARTS), split
+    assert set(timing.INFERENCE_PARTS) <= set(timing.SPLIT_PARTS)
+
+
+def test_vector_breakdown_splits_the_step_into_its_parts():
+    parts = bench.breakdown(2, 3, n_state_samples=20, n_obs_samples=20)
+    assert list(parts) == [*bench.vector.BREAKDOWN_PARTS, "rest (engine, sampling, SIR, outputs)"]
+    assert all(np.isfinite(v) for v in parts.values())
+    assert all(parts[name] > 0 for name in bench.vector.BREAKDOWN_PARTS)  # the profiler saw them
+    assert bench.vector_rate(2, 3, n_state_samples=20, n_obs_samples=20) > 0
+    assert bench.single_rate(3, n_state_samples=20, n_obs_samples=20) > 0
+
+
+def test_the_engine_beside_the_vector_env_holds_its_worlds():
+    """The floors of the vector rows read an engine state stepped beside the vector env through
+    the public engine API: by the seeding guarantee it equals the vector env's worlds."""
+    from infogather_env import engine, infogather_v0
+
+    venv = infogather_v0.vector_env(3, n_robots=3, n_state_samples=10, n_obs_samples=10)
+    venv.reset(seed=5)
+    config, state = bench.vector._engine_beside(venv, 5)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        actions = bench.vector.random_actions(3, 3, rng)
+        _, _, _, _, infos = venv.step(actions)
+        engine.step(config, state, actions)
+    np.testing.assert_array_equal(state.positions, infos["position"])
+    np.testing.assert_array_equal(engine.global_state(config, state), venv.state())
+    single = infogather_v0.parallel_env(n_robots=3, n_state_samples=10, n_obs_samples=10)
+    single.reset(seed=5 + 2)  # world 2 is the single env seeded 7
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        single.step(dict(zip(single.possible_agents, bench.vector.random_actions(3, 3, rng)[2])))
+    np.testing.assert_array_equal(state.states[2], single.states)
+    np.testing.assert_array_equal(state.log_weights[2], single.log_weights)

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from infogather_env import bench_peers
+from infogather_env.bench import peers as bench_peers
 
 # Tiny budgets: a few timed steps after a short warm-up; the wall budget is only a safety net.
 TINY = dict(seconds=30.0, max_steps=5, warmup_steps=2)
@@ -111,7 +111,7 @@ def test_bad_num_envs_raises():
 
 
 def test_import_is_light():
-    code = ("import sys, infogather_env.bench_peers; "
+    code = ("import sys, infogather_env.bench.peers; "
             "print([m for m in ('torch', 'vmas', 'mpe2', 'pettingzoo.sisl') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
@@ -139,3 +139,12 @@ def test_newest_module_takes_the_largest_version_number(tmp_path, monkeypatch):
         bench_peers.newest_module("peerpkg", "missing")
     with pytest.raises(ImportError):
         bench_peers.newest_module("no_such_peer_package", "spread")
+
+
+def test_old_module_names_are_the_bench_package_s():
+    from infogather_env import bench_peers as old_peers
+    from infogather_env import bench_vector
+    from infogather_env.bench import vector
+
+    assert all(getattr(old_peers, name) is getattr(bench_peers, name) for name in old_peers.__all__)
+    assert all(getattr(bench_vector, name) is getattr(vector, name) for name in bench_vector.__all__)

@@ -139,13 +139,21 @@ def test_old_figure_imports_still_work():
         figures.fig12  # noqa: B018
 
 
-def _imports(path):
-    """Modules of the package and top-level packages a module imports (at any depth)."""
+def _imports(path, own_level=1):
+    """Modules of the package and top-level packages a module imports (at any depth).
+
+    A subpackage (a directory) imports what its files import; inside it, ``own_level = 2``
+    relative imports reach the package, shallower ones its own files (not counted).
+    """
     import ast
 
+    if path.is_dir():
+        return set().union(*(_imports(p, 2) for p in path.rglob("*.py")))
     found = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
+            if 0 < node.level < own_level:
+                continue
             if node.level:
                 found.add(node.module.split(".")[0] if node.module else None)
                 found.update(a.name for a in node.names if not node.module)
@@ -161,6 +169,7 @@ def test_layers_no_cycles_and_nothing_imports_baselines():
 
     pkg = Path(plots.__file__).parent
     modules = {p.stem: p for p in pkg.glob("*.py")}
+    modules.update({p.parent.name: p.parent for p in pkg.glob("*/__init__.py")})
     graph = {m: sorted(i for i in _imports(p) if i in modules and i != m) for m, p in modules.items()}
     importers = sorted(m for m, p in modules.items() if "baselines" in _imports(p))
     assert importers == [], importers  # policies and commands come by entry points (registry)

@@ -227,23 +227,6 @@ def test_reset_without_seed_and_step_before_reset():
     np.testing.assert_array_equal(a, b)
 
 
-def test_bench_vector_measures_and_restores_the_kernels():
-    from infogather_env import bench_vector, consensus, information, physics
-
-    def kernels():
-        return (information.prepare, information.evaluate, consensus.belief_consensus,
-                physics.BatchedPhysics.step)
-
-    originals = kernels()
-    small = {"n_state_samples": 20, "n_obs_samples": 20}
-    assert bench_vector.vector_rate(2, 3, **small) > 0
-    assert bench_vector.single_rate(3, **small) > 0
-    parts = bench_vector.breakdown(2, 3, **small)
-    assert len(parts) == 4 and all(np.isfinite(v) for v in parts.values())
-    assert parts["utility (information.prepare, evaluate)"] > 0  # the timers saw the kernels
-    assert kernels() == originals
-
-
 def test_release_schedule_flags_and_holds_the_waiting_robots():
     """Robot i leaves at step i k: until then it is live, released=False, beta 0, unmoved."""
     venv = infogather_v0.vector_env(2, scenario="swarm100", n_robots=6, release_interval=2, **SMALL)
