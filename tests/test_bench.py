@@ -275,9 +275,31 @@ def test_contact_rows_time_robots_that_touch():
     for r in rows:
         assert np.isfinite(r["us_per_agent_step"]) and r["us_per_agent_step"] > 0
         assert r["agent_steps_per_s"] == pytest.approx(1e6 / r["us_per_agent_step"])
-        assert 0 < r["physics_share"] < 1
+        assert np.isfinite(r["physics_share"]) and r["physics_share"] > 0
         assert r["touching"] == 1.0  # the warm-up brought them into contact
-    assert rows[0]["physics_share"] > 0
+
+
+def test_the_contact_physics_is_timed_on_a_copy_under_the_env_s_commands():
+    """The physics timed alone is a copy of the worlds': the env's own is left as it was, and
+    the copy moves as the env's physics would under the same commands (robots still pressed)."""
+    import copy
+
+    from infogather_env import infogather_v0
+
+    env = infogather_v0.parallel_env(n_state_samples=6, n_obs_samples=6)
+    env.reset(seed=0)
+    sc = env.scenario
+    action = bench.contact_actions(env.positions, sc.bounds)
+    for _ in range(10):
+        env.step(dict(zip(env.possible_agents, action)))
+    before = env.positions.copy()
+    twin = copy.deepcopy(env.physics)
+    t = bench.contacts._physics_time(env.physics, action[None] * sc.max_speed, sc.sample_period, 3)
+    assert np.isfinite(t) and t > 0
+    np.testing.assert_array_equal(env.physics.positions[0], before)
+    for _ in range(3):
+        moved = twin.step(action[None] * sc.max_speed, sc.sample_period)
+    assert bench.contacts._touching(moved, sc.safety_radius) == 1
 
 
 def test_bench_contacts_prints_the_contact_rows(capsys):
@@ -345,7 +367,7 @@ def test_the_engine_beside_the_vector_env_holds_its_worlds():
 
     venv = infogather_v0.vector_env(3, n_robots=3, n_state_samples=10, n_obs_samples=10)
     venv.reset(seed=5)
-    config, state = bench.vector._engine_beside(venv, 5)
+    config, state = bench.vector.engine_beside(venv, 5)
     rng = np.random.default_rng(1)
     for _ in range(3):
         actions = bench.vector.random_actions(3, 3, rng)

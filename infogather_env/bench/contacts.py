@@ -3,21 +3,23 @@
 Constant actions (:func:`contact_actions`) drive every robot towards the middle of the bottom
 wall, so that after the untimed warm-up steps they press against each other and the wall; the
 single env and ``vector_env(N)`` are timed over the following steps, in CPU time per
-agent-step, and then as many further steps run under the profiler hook of
-:mod:`infogather_env.bench.timing` for the share of the physics
-(``physics.BatchedPhysics.step``, pymunk) in a step.
+agent-step. The physics' share is the time of as many steps of a copy of the worlds' physics
+(``physics.BatchedPhysics.step``, pymunk, under the same commands, still in contact) over the
+time of the env steps. The vector env's physics is that of an engine state of the same worlds
+stepped beside it through the public engine API (as in :mod:`infogather_env.bench.vector`).
 """
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
 
-from .. import infogather_v0
+from .. import engine, infogather_v0
 from .._blas import single_threaded
 from ..validation import check_int
-from .timing import phase_seconds, profile_call
+from .vector import engine_beside
 
 __all__ = ["contact_actions", "contact_bench"]
 
@@ -47,44 +49,69 @@ def _touching(positions: np.ndarray, radius: float) -> int:
     return int((d.min(axis=(1, 2)) <= radius * 1.01).sum())
 
 
-def _timed_contact_steps(step, positions, radius: float, warmup: int, steps: int) -> dict:
-    """``warmup`` untimed, ``steps`` timed, then ``steps`` profiled calls of ``step()``.
+def _physics_time(physics, velocities: np.ndarray, duration: float, steps: int) -> float:
+    """CPU seconds of ``steps`` calls of ``BatchedPhysics.step`` on a copy of ``physics``.
 
-    ``positions()`` gives the ``(W, n_robots, 2)`` positions after a step.
+    Parameters
+    ----------
+    physics : physics.BatchedPhysics
+        Left as it is.
+    velocities : (n_worlds, n_robots, 2) float64
+        Commands in m/s.
     """
+    moved = copy.deepcopy(physics)
+    t0 = time.thread_time()
+    for _ in range(steps):
+        moved.step(velocities, duration)  # eq. (8) with the safety radius and the walls
+    return time.thread_time() - t0
+
+
+def _timed_contact_steps(run: dict, sc, warmup: int, steps: int) -> dict:
+    """``warmup`` untimed and ``steps`` timed calls of ``run["step"]()``, then the physics alone."""
     for _ in range(warmup):
-        step()
+        run["step"]()
+        run["after"]()
     touching, total = 0, 0.0
     for _ in range(steps):
         t0 = time.thread_time()
-        step()
+        run["step"]()
         total += time.thread_time() - t0
-        touching += _touching(positions(), radius)
-
-    def profiled():
-        for _ in range(steps):
-            step()
-
-    split = phase_seconds(profile_call(profiled))
-    return {"total_s": total, "physics_share": split["physics"] / sum(split.values()),
-            "touching": touching}
+        run["after"]()
+        touching += _touching(run["positions"](), sc.safety_radius)
+    physics = _physics_time(run["physics"](), run["actions"] * sc.max_speed, sc.sample_period, steps)
+    return {"total_s": total, "physics_s": physics, "touching": touching}
 
 
 def _contact_runs(num_envs: int, scenario: str, seed: int, kw: dict) -> tuple:
-    """The Scenario, and ``(setting, worlds, step, positions)`` of both envs, after their reset."""
+    """The Scenario, and the single env's and ``vector_env(num_envs)``'s runs after their reset.
+
+    A run has ``setting``, ``worlds``, ``step`` (timed), ``after`` (untimed, after each step),
+    ``positions()`` and ``physics()`` (of every world now) and ``actions`` ``(W, n_robots, 2)``.
+    """
     env = infogather_v0.parallel_env(scenario=scenario, max_cycles=10**9, **kw)
     env.reset(seed=seed)
-    bounds = env.scenario.bounds
-    actions = dict(zip(env.possible_agents, contact_actions(env.positions, bounds)))
+    sc = env.scenario
+    action = contact_actions(env.positions, sc.bounds)
+    actions = dict(zip(env.possible_agents, action))
     venv = infogather_v0.vector_env(num_envs, scenario=scenario, max_cycles=10**9, **kw)
     latest = {"position": venv.reset(seed=seed)[1]["position"]}
-    vector_actions = contact_actions(latest["position"], bounds)
+    vector_actions = contact_actions(latest["position"], sc.bounds)
+    config, state = engine_beside(venv, seed)
 
     def vector_step():
         latest["position"] = venv.step(vector_actions)[4]["position"]
 
-    return env.scenario, [("single env", 1, lambda: env.step(actions), lambda: env.positions[None]),
-                          ("vector_env", num_envs, vector_step, lambda: latest["position"])]
+    def beside():
+        with single_threaded():
+            engine.step(config, state, vector_actions)
+
+    return sc, [
+        {"setting": "single env", "worlds": 1, "step": lambda: env.step(actions), "after": lambda: None,
+         "positions": lambda: env.positions[None], "physics": lambda: env.physics, "actions": action[None]},
+        {"setting": "vector_env", "worlds": num_envs, "step": vector_step, "after": beside,
+         "positions": lambda: latest["position"], "physics": lambda: state.physics,
+         "actions": vector_actions},
+    ]
 
 
 def contact_bench(num_envs: int = 64, samples: int = 100, steps: int = 20, warmup: int = 10,
@@ -93,14 +120,14 @@ def contact_bench(num_envs: int = 64, samples: int = 100, steps: int = 20, warmu
 
     Every robot gets the constant action of :func:`contact_actions` (computed at the reset);
     after ``warmup`` untimed steps, ``steps`` steps are timed in thread CPU time with BLAS
-    single-threaded, then ``steps`` more are profiled for the physics' share.
+    single-threaded, then ``steps`` steps of a copy of the worlds' physics (module docstring).
 
     Returns
     -------
     list of dict
         One row for the single env, one for ``vector_env``: ``setting``, ``num_envs``,
         ``n_robots``, ``nx``, ``us_per_agent_step``, ``agent_steps_per_s``, ``physics_share``
-        (of a profiled step's CPU time) and ``touching`` (share of the timed world-steps that
+        (the physics' CPU time over the env steps') and ``touching`` (share of the timed world-steps that
         ended with two robots within 1 % of the safety radius).
     """
     num_envs = check_int(num_envs, "num_envs", 1)
@@ -110,15 +137,15 @@ def contact_bench(num_envs: int = 64, samples: int = 100, steps: int = 20, warmu
     sc, runs = _contact_runs(num_envs, scenario, seed, kw)
     rows = []
     with single_threaded():
-        for setting, worlds, step, positions in runs:
-            t = _timed_contact_steps(step, positions, sc.safety_radius, warmup, steps)
-            agent_steps = steps * worlds * sc.n_robots
+        for run in runs:
+            t = _timed_contact_steps(run, sc, warmup, steps)
+            agent_steps = steps * run["worlds"] * sc.n_robots
             rows.append({
-                "setting": setting, "num_envs": worlds, "n_robots": sc.n_robots,
+                "setting": run["setting"], "num_envs": run["worlds"], "n_robots": sc.n_robots,
                 "nx": sc.n_state_samples,
                 "us_per_agent_step": 1e6 * t["total_s"] / agent_steps,
                 "agent_steps_per_s": agent_steps / t["total_s"],
-                "physics_share": t["physics_share"],
-                "touching": t["touching"] / (steps * worlds),
+                "physics_share": t["physics_s"] / t["total_s"],
+                "touching": t["touching"] / (steps * run["worlds"]),
             })
     return rows

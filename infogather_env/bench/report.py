@@ -100,5 +100,5 @@ def format_contact_table(rows: list[dict]) -> str:
     ]
     return format_table(header, lines, [
         "constant actions into the bottom wall and each other; CPU time of one thread; physics: "
-        "share of BatchedPhysics.step in a profiled step; touching: timed world-steps ending in "
-        "contact"], "")
+        "BatchedPhysics.step of the same worlds timed alone, over the step; touching: timed "
+        "world-steps ending in contact"], "")

@@ -31,7 +31,8 @@ from ..validation import check_int
 from . import floors
 from .timing import SPLIT_PARTS, phase_seconds, profile_call
 
-__all__ = ["vector_bench", "vector_rate", "single_rate", "breakdown", "BREAKDOWN_PARTS", "main"]
+__all__ = ["vector_bench", "vector_rate", "single_rate", "breakdown", "BREAKDOWN_PARTS", "engine_beside",
+           "random_actions", "main"]
 
 #: the parts of :func:`breakdown` (the functions of :data:`~infogather_env.bench.timing.SPLIT_PARTS`)
 BREAKDOWN_PARTS = MappingProxyType({
@@ -46,8 +47,13 @@ def random_actions(num_envs: int, n_robots: int, rng) -> np.ndarray:
     return rng.uniform(-1.0, 1.0, (num_envs, n_robots, 2))
 
 
-def _engine_beside(venv, seed: int):
-    """``(config, state)``: the engine state of ``venv``'s worlds after ``venv.reset(seed=seed)``."""
+def engine_beside(venv, seed: int):
+    """``(config, state)``: an engine state of ``venv``'s worlds as ``venv.reset(seed=seed)`` left them.
+
+    Stepped with ``engine.step`` under the actions ``venv.step`` gets (clipped to ``[-1, 1]``)
+    it keeps holding the vector env's arrays (world ``k`` seeded ``seed + k``), as long as no
+    world is reset automatically.
+    """
     config = venv.config
     state = engine.make_state(config)
     with single_threaded():
@@ -103,7 +109,7 @@ def vector_bench(num_envs: int, scenario: str = "indoor", samples: int | None = 
     sc = venv.scenario
     rng = np.random.default_rng(seed)
     venv.reset(seed=seed)
-    config, state = _engine_beside(venv, seed)
+    config, state = engine_beside(venv, seed)
     times = []
     for i in range(warmup + steps):
         actions = random_actions(num_envs, sc.n_robots, rng)
