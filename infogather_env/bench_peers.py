@@ -1,6 +1,6 @@
-"""Peer environments of ``infogather bench --peers``, importable here: :mod:`infogather_env.bench.peers`.
+"""``python -m infogather_env.bench_peers``: the peer environments of ``infogather bench --peers``.
 
-``python -m infogather_env.bench_peers`` is ``python -m infogather_env.bench.peers``.
+The functions live in :mod:`infogather_env.bench.peers`; their names stay importable here.
 """
 
 from .bench.peers import (

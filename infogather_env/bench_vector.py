@@ -1,6 +1,6 @@
-"""``vector_env`` against the single env: kept importable here; see :mod:`infogather_env.bench.vector`.
+"""``python -m infogather_env.bench_vector``: ``vector_env`` against the single env.
 
-``python -m infogather_env.bench_vector`` is ``python -m infogather_env.bench.vector``.
+The functions live in :mod:`infogather_env.bench.vector`; their names stay importable here.
 """
 
 from .bench.vector import breakdown, main, single_rate, vector_rate

@@ -11,7 +11,7 @@ module             job
 ``floors``         the dense floor and the compiled floor (``information.factored_chain``)
 ``single``         the single-env rows: inference and whole env step of each scenario
 ``vector``         the ``--num-envs`` rows (``vector_env``), and ``python -m
-                   infogather_env.bench.vector``: vector vs single env, per-part breakdown
+                   infogather_env.bench_vector``: vector vs single env, per-part breakdown
 ``swarm``          the ``--swarm-scaling`` rows: growing swarms, same density and same radius
 ``contacts``       the ``--contacts`` rows: robots pressed together, the physics' share
 ``peers``          ``--peers``: PettingZoo pursuit, MPE2 simple_spread, VMAS transport

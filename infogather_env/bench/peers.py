@@ -327,8 +327,8 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m infogather_env.bench.peers [--seconds S] [--max-steps N] [--warmup-steps W]``."""
-    parser = argparse.ArgumentParser(prog="python -m infogather_env.bench.peers",
+    """``python -m infogather_env.bench_peers [--seconds S] [--max-steps N] [--warmup-steps W]``."""
+    parser = argparse.ArgumentParser(prog="python -m infogather_env.bench_peers",
                                      description="agent-steps/s of peer environments, one thread")
     parser.add_argument("--seconds", type=float, default=2.0, help="wall-clock budget per peer")
     parser.add_argument("--max-steps", type=int, default=None, help="cap on timed steps per peer")
@@ -340,7 +340,3 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     print(format_table(rows))
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

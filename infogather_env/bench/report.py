@@ -49,7 +49,7 @@ def format_scenario_table(rows: list[dict]) -> str:
     ]
     return format_table(header, lines, [
         FLOORS_NOTE, "infer: the inference parts of a profiled env step (consensus, samples, SIR, "
-        "prepare); env: a whole env step, unprofiled"])
+        "prepare; the profiler's per-call cost included); env: a whole env step, unprofiled"])
 
 
 def format_vector_table(scenario: str, rows: list[dict]) -> str:

@@ -7,7 +7,11 @@ longer uniform); then, in the same process and with single-threaded BLAS, it tim
   likelihood, observed consensus (eq. 21) and SIR (Algorithm 2), the next step's observation
   samples, sampled consensus (eq. 19-20) and ``U`` with its gradient (eq. 11-12,
   ``information.prepare``): :data:`~infogather_env.bench.timing.INFERENCE_PARTS` of a whole
-  ``env.step``, split off by the profiler hook of :mod:`infogather_env.bench.timing`;
+  ``env.step``, split off by the profiler hook of :mod:`infogather_env.bench.timing`. The
+  profiler's cost per Python call is inside it, so it is an upper estimate where the sizes are
+  small (indoor at ``n_x = n_y = 100``: about 1.9 ms against 1.3 ms for the same two phases
+  called directly), and close at the presets' ``n = 500``; the glue between those functions
+  (sensor accuracy, random draws, index bookkeeping) is outside it;
 * **env step**: ``env.step`` with the controller's actions (physics, reward, everything),
   unprofiled;
 * both floors (:mod:`infogather_env.bench.floors`) for the scenario's robots, the compiled one

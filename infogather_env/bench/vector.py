@@ -9,12 +9,12 @@ the vector env through the public engine API (``engine.make_state`` / ``reset_wo
 ``step``) with the same seeds and actions, untimed; by the seeding guarantee (world ``k`` of
 ``reset(seed=s)`` is seeded with ``s + k``) it holds the vector env's arrays exactly.
 
-``python -m infogather_env.bench.vector --num-envs 1,16,64 --steps 30`` (also as
-``python -m infogather_env.bench_vector``) prints agent-steps/s of the single env and of each
-number of worlds in this process's CPU seconds (``time.process_time``: steady on a shared
-machine), and with ``--breakdown`` each step split into utility, consensus, physics and the rest
-(profiled, :mod:`infogather_env.bench.timing`). Run it with ``OMP_NUM_THREADS=1`` (the kernels'
-BLAS runs single-threaded anyway). Timings are measurements, never test assertions.
+``python -m infogather_env.bench_vector --num-envs 1,16,64 --steps 30`` (:func:`main`) prints
+agent-steps/s of the single env and of each number of worlds in this process's CPU seconds
+(``time.process_time``: steady on a shared machine), and with ``--breakdown`` each step split
+into utility, consensus, physics and the rest (profiled, :mod:`infogather_env.bench.timing`).
+Run it with ``OMP_NUM_THREADS=1`` (the kernels' BLAS runs single-threaded anyway). Timings are
+measurements, never test assertions.
 """
 
 from __future__ import annotations
@@ -192,7 +192,7 @@ def single_rate(steps: int, scenario: str = "indoor", seed: int = 0, **overrides
 
 def main(argv=None) -> None:
     """Command line: print agent-steps/s for the single env and each ``--num-envs``."""
-    p = argparse.ArgumentParser(prog="python -m infogather_env.bench.vector",
+    p = argparse.ArgumentParser(prog="python -m infogather_env.bench_vector",
                                 description="agent-steps per second of vector_env against the single env")
     p.add_argument("--scenario", default="indoor")
     p.add_argument("--num-envs", default="1,16,64")
@@ -208,7 +208,3 @@ def main(argv=None) -> None:
         if args.breakdown:
             for name, sec in breakdown(w, args.steps, args.scenario, **kw).items():
                 print(f"{'':>14}   {1e3 * sec:9.2f} ms/step  {name}")
-
-
-if __name__ == "__main__":
-    main()
