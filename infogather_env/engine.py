@@ -42,18 +42,18 @@ Use::
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 from gymnasium.utils import seeding
-from scipy.sparse.csgraph import connected_components
 
 from . import belief, consensus, estimators, information, sensors
+from ._engine_outputs import centralized_entropy_bits, global_state, observation_layout, observations
+from ._engine_phases import _merge_fields, _shared_state_draws
+from .batched_physics import BatchedPhysics
 from .exact import FactoredFilter
-from .physics import BatchedPhysics
 from .scenarios import Scenario, start_positions
+from .streams import WorldStreams
 from .world import evolve_truth, sample_truth
 
 __all__ = [
@@ -72,103 +72,6 @@ __all__ = [
 ]
 
 REWARDS = ("utility", "entropy_drop")
-
-
-def observation_layout(n_cells: int, n_values: int = 2) -> dict[str, slice]:
-    """Named slices of an agent's observation vector (the environment's docstring table).
-
-    Returns
-    -------
-    dict of str -> slice
-        In order; the last slice's stop is the observation size.
-    """
-    sizes = [
-        ("position", 2),
-        ("sensor_radius", 1),
-        ("max_accuracy", 1),
-        ("marginals", n_cells * (n_values - 1)),
-        ("cell_offsets", 2 * n_cells),
-        ("n_neighbors", 1),
-        ("beta", 1),
-        ("utility", 1),
-        ("utility_gradient", 2),
-        ("time", 1),
-    ]
-    out, start = {}, 0
-    for name, size in sizes:
-        out[name] = slice(start, start + size)
-        start += size
-    return out
-
-
-# --------------------------------------------------------------------------- random streams
-class WorldStreams:
-    """One generator per world, seen as a generator over a world-major robot axis.
-
-    The kernels draw with ``rng.random(size)`` / ``rng.integers(low, high, size)`` where
-    ``size[0]`` is the number of rows (robots, or worlds); this object draws each world's rows
-    from that world's generator, in world order, with the shape the single environment would
-    draw for that world, and stacks them.
-
-    Parameters
-    ----------
-    rngs : sequence of numpy.random.Generator
-        One per world.
-    row_world : (n_rows,) int
-        The world of each row, non-decreasing.
-    shared : bool
-        Common random numbers: each world draws one row and every row of that world gets it
-        (the single environment's ``rng.random((1, n))`` broadcast over its robots).
-    """
-
-    def __init__(self, rngs, row_world: np.ndarray, shared: bool = False):
-        self._rngs = rngs
-        self.row_world = np.asarray(row_world, dtype=np.intp)
-        counts = np.bincount(self.row_world, minlength=len(rngs))
-        worlds = np.flatnonzero(counts)
-        ends = np.cumsum(counts[worlds])
-        # (world, first row, end row) of each world with rows, in world order
-        self._blocks = list(zip(worlds.tolist(), (ends - counts[worlds]).tolist(), ends.tolist()))
-        self._shared = shared
-
-    def _size(self, size) -> tuple:
-        size = (size,) if np.isscalar(size) else tuple(size)
-        if size[0] != len(self.row_world):
-            raise ValueError(f"size: {len(self.row_world)} rows expected, got {size}")
-        return size
-
-    def random(self, size) -> np.ndarray:
-        """Uniforms in [0, 1): ``(n_rows, ...)`` float64.
-
-        One ``Generator.random(out=...)`` per world, straight into place (with ``shared``, into
-        the world's first row, then copied to its other rows).
-        """
-        size = self._size(size)
-        out = np.empty(size)
-        for k, start, stop in self._blocks:
-            if self._shared:
-                self._rngs[k].random(out=out[start:start + 1])
-                out[start + 1:stop] = out[start]
-            else:
-                self._rngs[k].random(out=out[start:stop])
-        return out
-
-    def integers(self, low, high=None, size=None) -> np.ndarray:
-        """Integers in [low, high): ``(n_rows, ...)`` int64."""
-        size = self._size(size)
-        out = np.empty(size, dtype=np.int64)
-        for k, start, stop in self._blocks:
-            shape = (1 if self._shared else stop - start, *size[1:])
-            out[start:stop] = self._rngs[k].integers(low, high, size=shape)
-        return out
-
-    def subset(self, rows) -> WorldStreams:
-        """The streams of ``rows`` (ascending indices into this object's rows)."""
-        return WorldStreams(self._rngs, self.row_world[rows], self._shared)
-
-    def shared(self) -> WorldStreams:
-        """The same rows with common random numbers per world (see ``shared``)."""
-        return WorldStreams(self._rngs, self.row_world, True)
 
 
 # --------------------------------------------------------------------------- config and state
@@ -500,10 +403,6 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
     return state, StepOutputs(live=live, rewards=rewards, terminated=terminated, truncated=truncated)
 
 
-def _row_worlds(flat: np.ndarray, n_robots: int) -> np.ndarray:
-    return flat // n_robots
-
-
 def _released(config: EngineConfig, num_steps: np.ndarray) -> np.ndarray:
     """``(W, n_r) bool``: robot ``i`` is released at step ``i * release_interval``."""
     release_step = np.arange(config.scenario.n_robots) * config.scenario.release_interval
@@ -556,7 +455,7 @@ def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray)
     w, nr = config.n_worlds, sc.n_robots
     if len(flat) == 0:
         return
-    rows = _row_worlds(flat, nr)
+    rows = flat // nr  # the world of each robot
     streams = WorldStreams(state.rngs, rows)
     pos = state.positions.reshape(-1, 2)[flat]
     q = state.sensors.accuracy(pos, flat)
@@ -606,7 +505,7 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
         if not (keep >= 0).any():
             state.field = None
         return
-    rows = _row_worlds(flat, nr)
+    rows = flat // nr  # the world of each robot
     streams = WorldStreams(state.rngs, rows)
     pos = state.positions.reshape(-1, 2)[flat]
     q = state.sensors.accuracy(pos, flat)
@@ -648,117 +547,3 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
             state.field_index[~worlds] = -1
         return
     state.field, state.field_index = _merge_fields(state.field, keep, field, flat)
-
-
-def _shared_state_draws(adjacency, flat, n_obs_samples, streams):
-    """``estimators.shared_state_draws`` in every world at once, as inputs of the sampling kernel.
-
-    Each connected component of each world's graph observes the ``n_y`` states drawn by its
-    lowest-indexed robot; the leaders draw from their own world's generator, in index order,
-    as the single environment's leaders do (one ``(n_groups, n_y)`` draw per world).
-
-    Parameters
-    ----------
-    adjacency : (W, n_r, n_r) 0/1, zero for robots not in ``flat``
-    flat : (n,) int
-        Flat (world-major) indices of the robots, ascending.
-    streams : WorldStreams
-        Over the rows ``flat``.
-
-    Returns
-    -------
-    source : (n,) int64
-        Each robot's leader (a row of ``flat``), whose sample set it draws from.
-    u_row : (n,) int64
-        Each robot's component: its row of ``u_index``.
-    u_index : (n_groups, n_y) float64
-        The leaders' index uniforms.
-    """
-    w, nr, _ = adjacency.shape
-    n = len(flat)
-    compact = np.full(w * nr, -1, dtype=np.intp)
-    compact[flat] = np.arange(n)
-    k, i, j = np.nonzero(adjacency)
-    graph = sp.csr_matrix(
-        (np.ones(len(k), dtype=np.int8), (compact[k * nr + i], compact[k * nr + j])), shape=(n, n)
-    )
-    # labels in order of each component's lowest row, as the single environment's: world-major
-    _, label = connected_components(graph, directed=False)
-    _, leader = np.unique(label, return_index=True)  # each component's lowest-indexed robot
-    u_index = streams.subset(leader).random((len(leader), n_obs_samples))
-    return leader[label].astype(np.int64), label.astype(np.int64), u_index
-
-
-def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):
-    """One field holding ``old``'s rows where ``keep >= 0`` and ``new``'s for robots ``flat``."""
-    kept_flat = np.flatnonzero(keep.ravel() >= 0)
-    old_rows = keep.ravel()[kept_flat]
-
-    def join(a, b):
-        return np.concatenate([a[old_rows], b])
-
-    sensors_ = sensors.SensorArray(
-        old.sensors.centers, join(old.sensors.radii, new.sensors.radii),
-        join(old.sensors.max_accuracy, new.sensors.max_accuracy), old.sensors.min_accuracy,
-        old.sensors.profile,
-    )
-    field = dataclasses.replace(
-        old, states=join(old.states, new.states), obs_samples=join(old.obs_samples, new.obs_samples),
-        b_unscaled=join(old.b_unscaled, new.b_unscaled), row_scale=join(old.row_scale, new.row_scale),
-        positions=join(old.positions, new.positions), sensors=sensors_,
-        _token=[0], _generation=0,  # a joined copy: it aliases no reused buffer
-    )
-    index_of = np.full(keep.size, -1, dtype=np.int64)
-    index_of[kept_flat] = np.arange(len(kept_flat))
-    index_of[flat] = len(kept_flat) + np.arange(len(flat))
-    return field, index_of.reshape(keep.shape)
-
-
-# --------------------------------------------------------------------------- outputs
-def observations(config: EngineConfig, state: EngineState) -> np.ndarray:
-    """Every robot's observation, the single environment's layout: ``(W, n_r, obs_dim)`` float32.
-
-    Failed robots' rows are computed as for the others (callers mask them). Robots not yet
-    released have no links, ``beta = 0``, utility and gradient 0 (the single environment's).
-    """
-    sc = config.scenario
-    lay = config.layout
-    w, nr = config.n_worlds, sc.n_robots
-    obs = np.zeros((w, nr, config.obs_dim), dtype=np.float32)
-    obs[..., lay["position"]] = state.positions
-    obs[..., lay["sensor_radius"]] = state.sensors.radii.reshape(w, nr, 1)
-    obs[..., lay["max_accuracy"]] = state.sensors.max_accuracy.reshape(w, nr, 1)
-    obs[..., lay["marginals"]] = state.marginals[..., 1:].reshape(w, nr, -1)
-    offsets = sc.partition.centers[None, None] - state.positions[:, :, None]
-    obs[..., lay["cell_offsets"]] = offsets.reshape(w, nr, -1)
-    obs[..., lay["n_neighbors"]] = state.adjacency.sum(axis=2, keepdims=True)
-    obs[..., lay["beta"]] = state.beta[..., None]
-    obs[..., lay["utility"]] = state.utility_k[..., None]
-    obs[..., lay["utility_gradient"]] = state.gradient_k
-    obs[..., lay["time"]] = np.minimum(1.0, state.num_steps / config.max_cycles)[:, None, None]
-    return obs
-
-
-def global_state(config: EngineConfig, state: EngineState) -> np.ndarray:
-    """Each world's global state for centralized critics: ``(W, state_dim)`` float32.
-
-    Positions ``(n_r, 2)``, alive flags ``(n_r,)``, ``beta`` ``(n_r,)``, every robot's marginals
-    ``(n_r, n_w (V - 1))``, the ground truth ``(n_w,)`` and ``k / max_cycles``, per world.
-    """
-    w = config.n_worlds
-    parts = [
-        state.positions.reshape(w, -1),
-        state.active.astype(np.float64),
-        state.beta,
-        state.marginals[..., 1:].reshape(w, -1),
-        state.truth.astype(np.float64),
-        np.minimum(1.0, state.num_steps / config.max_cycles)[:, None],
-    ]
-    return np.concatenate(parts, axis=1).astype(np.float32)
-
-
-def centralized_entropy_bits(state: EngineState) -> np.ndarray:
-    """``(W,)`` cell-marginal entropy of the exact centralized posterior (NaN without it)."""
-    if state.reference is None:
-        return np.full(len(state.rngs), np.nan)
-    return np.array([ref.marginal_entropy_bits() for ref in state.reference])
