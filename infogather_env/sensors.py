@@ -38,6 +38,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _belief_kernels as _k
+from . import _sensor_kernels as _sk
 
 __all__ = [
     "PROFILES",
@@ -54,13 +55,11 @@ __all__ = [
 PROFILES = ("quadratic", "smooth_edge")
 
 
-def _falloff(s: np.ndarray, profile: str) -> tuple[np.ndarray, np.ndarray]:
-    """``g(s)`` and ``g'(s)`` on ``s`` in [0, 1)."""
-    if profile == "quadratic":
-        return 1.0 - s * s, -2.0 * s
-    if profile == "smooth_edge":
-        return (1.0 - s) ** 2, -2.0 * (1.0 - s)
-    raise ValueError(f"sensor_profile: must be one of {PROFILES}, got {profile!r}")
+def _check_profile(profile: str) -> bool:
+    """``True`` for ``"smooth_edge"``, ``False`` for ``"quadratic"``; anything else is refused."""
+    if profile not in PROFILES:
+        raise ValueError(f"sensor_profile: must be one of {PROFILES}, got {profile!r}")
+    return profile == "smooth_edge"
 
 
 def accuracy_and_gradient(
@@ -70,8 +69,12 @@ def accuracy_and_gradient(
     max_accuracy: np.ndarray,
     min_accuracy: float,
     profile: str = "quadratic",
-) -> tuple[np.ndarray, np.ndarray]:
+    gradient: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Cell measurement probabilities and their gradient with respect to robot positions.
+
+    One compiled pass over the robots (:mod:`infogather_env._sensor_kernels`, parallel over
+    robots for large calls); the plain numpy form is the tests' oracle (``tests/oracle_sensors.py``).
 
     Parameters
     ----------
@@ -88,39 +91,39 @@ def accuracy_and_gradient(
         (module docstring).
     profile : str
         ``"quadratic"`` or ``"smooth_edge"`` (module docstring).
+    gradient : bool
+        Also compute ``dq`` (else it is returned as ``None``).
 
     Returns
     -------
     q : (n_robots, n_cells) float64
         Probability of observing the cell's true value.
-    dq : (n_robots, n_cells, 2) float64
+    dq : (n_robots, n_cells, 2) float64, or None without ``gradient``
         ``dq[i, m] = d q[i, m] / d c[i]``; zero outside the footprint.
     """
-    offset = positions[:, None, :] - centers[None, :, :]  # (nr, nw, 2)
-    dist = np.sqrt((offset * offset).sum(axis=-1))  # (nr, nw)
-    r = np.asarray(radii, dtype=np.float64)[:, None]
-    amp = (np.asarray(max_accuracy, dtype=np.float64) - min_accuracy)[:, None]
-    s = dist / r
-    inside = s < 1.0
-    g, dg = _falloff(np.where(inside, s, 1.0), profile)
-    q = np.where(inside, min_accuracy + amp * g, min_accuracy)
-    # d q / d c = amp * g'(s) * (1 / r) * (c - center) / d ; d = 0 -> g'(0) * unit vector
-    with np.errstate(invalid="ignore", divide="ignore"):
-        unit = np.where(dist[..., None] > 0, offset / dist[..., None], 0.0)
-    dq = np.where(inside[..., None], (amp * dg / r)[..., None] * unit, 0.0)
-    return q, dq
+    smooth_edge = _check_profile(profile)
+    positions = np.ascontiguousarray(positions, dtype=np.float64)
+    centers = np.ascontiguousarray(centers, dtype=np.float64)
+    if positions.ndim != 2 or positions.shape[1] != 2 or centers.ndim != 2 or centers.shape[1] != 2:
+        raise ValueError(f"positions, centers: (n, 2) arrays expected, got {positions.shape} and "
+                         f"{centers.shape}")
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    max_accuracy = np.ascontiguousarray(max_accuracy, dtype=np.float64)
+    if radii.shape != (len(positions),) or max_accuracy.shape != radii.shape:
+        raise ValueError(f"radii, max_accuracy: one per position ({len(positions)}) expected, "
+                         f"got {radii.shape} and {max_accuracy.shape}")
+    q = np.empty((len(positions), len(centers)))
+    dq = np.empty((*q.shape, 2)) if gradient else _k.skipped()
+    # Sec. V-A: q = p_min + (p_max - p_min) g(d / r) inside the footprint, p_min beyond
+    parallel = q.size >= _sk.PARALLEL_MIN_CELLS
+    kernel = _sk.accuracy_kernel if parallel else _sk.accuracy_kernel_serial
+    kernel(positions, centers, radii, max_accuracy, float(min_accuracy), smooth_edge, bool(gradient), q, dq)
+    return q, (dq if gradient else None)
 
 
-def accuracy(
-    positions: np.ndarray,
-    centers: np.ndarray,
-    radii: np.ndarray,
-    max_accuracy: np.ndarray,
-    min_accuracy: float,
-    profile: str = "quadratic",
-) -> np.ndarray:
+def accuracy(positions, centers, radii, max_accuracy, min_accuracy, profile="quadratic") -> np.ndarray:
     """Cell measurement probabilities ``q``: ``(n_robots, n_cells)`` (see accuracy_and_gradient)."""
-    return accuracy_and_gradient(positions, centers, radii, max_accuracy, min_accuracy, profile)[0]
+    return accuracy_and_gradient(positions, centers, radii, max_accuracy, min_accuracy, profile, False)[0]
 
 
 def log_likelihood_tables(q: np.ndarray, n_values: int) -> tuple[np.ndarray, np.ndarray]:
@@ -289,15 +292,18 @@ class SensorArray:
         self, positions: np.ndarray, robots: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """``q (n, n_cells)`` and ``dq (n, n_cells, 2)`` for ``robots`` (default: all) at ``positions``."""
-        sel = slice(None) if robots is None else robots
-        return accuracy_and_gradient(
-            positions, self.centers, self.radii[sel], self.max_accuracy[sel],
-            self.min_accuracy, self.profile,
-        )
+        return self._accuracy(positions, robots, True)
 
     def accuracy(self, positions: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
         """``q (n, n_cells)`` for ``robots`` (default: all) at ``positions (n, 2)``."""
-        return self.accuracy_and_gradient(positions, robots)[0]
+        return self._accuracy(positions, robots, False)[0]
+
+    def _accuracy(self, positions, robots, gradient):
+        sel = slice(None) if robots is None else robots
+        return accuracy_and_gradient(
+            positions, self.centers, self.radii[sel], self.max_accuracy[sel],
+            self.min_accuracy, self.profile, gradient,
+        )
 
     def in_reach(self, positions: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
         """``(n, n_cells) bool``: cell centre strictly inside the footprint."""

@@ -1,7 +1,13 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
+import oracle_sensors
 import pytest
 
-from infogather_env import sensors
+from infogather_env import _sensor_kernels, sensors
 from infogather_env.world import Partition
 
 PART = Partition.hexagonal(5, 2, 2.0)
@@ -133,3 +139,71 @@ def test_far_robots_learn_nothing(make_env, n_values):
         for agent, info in infos.items():
             assert info["entropy_bits"] == pytest.approx(expected, rel=0, abs=1e-9), (step, agent)
         _, _, _, _, infos = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+
+
+# --------------------------------------------------------------------------- compiled kernel vs oracle
+@pytest.mark.parametrize("gradient", [True, False])
+@pytest.mark.parametrize("n_robots", [1, 7, 500])  # 500 robots x 10 cells: the parallel kernel
+@pytest.mark.parametrize("profile", sensors.PROFILES)
+def test_compiled_accuracy_matches_the_numpy_oracle(profile, n_robots, gradient):
+    """Centres (d = 0), footprint edges, outside and inside, every robot its own radius and p_max."""
+    rng = np.random.default_rng(n_robots)
+    centers = PART.centers
+    radii = rng.uniform(0.5, 3.0, n_robots)
+    pmax = rng.uniform(0.6, 0.99, n_robots)
+    pos = rng.uniform([-2, -2], [12, 6], size=(n_robots, 2))
+    pos[0] = centers[0] + [0.3, 0.2]  # inside cell 0's footprint, off its centre
+    pos[2::3] = centers[rng.integers(0, len(centers), len(pos[2::3]))]  # on a cell centre
+    pos[1::5] = centers[0]
+    pos[1::5, 0] += radii[1::5]  # exactly on the footprint's edge of cell 0
+    assert (n_robots * len(centers) >= _sensor_kernels.PARALLEL_MIN_CELLS) == (n_robots == 500)
+    q, dq = sensors.accuracy_and_gradient(pos, centers, radii, pmax, 0.5, profile, gradient)
+    q_ref, dq_ref = oracle_sensors.accuracy_and_gradient(pos, centers, radii, pmax, 0.5, profile)
+    assert np.any(q != 0.5) and np.any(q == 0.5)  # cells inside and outside some footprint
+    np.testing.assert_allclose(q, q_ref, rtol=1e-12, atol=0)
+    if gradient:
+        assert np.any(dq != 0)
+        np.testing.assert_allclose(dq, dq_ref, rtol=1e-12, atol=1e-15)
+    else:
+        assert dq is None
+    np.testing.assert_array_equal(sensors.accuracy(pos, centers, radii, pmax, 0.5, profile), q)
+
+
+def test_accuracy_refuses_mismatched_sensors():
+    with pytest.raises(ValueError, match="radii"):
+        sensors.accuracy_and_gradient(np.zeros((3, 2)), PART.centers, np.ones(2), np.full(2, 0.9), 0.5)
+    with pytest.raises(ValueError, match="positions"):
+        sensors.accuracy_and_gradient(np.zeros((3, 3)), PART.centers, np.ones(3), np.full(3, 0.9), 0.5)
+    with pytest.raises(ValueError, match="sensor_profile"):
+        sensors.accuracy_and_gradient(np.zeros((3, 2)), PART.centers, np.ones(3), np.full(3, 0.9), 0.5,
+                                      "cubic")
+
+
+_THREADS_SCRIPT = r"""
+import numba
+import numpy as np
+from infogather_env import sensors
+from infogather_env.world import Partition
+
+assert numba.config.NUMBA_NUM_THREADS == 2
+rng = np.random.default_rng(0)
+centers = Partition.hexagonal(5, 2, 2.0).centers
+pos, radii, pmax = rng.uniform(-2, 12, (2000, 2)), rng.uniform(0.5, 3.0, 2000), rng.uniform(0.6, 0.99, 2000)
+out = {}
+for n in (1, 2):
+    numba.set_num_threads(n)
+    out[n] = [sensors.accuracy_and_gradient(pos, centers, radii, pmax, 0.5, p) for p in sensors.PROFILES]
+for a, b in zip(out[1], out[2]):
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]), "results depend on the threads"
+print("same")
+"""
+
+
+def test_compiled_accuracy_is_bit_identical_on_one_and_two_threads():
+    repo = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "NUMBA_NUM_THREADS": "2",
+           "PYTHONPATH": os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip() == "same"
