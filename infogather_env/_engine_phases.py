@@ -1,6 +1,6 @@
-"""Pieces of the engine's sampled consensus: the leaders' shared draws and joined utility fields.
+"""Pieces of the engine's step: the release schedule, the leaders' shared draws, joined fields.
 
-Used by :func:`infogather_env.engine._sampled_consensus`.
+Used by :func:`infogather_env.engine.step` and its sampled consensus.
 """
 
 from __future__ import annotations
@@ -13,7 +13,13 @@ from scipy.sparse.csgraph import connected_components
 
 from . import information, sensors
 
-__all__ = ["_shared_state_draws", "_merge_fields"]
+__all__ = ["_released", "_shared_state_draws", "_merge_fields"]
+
+
+def _released(config, num_steps: np.ndarray) -> np.ndarray:
+    """``(W, n_r) bool``: robot ``i`` is released at step ``i * release_interval``."""
+    release_step = np.arange(config.scenario.n_robots) * config.scenario.release_interval
+    return release_step[None, :] <= num_steps[:, None]
 
 
 def _shared_state_draws(adjacency, flat, n_obs_samples, streams):

@@ -49,11 +49,11 @@ from gymnasium.utils import seeding
 
 from . import belief, consensus, estimators, information, sensors
 from ._engine_outputs import centralized_entropy_bits, global_state, observation_layout, observations
-from ._engine_phases import _merge_fields, _shared_state_draws
+from ._engine_phases import _merge_fields, _released, _shared_state_draws
 from .batched_physics import BatchedPhysics
 from .exact import FactoredFilter
 from .scenarios import Scenario, start_positions
-from .streams import WorldStreams
+from .streams import DrawPool, WorldStreams
 from .world import evolve_truth, sample_truth
 
 __all__ = [
@@ -198,6 +198,8 @@ class EngineState:
     consensus_weights : consensus.WorldWeights or consensus.SparseWeights or None
         The weights ``psi`` of the last belief consensus, with the graph they belong to; the
         next consensus keeps them for every graph that has not changed.
+    draw_pool : streams.DrawPool or None
+        Worker threads of the per-world draws (:class:`~infogather_env.streams.WorldStreams`).
     """
 
     rngs: list
@@ -222,6 +224,7 @@ class EngineState:
     reference: list | None
     b_buffer: np.ndarray
     consensus_weights: object = None
+    draw_pool: DrawPool | None = None
 
 
 @dataclass(frozen=True)
@@ -276,6 +279,7 @@ def make_state(config: EngineConfig) -> EngineState:
         physics=physics,
         reference=[None] * w if config.centralized_reference else None,
         b_buffer=np.empty((w * nr, nx, sc.n_obs_samples), dtype=sc.dtype),
+        draw_pool=DrawPool() if w > 1 else None,
     )
 
 
@@ -373,7 +377,7 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
         )
         state.utility_bits.ravel()[flat] = utility_new * information.LOG2E
         _observed_update(config, state, flat)
-    truth_rng = WorldStreams(state.rngs, np.arange(w))
+    truth_rng = WorldStreams(state.rngs, np.arange(w), pool=state.draw_pool)
     state.truth = evolve_truth(state.truth, sc.truth_flip_probability, sc.n_values, truth_rng)
     old_entropy = state.entropy
     marg, ent = belief.marginals_and_entropy(
@@ -401,12 +405,6 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
     truncated = state.num_steps >= config.max_cycles
     _sampled_consensus(config, state, np.ones(w, dtype=bool))
     return state, StepOutputs(live=live, rewards=rewards, terminated=terminated, truncated=truncated)
-
-
-def _released(config: EngineConfig, num_steps: np.ndarray) -> np.ndarray:
-    """``(W, n_r) bool``: robot ``i`` is released at step ``i * release_interval``."""
-    release_step = np.arange(config.scenario.n_robots) * config.scenario.release_interval
-    return release_step[None, :] <= num_steps[:, None]
 
 
 def _consensus(config: EngineConfig, adjacency: np.ndarray, degree: np.ndarray, l0: np.ndarray,
@@ -456,7 +454,7 @@ def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray)
     if len(flat) == 0:
         return
     rows = flat // nr  # the world of each robot
-    streams = WorldStreams(state.rngs, rows)
+    streams = WorldStreams(state.rngs, rows, pool=state.draw_pool)
     pos = state.positions.reshape(-1, 2)[flat]
     q = state.sensors.accuracy(pos, flat)
     truth = state.truth[rows]
@@ -506,7 +504,7 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
             state.field = None
         return
     rows = flat // nr  # the world of each robot
-    streams = WorldStreams(state.rngs, rows)
+    streams = WorldStreams(state.rngs, rows, pool=state.draw_pool)
     pos = state.positions.reshape(-1, 2)[flat]
     q = state.sensors.accuracy(pos, flat)
     states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)[flat]

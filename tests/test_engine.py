@@ -42,6 +42,28 @@ def test_world_streams_subset_and_shared():
         streams.random((4, 2))
 
 
+@pytest.mark.parametrize("shared", [False, True])
+def test_world_streams_on_worker_threads_draw_the_same_numbers(shared):
+    """A large draw split over a DrawPool's threads equals the same draw on the calling thread."""
+    import copy
+
+    from infogather_env import streams as streams_module
+
+    row_world = np.repeat(np.arange(7), [3, 0, 5, 1, 4, 4, 2])  # world 1 has no rows
+    width = streams_module.THREADED_MIN_NUMBERS // len(row_world) + 1  # large enough for the pool
+    pool = streams_module.DrawPool(workers=3)
+    threaded = engine.WorldStreams(generators(range(7)), row_world, shared, pool=pool)
+    plain = engine.WorldStreams(generators(range(7)), row_world, shared)
+    for _ in range(2):  # the generators advance alike
+        np.testing.assert_array_equal(threaded.random((len(row_world), width)),
+                                      plain.random((len(row_world), width)))
+    assert pool.workers == 3 and pool._executor is not None  # the draws went through the pool
+    copied = copy.deepcopy(pool)
+    assert copied._executor is None and copied.executor() is not None
+    with pytest.raises(ValueError, match="workers"):
+        streams_module.DrawPool(workers=0)
+
+
 def test_shared_state_draws_of_all_worlds_are_each_worlds_own():
     """The batched leaders' draws equal estimators.shared_state_draws world by world."""
     from infogather_env import estimators
@@ -235,3 +257,31 @@ def test_config_validation():
     config = engine.EngineConfig(sc, n_worlds=2)
     with pytest.raises(ValueError, match="seeds"):
         engine.reset_worlds(config, engine.make_state(config), np.ones(2, dtype=bool), [1])
+
+
+@pytest.mark.parametrize(
+    "kw", [{}, {"sampled_estimator": "shared_draws", "n_values": 3, "min_accuracy": 1 / 3}],
+    ids=["default", "shared-draws-V3"],
+)
+def test_draws_on_worker_threads_give_the_same_worlds(kw):
+    """Engines whose large per-world draws run on a DrawPool's threads step bit for bit alike."""
+    from infogather_env.streams import THREADED_MIN_NUMBERS, DrawPool
+
+    n_worlds, kw = 20, {**kw, "n_state_samples": 70, "n_obs_samples": 70}
+    config, threaded = make_engine(n_worlds, **kw)
+    _, plain = make_engine(n_worlds, **kw)
+    sc = config.scenario
+    assert n_worlds * sc.n_robots * sc.n_obs_samples * sc.n_cells >= THREADED_MIN_NUMBERS
+    threaded.draw_pool, plain.draw_pool = DrawPool(workers=2), None
+    every = np.ones(n_worlds, dtype=bool)
+    for state in (threaded, plain):
+        engine.reset_worlds(config, state, every, 5 + np.arange(n_worlds))
+    actions = np.random.default_rng(2).uniform(-1, 1, (6, n_worlds, sc.n_robots, 2))
+    for a in actions:
+        _, out_t = engine.step(config, threaded, a)
+        _, out_p = engine.step(config, plain, a)
+        np.testing.assert_array_equal(out_t.rewards, out_p.rewards)
+        for x, y in zip(internals(threaded, slice(None)), internals(plain, slice(None))):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(threaded.utility_k, plain.utility_k)
+    assert threaded.draw_pool._executor is not None  # the draws went through the pool
