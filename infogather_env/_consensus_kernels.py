@@ -30,10 +30,10 @@ def run(kernel, work: float, *args) -> None:
 
     The results are the same either way (each output element is written by one iteration).
     """
-    if work >= PARALLEL_MIN_WORK:
+    before = numba.get_num_threads() if work < PARALLEL_MIN_WORK else None
+    if before is None or before == 1:  # parallel work, or a caller already on one thread
         kernel(*args)
         return
-    before = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
         kernel(*args)

@@ -481,7 +481,11 @@ def world_weights(adjacency, n_rounds: int, rule: str = "floodmax", previous=Non
         ``previous`` itself when every graph equals its graphs.
     """
     n_rounds = _check_rule_rounds(rule, n_rounds)
-    return _world_weights(_check_world_adjacency(adjacency), n_rounds, rule, previous)
+    a = np.asarray(adjacency)
+    if (isinstance(previous, WorldWeights) and a.dtype == np.int8 and previous.n_rounds == n_rounds
+            and previous.rule == rule and np.array_equal(previous.adjacency, a)):
+        return previous  # the graphs it was checked and computed on: nothing to check or compute
+    return _world_weights(_check_world_adjacency(a), n_rounds, rule, previous)
 
 
 def _world_weights(a: np.ndarray, n_rounds: int, rule: str, previous) -> WorldWeights:
