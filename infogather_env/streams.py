@@ -14,6 +14,7 @@ threads, so the numbers do not depend on the number of threads.
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -33,15 +34,15 @@ class DrawPool:
         Threads; default one per numba thread of the caller (``numba.get_num_threads()``, which
         an env's ``threads`` sets), followed as it changes.
 
-    The threads are started on the first large draw; a copy (``copy.deepcopy``) or a pickle
-    starts without threads.
+    The threads are started on the first large draw; a copy (``copy.deepcopy``), a pickle or a
+    forked child process starts without threads and makes its own.
     """
 
     def __init__(self, workers: int | None = None):
         if workers is not None and (isinstance(workers, bool) or int(workers) != workers or workers < 1):
             raise ValueError(f"workers: must be None or an integer >= 1, got {workers!r}")
         self._fixed = None if workers is None else int(workers)
-        self._executor, self.workers = None, 1
+        self._executor, self.workers, self._pid = None, 1, os.getpid()
 
     def executor(self) -> ThreadPoolExecutor | None:
         """The executor of ``workers`` threads, or ``None`` for one thread."""
@@ -51,11 +52,11 @@ class DrawPool:
             workers = numba.get_num_threads()
         else:
             workers = self._fixed
-        if workers != self.workers:
-            if self._executor is not None:
+        if workers != self.workers or self._pid != os.getpid():  # resized, or a forked child
+            if self._executor is not None and self._pid == os.getpid():
                 self._executor.shutdown(wait=False)
             self._executor = ThreadPoolExecutor(workers) if workers > 1 else None
-            self.workers = workers
+            self.workers, self._pid = workers, os.getpid()
         return self._executor
 
     def __deepcopy__(self, memo):

@@ -285,3 +285,35 @@ def test_draws_on_worker_threads_give_the_same_worlds(kw):
             np.testing.assert_array_equal(x, y)
         np.testing.assert_array_equal(threaded.utility_k, plain.utility_k)
     assert threaded.draw_pool._executor is not None  # the draws went through the pool
+
+
+def test_draws_in_a_forked_child_start_threads_of_their_own():
+    """A child forked while the pool's threads run (they do not survive the fork) makes new ones."""
+    import multiprocessing
+    import queue
+
+    from infogather_env.streams import THREADED_MIN_NUMBERS, DrawPool
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        pytest.skip("needs fork")
+    ctx = multiprocessing.get_context("fork")
+    rows = np.repeat(np.arange(4), 5)
+    shape = (len(rows), THREADED_MIN_NUMBERS // len(rows) + 1)
+    pool = DrawPool(workers=2)
+    threaded = engine.WorldStreams(generators(range(4)), rows, pool=pool)
+    threaded.random(shape)  # the parent's threads are started
+    results = ctx.Queue()
+    child = ctx.Process(target=lambda: results.put(threaded.random(shape)))
+    child.start()
+    try:
+        got = results.get(timeout=60)
+    except queue.Empty:
+        got = None
+    finally:
+        child.join(10)
+        if child.is_alive():
+            child.terminate()
+    plain = engine.WorldStreams(generators(range(4)), rows)
+    plain.random(shape)
+    assert got is not None, "the child's draw never finished"
+    np.testing.assert_array_equal(got, plain.random(shape))
