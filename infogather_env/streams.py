@@ -135,7 +135,9 @@ class WorldStreams:
         if executor is None:
             self._fill(out, blocks)
             return out
-        runs = np.array_split(np.arange(len(blocks)), min(self._pool.workers, len(blocks)))
+        # at most one run per thread, each of at least half the threshold's numbers
+        n_runs = min(self._pool.workers, len(blocks), 2 * out.size // THREADED_MIN_NUMBERS)
+        runs = np.array_split(np.arange(len(blocks)), n_runs)
         done = [executor.submit(self._fill, out, blocks[r[0]:r[-1] + 1]) for r in runs]
         for future in done:
             future.result()
