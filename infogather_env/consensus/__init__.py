@@ -65,6 +65,7 @@ import scipy.sparse as sp
 from .dense import (
     RULES,
     WorldWeights,
+    _apply_world_weights,
     _check_rule_rounds,
     _flatten,
     apply_world_weights,
