@@ -441,7 +441,7 @@ def _consensus(config: EngineConfig, adjacency: np.ndarray, degree: np.ndarray, 
         return (*consensus.apply_sparse_weights(weights, l0), weights)
     weights = consensus.world_weights(adjacency, rounds, rule, previous=previous)
     # l0: the kernels' finite log likelihoods of the robots flat, the graphs' only members
-    return (*consensus._apply_world_weights(weights, l0, flat), weights)
+    return (*consensus.apply_world_weights_unchecked(weights, l0, flat), weights)
 
 
 def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) -> None:

@@ -122,7 +122,7 @@ def _swarm_row(run: dict, same_density: bool, profile_steps: int) -> dict:
     split = {k: v / per_step for k, v in phase_seconds(stats).items()}
     # which form of the consensus ran: the per-world dense kernels or the sparse components
     forms = [form for form, name in (("sparse", "consensus:apply_sparse_weights"),
-                                     ("dense", "consensus:apply_world_weights"))
+                                     ("dense", "consensus:apply_world_weights_unchecked"))
              if was_called(stats, [name])]
     return {
         "n_robots": sc.n_robots,

@@ -33,7 +33,8 @@ __all__ = ["SPLIT_PARTS", "INFERENCE_PARTS", "median_thread_time", "profile_call
 #: counts for the caller's part only
 SPLIT_PARTS = MappingProxyType({
     "consensus": tuple(f"consensus:{f}" for f in (
-        "disk_graphs", "block_adjacency", "world_weights", "apply_world_weights", "sparse_weights",
+        "disk_graphs", "block_adjacency", "world_weights", "apply_world_weights",
+        "apply_world_weights_unchecked", "sparse_weights",
         "apply_sparse_weights")),
     "prepare": ("information:prepare",),
     "reward": ("information:evaluate",),

@@ -258,10 +258,11 @@ def apply_world_weights(weights: WorldWeights, log_pi0: np.ndarray, flat=None):
     row_of[flat] = np.arange(len(flat))
     if len(flat) < nw * nr and weights.adjacency.reshape(nw * nr, nr)[row_of < 0].any():
         raise ValueError("flat: every robot linked in the graphs of weights must be among the rows")
-    return _apply_world_weights(weights, l0, flat, row_of)
+    return apply_world_weights_unchecked(weights, l0, flat, row_of)
 
 
-def _apply_world_weights(weights: WorldWeights, l0: np.ndarray, flat: np.ndarray, row_of=None):
+def apply_world_weights_unchecked(weights: WorldWeights, l0: np.ndarray, flat: np.ndarray,
+                                  row_of=None):
     """:func:`apply_world_weights` of checked inputs: finite float64 ``l0``, int64 ``flat``.
 
     ``row_of`` : (n_worlds n_robots,) int64, the row of each robot in ``flat`` (-1 for none).
