@@ -82,8 +82,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .runner import prepare_out
-from .validation import check_int_in
+from ..runner import prepare_out
+from ..validation import check_int_in
 
 __all__ = [
     "SUMMARY_COLUMNS",
@@ -124,7 +124,7 @@ _HOST = socket.gethostname()
 # --------------------------------------------------------------------- identities
 def _canonical(value):
     """A JSON-able, order-stable form of ``value`` (floats kept exactly by ``repr``)."""
-    from .world import Partition
+    from ..world import Partition
 
     if isinstance(value, Partition):
         return {"polygons": [_canonical(p) for p in value.polygons]}
@@ -233,7 +233,7 @@ class RunSpec:
 
 def run_key(scenario, seed: int, steps: int, centralized: bool, env_options, policy) -> str:
     """SHA-256 of the canonical record of one run (see the module docstring)."""
-    from . import __version__
+    from .. import __version__
 
     record = {
         "scenario": scenario_record(scenario),
@@ -264,8 +264,8 @@ def run_path(out, spec: RunSpec) -> Path:
 def _simulate(spec: RunSpec) -> dict[str, np.ndarray]:
     from threadpoolctl import threadpool_limits
 
-    from .env import InfoGatherEnv
-    from .rollout import run_episode
+    from ..env import InfoGatherEnv
+    from ..rollout import run_episode
 
     t0 = time.perf_counter()
     with threadpool_limits(limits=1):
@@ -331,7 +331,7 @@ def simulate_run(
         ``centralized_entropy_bits`` (steps + 1,) when asked, ``meta`` (str array of
         ``key=value``, with ``run_key`` and ``seed``), ``wall_time_s`` () float64.
     """
-    from .scenarios import get
+    from ..scenarios import get
 
     if policy is None or isinstance(policy, str):
         raise ValueError(f"policy: must be a policy factory (env, seed=None) -> policy, got {policy!r}")
@@ -656,7 +656,7 @@ def load_runs(out, rounds: Sequence | None = None, seeds: Sequence[int] | None =
         Per cell, the runs in seed order. A cell's key is its value for a one-field grid (e.g.
         ``n_pi``), the tuple of its values otherwise (``()`` for no grid).
     """
-    from .rollout import EpisodeLog
+    from ..rollout import EpisodeLog
 
     out = Path(out)
     logs = {}
@@ -878,7 +878,7 @@ def parse_grid(items: Sequence[str]) -> dict[str, list]:
     Each value is parsed as ``--set FIELD=VALUE`` is (``scenarios.parse_overrides``); commas
     inside brackets or quotes do not split (``start=((0,0),(1,1)),point``).
     """
-    from .scenarios import Scenario, parse_overrides
+    from ..scenarios import Scenario, parse_overrides
 
     fields = {f.name for f in dataclasses.fields(Scenario)}
     grid: dict[str, list] = {}
@@ -941,7 +941,7 @@ def _cells(scenario, axes, values, overrides) -> tuple[list[tuple], list]:
     Two values that validate to the same field value (``1`` and ``1.0`` for a float field)
     give the same Scenario, hence the same runs: the first point given is kept.
     """
-    from .scenarios import get
+    from ..scenarios import get
 
     points, scs, seen = [], [], set()
     for combo in itertools.product(*values):
@@ -957,7 +957,7 @@ def _cells(scenario, axes, values, overrides) -> tuple[list[tuple], list]:
 def _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed, overrides,
           centralized, env_options) -> tuple[list[str], list[tuple], list[list[RunSpec]]]:
     """Check every argument and build every run's spec; nothing is written or run."""
-    from .scenarios import Scenario, names
+    from ..scenarios import Scenario, names
 
     if not (isinstance(scenario, Scenario) or (isinstance(scenario, str) and scenario in names())):
         raise ValueError(f"scenario: must be a Scenario or one of {names()}, got {scenario!r}")
@@ -988,7 +988,7 @@ def _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed, ove
     specs = [[_spec(sc, name, seed + r, steps, centralized, env_options, policy, zip(axes, combo))
               for r in range(runs)] for combo, sc in zip(points, scs)]
     if env_options:
-        from .env import InfoGatherEnv
+        from ..env import InfoGatherEnv
 
         InfoGatherEnv(scenario=specs[0][0].scenario, max_cycles=steps, **env_options).close()
     if address is not None:
@@ -1326,8 +1326,8 @@ def _write_results(out, lock, rows, axes, points, cells, scenario, runs, steps, 
     """config.json (the record), summary.csv and sweep.png, together under the lock."""
     import io
 
-    from . import __version__
-    from .plots import plot_sweep
+    from .. import __version__
+    from ..plots import plot_sweep
 
     name = scenario if isinstance(scenario, str) else "custom"
     config = {
@@ -1386,7 +1386,7 @@ def sweep_command(args, policy: Callable) -> int:
     int
         0 on success.
     """
-    from .scenarios import parse_overrides
+    from ..scenarios import parse_overrides
 
     grid = parse_grid(args.grid or [])
     if args.rounds is not None:
