@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import oracle_sweep
 import pytest
 
 from infogather_env import scenarios, sweep
@@ -57,6 +58,19 @@ def _survivors(procs, timeout):
         time.sleep(0.1)
         alive = [p for p in alive if running(p)]
     return alive
+
+
+_SIMULATE_BATCH = sweep.runs.simulate_batch
+
+
+def _single(spec):
+    """One run through the sweep's own batch simulation (a batch of one)."""
+    return _SIMULATE_BATCH([spec])[0]
+
+
+def _per_run(fn):
+    """A stand-in for ``sweep.runs.simulate_batch`` that calls ``fn(spec)`` for each run of a batch."""
+    return lambda batch: [fn(spec) for spec in batch]
 
 
 def _dead_pid():
@@ -358,19 +372,19 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
     data = path.read_bytes()
     path.unlink()
     claim = path.with_suffix(".claim")
-    claim.write_text(json.dumps({"pid": _dead_pid(), "host": sweep._HOST, "time": 0}))
+    claim.write_text(json.dumps({"pid": _dead_pid(), "host": sweep.claims._HOST, "time": 0}))
     run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
     assert path.exists() and not claim.exists()
     # a live pid that started after the claim was written: the claimant died, its pid was reused
     path.unlink()
-    claim.write_text(json.dumps({"pid": os.getppid(), "host": sweep._HOST, "time": 0, "start": "1"}))
+    claim.write_text(json.dumps({"pid": os.getppid(), "host": sweep.claims._HOST, "time": 0, "start": "1"}))
     run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
     assert path.exists() and not claim.exists()
     # a claim held by a live process: the sweep waits until that process writes the file
     path.unlink()
     holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        claim.write_text(json.dumps({"pid": holder.pid, "host": sweep._HOST, "time": 0}))
+        claim.write_text(json.dumps({"pid": holder.pid, "host": sweep.claims._HOST, "time": 0}))
         import threading
 
         def finish():
@@ -379,16 +393,15 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
             claim.unlink()
 
         ran = []
-        simulate = sweep._simulate
 
         def counting(spec):
             ran.append(spec.stem)
-            return simulate(spec)
+            return _single(spec)
 
         t = threading.Thread(target=finish)
         t.start()
         with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(sweep, "_simulate", counting)
+            mp.setattr(sweep.runs, "simulate_batch", _per_run(counting))
             rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT,
                              progress=False)
         t.join()
@@ -459,7 +472,7 @@ def test_workers_exit_when_their_parent_is_killed_mid_task():
     psutil = pytest.importorskip("psutil")
     script = (
         "import multiprocessing as mp, os, sys, time\n"
-        "from infogather_env.sweep import _watch_parent\n"
+        "from infogather_env.sweep.backends import _watch_parent\n"
         "pool = mp.get_context('spawn').Pool(2, initializer=_watch_parent, initargs=(os.getpid(),))\n"
         "tasks = [pool.apply_async(time.sleep, (120,)) for _ in range(2)]\n"
         "print('ready', flush=True)\n"
@@ -582,7 +595,7 @@ def test_a_directory_or_fifo_where_a_file_belongs_is_refused_before_any_run(loca
         target.mkdir()
         (target / "inside").write_text("kept")
     ran = []
-    monkeypatch.setattr(sweep, "_simulate", lambda spec: ran.append(spec) or {})
+    monkeypatch.setattr(sweep.runs, "simulate_batch", _per_run(lambda spec: ran.append(spec) or {}))
     with pytest.raises(ValueError, match=f"out: .*{target.name}.* (a directory|not a regular file)"):
         run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
     assert ran == []
@@ -606,8 +619,8 @@ def test_a_dead_hosts_claim_expires_and_the_sweep_takes_the_run_over(local_sweep
     path.unlink()
     claim = _foreign_claim(path, age_s=sweep.CLAIM_EXPIRY_S + 60)
     ran = []
-    simulate = sweep._simulate
-    monkeypatch.setattr(sweep, "_simulate", lambda spec: ran.append(spec.stem) or simulate(spec))
+    monkeypatch.setattr(sweep.runs, "simulate_batch",
+                        _per_run(lambda spec: ran.append(spec.stem) or _single(spec)))
     rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
     assert ran == [path.stem] and not claim.exists()
     assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
@@ -633,7 +646,7 @@ def test_a_fresh_claim_of_another_host_is_waited_for(local_sweep, tmp_path, monk
         claim.unlink()
 
     ran = []
-    monkeypatch.setattr(sweep, "_simulate", lambda spec: ran.append(spec.stem) or {})
+    monkeypatch.setattr(sweep.runs, "simulate_batch", _per_run(lambda spec: ran.append(spec.stem) or {}))
     t = threading.Thread(target=finish)
     t.start()
     try:
@@ -652,13 +665,13 @@ def test_claim_age_is_read_on_the_directory_clock(tmp_path):
     os.utime(out / ".lock", (5.0, 5.0))
     path = out / "x.claim"
     _foreign_claim(path.with_suffix(".npz"), age_s=0)
-    now = sweep._fs_now(out)  # touches the lock: its new mtime is the directory's now
+    now = sweep.claims._fs_now(out)  # touches the lock: its new mtime is the directory's now
     assert now == (out / ".lock").stat().st_mtime and now > 5.0
-    assert sweep._claim_owner(path, now)["host"] == "elsewhere.invalid"
+    assert sweep.claims._claim_owner(path, now)["host"] == "elsewhere.invalid"
     later = now + sweep.CLAIM_EXPIRY_S + 1
-    assert sweep._claim_owner(path, later) is None  # untouched past the expiry: stale
+    assert sweep.claims._claim_owner(path, later) is None  # untouched past the expiry: stale
     os.utime(path, (later, later))  # a heartbeat
-    assert sweep._claim_owner(path, later)["host"] == "elsewhere.invalid"
+    assert sweep.claims._claim_owner(path, later)["host"] == "elsewhere.invalid"
 
 
 def test_a_running_sweep_heartbeats_its_claims_and_removes_only_its_own(local_sweep, tmp_path,
@@ -667,13 +680,13 @@ def test_a_running_sweep_heartbeats_its_claims_and_removes_only_its_own(local_sw
     paths = [_spec_path(out, 3, 1), _spec_path(out, 0, 1)]
     for p in paths:
         p.unlink()
-    monkeypatch.setattr(sweep, "CLAIM_HEARTBEAT_S", 0.05)
-    simulate, seen = sweep._simulate, {}
+    monkeypatch.setattr(sweep.claims, "CLAIM_HEARTBEAT_S", 0.05)
+    seen = {}
 
     def slow(spec):
         claim = out / "runs" / f"{spec.stem}.claim"
         mine = json.loads(claim.read_text())
-        assert mine["host"] == sweep._HOST and mine["pid"] == os.getpid()
+        assert mine["host"] == sweep.claims._HOST and mine["pid"] == os.getpid()
         os.utime(claim, (1.0, 1.0))  # as if its last touch were long ago
         deadline = time.monotonic() + 30
         while claim.stat().st_mtime == 1.0 and time.monotonic() < deadline:
@@ -681,9 +694,9 @@ def test_a_running_sweep_heartbeats_its_claims_and_removes_only_its_own(local_sw
         seen[spec.stem] = claim.stat().st_mtime
         if spec.stem == paths[1].stem:  # meanwhile another sweep took this run over
             claim.write_text(json.dumps({**mine, "token": "another sweep's"}))
-        return simulate(spec)
+        return _single(spec)
 
-    monkeypatch.setattr(sweep, "_simulate", slow)
+    monkeypatch.setattr(sweep.runs, "simulate_batch", _per_run(slow))
     run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
     assert sorted(seen) == sorted(p.stem for p in paths)
     assert all(t > 1.0 for t in seen.values()), "the heartbeat touched the claims"
@@ -730,7 +743,7 @@ def test_a_ray_address_that_listens_but_never_answers_is_refused_in_bounded_time
                                                                                 monkeypatch):
     import socket
 
-    monkeypatch.setattr(sweep, "RAY_CONNECT_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(sweep.backends, "RAY_CONNECT_TIMEOUT_S", 0.5)
     with socket.socket() as silent:
         silent.bind(("127.0.0.1", 0))
         silent.listen()
@@ -776,5 +789,82 @@ def test_workers_share_the_cores_without_oversubscribing_them():
     assert sweep.worker_threads(2, cores=2) == 1 and sweep.worker_threads(1, cores=8) == 8
     assert sweep.worker_threads(3, cores=8) == 2 and sweep.worker_threads(16, cores=2) == 1
     ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(1, initializer=sweep._watch_parent, initargs=(os.getpid(), 1)) as pool:
+    with ctx.Pool(1, initializer=sweep.backends._watch_parent, initargs=(os.getpid(), 1)) as pool:
         assert pool.apply(numba.get_num_threads) == 1
+
+
+# --------------------------------------------------------------------- batches of worlds
+BATCHED_CASES = {
+    "gradient": (GRADIENT, {}, {}, False),
+    "gradient-failure-release-central": (
+        GRADIENT, {"release_interval": 1}, {"failures": {"robot_1": 2}, "team_reward": True}, True),
+    "random": (RANDOM, {"n_robots": 3}, {"reward": "entropy_drop"}, False),
+    "lawnmower-failure": (BaselinePolicy("lawnmower"), {}, {"failures": {"robot_0": 3}}, False),
+}
+
+
+def _cell_specs(policy, overrides, env_options, centralized, seeds, steps=5):
+    from infogather_env.sweep.keys import _spec
+
+    sc = scenarios.get("indoor", **TINY, **overrides)
+    return [_spec(sc, "indoor", s, steps, centralized, env_options, policy, sorted(overrides.items()))
+            for s in seeds]
+
+
+@pytest.mark.parametrize("case", list(BATCHED_CASES))
+def test_a_batched_run_has_the_single_runs_key_and_arrays(case):
+    policy, overrides, env_options, centralized = BATCHED_CASES[case]
+    specs = _cell_specs(policy, overrides, env_options, centralized, seeds=[4, 5, 6])
+    batched = sweep.simulate_batch(specs)
+    for spec, arrays in zip(specs, batched):
+        assert spec.key == oracle_sweep.run_key(spec.scenario, spec.seed, spec.steps, centralized,
+                                                spec.env_options, policy)
+        single = oracle_sweep.simulate(spec)
+        assert sorted(arrays) == sorted([*single, "wall_time_s"])
+        for name, value in single.items():
+            assert arrays[name].dtype == value.dtype and arrays[name].shape == value.shape, name
+            np.testing.assert_array_equal(arrays[name], value, err_msg=name)
+    if env_options.get("failures"):  # the failed robot's rows are NaN in both, from its step on
+        assert np.isnan(batched[0]["entropy_bits"][3:, int(case.startswith("gradient"))]).all()
+
+
+def test_a_sweep_directory_of_single_runs_is_reused_and_summarised_alike(tmp_path, monkeypatch):
+    old, new = tmp_path / "single", tmp_path / "batched"
+    args = dict(scenario="indoor", rounds=[0, 2], runs=3, steps=4, overrides=TINY, policy=GRADIENT,
+                progress=False)
+    fresh = run_sweep(out=new, **args)
+    (old / "runs").mkdir(parents=True)
+    for cell in json.loads((new / "config.json").read_text())["cells"]:
+        for s, name in zip(cell["seeds"], cell["files"]):
+            spec = _cell_specs(GRADIENT, {"n_consensus_rounds": cell["point"]["n_consensus_rounds"]},
+                               {}, False, [s], steps=4)[0]
+            assert spec.stem in name
+            np.savez_compressed(old / name, wall_time_s=np.float64(1.0), **oracle_sweep.simulate(spec))
+    monkeypatch.setattr(sweep.runs, "simulate_batch", _per_run(lambda spec: pytest.fail("redone")))
+    assert run_sweep(out=old, **args) == fresh
+    assert (old / "summary.csv").read_bytes() == (new / "summary.csv").read_bytes()
+
+
+def test_runs_are_batched_by_cell_and_consecutive_seeds():
+    from infogather_env.sweep.runs import batches
+
+    a = _cell_specs(GRADIENT, {}, {}, False, seeds=[0, 1, 2, 4, 5])
+    b = _cell_specs(GRADIENT, {"comm_radius": 2.0}, {}, False, seeds=[0, 1])
+    seeds = [[(s.scenario is a[0].scenario, s.seed) for s in batch] for batch in batches(a + b)]
+    assert seeds == [[(True, 0), (True, 1), (True, 2)], [(True, 4), (True, 5)],
+                     [(False, 0), (False, 1)]]
+    assert [len(x) for x in batches(a[:3] + b, jobs=2)] == [3, 2]  # at most ceil(5 / 2) a batch
+    assert [len(x) for x in batches(a[:3] + b, jobs=3)] == [2, 1, 2]
+    with pytest.raises(ValueError, match="consecutive seeds"):
+        sweep.simulate_batch([a[0], a[2]])
+
+
+def test_a_sweep_where_every_robot_fails_is_refused_before_it_runs(tmp_path):
+    fail_all = {f"robot_{i}": 2 for i in range(5)}
+    with pytest.raises(ValueError, match="env_options: failures: every robot fails"):
+        run_sweep("indoor", [0], 1, 3, tmp_path / "x", policy=GRADIENT, progress=False,
+                  env_options={"failures": fail_all})
+    with pytest.raises(ValueError, match="env_options: unknown option.*max_cycles"):
+        run_sweep("indoor", [0], 1, 3, tmp_path / "x", policy=GRADIENT, progress=False,
+                  env_options={"max_cycles": 4})
+    assert not (tmp_path / "x").exists()

@@ -4,7 +4,7 @@ Episode ``e`` of a task is world ``e`` of ``vector_env(episodes, ...)`` reset wi
 first seed, so it equals ``parallel_env(...)`` reset with ``first_seed + e`` (the vector env's
 seeding guarantee). The policy acts on the batched observations through ``actions_batch``
 (the baselines and saved policies have it); a policy with only ``actions(dict)`` gets one
-instance per world, fed that world's observations.
+instance per world, fed the dict of that world's live robots (:mod:`infogather_env.batch_rollout`).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, registry
+from ..batch_rollout import BatchView, batch_policy, rollout_batch
 from ..infogather_v0 import vector_env
 from ..validation import check_int, check_seed
 from .metrics import EpisodeBatch, curve_band, episode_metrics, paired, summarize
@@ -24,56 +25,6 @@ __all__ = ["FORMAT", "BatchView", "rollout", "run", "run_many", "policy_label"]
 
 FORMAT = "infogather-benchmark"
 _REFERENCE_POLICY = "gradient"
-
-
-class BatchView:
-    """What a policy factory reads of an env, for a batch of worlds of one scenario.
-
-    ``unwrapped`` is the view itself; ``scenario``, ``possible_agents``,
-    ``observation_space(agent)`` and ``action_space(agent)`` are the single env's.
-    """
-
-    def __init__(self, venv):
-        self.scenario = venv.scenario
-        self.possible_agents = list(venv.possible_agents)
-        self.num_envs = venv.num_envs
-        self._obs_space = venv.single_observation_space
-        self._act_space = venv.single_action_space
-
-    @property
-    def unwrapped(self):
-        """The view itself (policies read ``env.unwrapped.scenario``)."""
-        return self
-
-    def observation_space(self, agent):
-        """One agent's observation space."""
-        return self._obs_space
-
-    def action_space(self, agent):
-        """One agent's action space."""
-        return self._act_space
-
-
-class _PerWorld:
-    """A dict-only policy run once per world: ``actions_batch`` over ``W`` instances."""
-
-    def __init__(self, factory, view, seed):
-        self.agents = view.possible_agents
-        self.policies = [factory(view, seed=None if seed is None else seed + k)
-                         for k in range(view.num_envs)]
-
-    def actions_batch(self, obs: np.ndarray) -> np.ndarray:
-        out = np.zeros((*obs.shape[:2], 2), dtype=np.float32)
-        for k, pol in enumerate(self.policies):  # user policies without a batched form
-            act = pol.actions({a: obs[k, i] for i, a in enumerate(self.agents)})
-            for i, a in enumerate(self.agents):
-                out[k, i] = act[a]
-        return out
-
-
-def _batched(factory, view, seed):
-    policy = factory(view, seed=seed)
-    return policy if hasattr(policy, "actions_batch") else _PerWorld(factory, view, seed)
 
 
 def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | None = None,
@@ -93,34 +44,24 @@ def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | 
     e = task.episodes if episodes is None else int(episodes)
     s0 = task.first_seed if first_seed is None else int(first_seed)
     venv = vector_env(e, **task.env_options())
-    policy = _batched(factory, BatchView(venv), s0)
-    obs, infos = venv.reset(seed=s0)
+    policy = batch_policy(factory, BatchView(venv), s0)
     t = task.steps
     team = np.empty((e, t + 1))
     central = np.empty((e, t + 1)) if task.centralized else None
     distance = np.zeros((e, venv.scenario.n_robots))
+    last = {}
 
-    def record(k, info):
-        alive = info["active"]
-        team[:, k] = np.where(alive, info["entropy_bits"], 0.0).sum(axis=1) / np.maximum(alive.sum(axis=1), 1)
+    def record(k, info, rewards, alive):
+        live = info["active"]
+        if k > 0:
+            moved = last["alive"] & live
+            distance[:] += np.where(moved, np.linalg.norm(info["position"] - last["position"], axis=2), 0.0)
+        last.update(position=info["position"], alive=live)
+        team[:, k] = np.where(live, info["entropy_bits"], 0.0).sum(axis=1) / np.maximum(live.sum(axis=1), 1)
         if central is not None:
             central[:, k] = info["centralized_entropy_bits"][:, 0]
 
-    record(0, infos)
-    pos, alive = infos["position"], infos["active"]
-    for k in range(1, t + 1):
-        obs, _, _, _, infos = venv.step(policy.actions_batch(obs))
-        info = infos
-        if infos["_final"].any():  # the worlds that ended report their last step in final_info
-            ended = infos["_final"]
-            info = {key: np.where(ended.reshape(-1, *([1] * (v.ndim - 1))), infos["final_info"][key], v)
-                    for key, v in infos.items() if key in infos["final_info"]}
-        moved = alive & info["active"]
-        distance += np.where(moved, np.linalg.norm(info["position"] - pos, axis=2), 0.0)
-        pos, alive = info["position"], info["active"]
-        record(k, info)
-        if progress is not None:
-            progress()
+    rollout_batch(venv, policy, s0, t, record, progress)
     venv.close()
     return EpisodeBatch(team, central, distance.mean(axis=1), list(range(s0, s0 + e)))
 

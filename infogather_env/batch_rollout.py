@@ -1,0 +1,151 @@
+"""Policies rolled out over a batch of worlds: the pieces the benchmark, the sweep and evaluation share.
+
+World ``k`` of ``vector_env(W).reset(seed=s)`` is the single env reset with seed ``s + k`` (the
+vector env's seeding guarantee), so ``W`` seeded episodes of one scenario are one batch of
+worlds stepped together. A policy acts on the batched observations ``(W, n_r, obs_dim)``
+through ``actions_batch``; :class:`WorldPolicies` gives every world its own policy instance
+(built with that world's seed, as a single env's episode would build it) and calls each on its
+world's rows, through ``actions_batch`` where the policy has it, else through ``actions`` with
+the dict of that world's live robots, as the single env hands it.
+
+:func:`rollout_batch` is the loop: reset with a seed, then ``steps`` steps, a callback after the
+reset and after every step with that step's infos (a world that ended in the step reports its
+last step, from ``final_info``, in the vector env's same-step autoreset mode).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+__all__ = ["BatchView", "WorldPolicies", "batch_policy", "step_infos", "rollout_batch"]
+
+
+class BatchView:
+    """What a policy factory reads of an env, for a batch of worlds of one scenario.
+
+    ``unwrapped`` is the view itself; ``scenario``, ``possible_agents``,
+    ``observation_space(agent)`` and ``action_space(agent)`` are the single env's.
+    """
+
+    def __init__(self, venv):
+        self.scenario = venv.scenario
+        self.possible_agents = list(venv.possible_agents)
+        self.num_envs = venv.num_envs
+        self._obs_space = venv.single_observation_space
+        self._act_space = venv.single_action_space
+
+    @property
+    def unwrapped(self):
+        """The view itself (policies read ``env.unwrapped.scenario``)."""
+        return self
+
+    def observation_space(self, agent):
+        """One agent's observation space."""
+        return self._obs_space
+
+    def action_space(self, agent):
+        """One agent's action space."""
+        return self._act_space
+
+
+class WorldPolicies:
+    """One policy per world: world ``k``'s built as ``factory(view, seed=seeds[k])``.
+
+    Each is reset (when it has ``reset``) as ``rollout.run_episode`` resets a single env's
+    policy. Its world's actions come from ``actions_batch`` on the world's ``(1, n_r, obs_dim)``
+    rows where the policy has it, else from ``actions`` (or a call) on the dict of the world's
+    live robots.
+
+    Parameters
+    ----------
+    factory : callable
+        ``(env, seed=None) -> policy``.
+    view : BatchView
+    seeds : sequence of int or None
+        One per world.
+    """
+
+    def __init__(self, factory: Callable, view: BatchView, seeds: Sequence):
+        self.agents = list(view.possible_agents)
+        self.policies = [factory(view, seed=s) for s in seeds]
+        for policy in self.policies:
+            if hasattr(policy, "reset"):
+                policy.reset()
+
+    def actions_batch(self, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+        """``(W, n_r, obs_dim)`` observations -> ``(W, n_r, 2)`` float32 actions.
+
+        ``alive`` ``(W, n_r) bool``: the robots a dict-only policy is given (default: all).
+        """
+        out = np.zeros((*obs.shape[:2], 2), dtype=np.float32)
+        for k, policy in enumerate(self.policies):
+            if hasattr(policy, "actions_batch"):
+                out[k] = policy.actions_batch(obs[k:k + 1])[0]
+                continue
+            rows = range(len(self.agents)) if alive is None else np.flatnonzero(alive[k])
+            given = {self.agents[i]: obs[k, i] for i in rows}
+            act = policy.actions(given) if hasattr(policy, "actions") else policy(given)
+            for i in rows:
+                out[k, i] = act[self.agents[i]]
+        return out
+
+
+def batch_policy(factory: Callable, view: BatchView, seed: int | None):
+    """One policy for the whole batch when it has ``actions_batch``, else one per world.
+
+    The shared instance is built with ``seed``; the per-world ones with ``seed + k``.
+    """
+    policy = factory(view, seed=seed)
+    if hasattr(policy, "actions_batch"):
+        return policy
+    seeds = [None if seed is None else seed + k for k in range(view.num_envs)]
+    return WorldPolicies(factory, view, seeds)
+
+
+def step_infos(infos: dict) -> dict:
+    """The infos of the step just taken: a world that ended in it reports them from ``final_info``.
+
+    In the vector env's same-step autoreset mode the infos of a world reset in the step are its
+    new episode's first; ``infos["final_info"]`` holds the ended episode's last (where
+    ``infos["_final"]``). Without ended worlds (or in next-step mode) ``infos`` is returned.
+    """
+    ended = infos.get("_final")
+    if ended is None or not ended.any():
+        return infos
+    final = infos["final_info"]
+    return {key: np.where(ended.reshape(-1, *([1] * (v.ndim - 1))), final[key], v)
+            for key, v in infos.items() if key in final}
+
+
+def rollout_batch(venv, policy, seed: int | None, steps: int, record: Callable,
+                  progress: Callable | None = None) -> None:
+    """Reset ``venv`` with ``seed`` and step it ``steps`` times under ``policy``.
+
+    Parameters
+    ----------
+    venv : InfoGatherVectorEnv
+    policy : object with ``actions_batch(obs)``, or :class:`WorldPolicies`
+        ``(W, n_r, obs_dim) -> (W, n_r, 2)``; a :class:`WorldPolicies` is also given the
+        robots alive in the observations.
+    seed : int or None
+        World ``k`` is seeded with ``seed + k``.
+    steps : int
+    record : callable
+        ``record(k, infos, rewards, alive)`` after the reset (``k = 0``, ``rewards`` None) and
+        after step ``k``: the step's infos (:func:`step_infos`), its ``(W, n_r)`` rewards and the
+        ``(W, n_r) bool`` robots that were alive when it was taken.
+    progress : callable, optional
+        Called after every step.
+    """
+    obs, infos = venv.reset(seed=seed)
+    record(0, infos, None, None)
+    per_world = isinstance(policy, WorldPolicies)
+    for k in range(1, steps + 1):
+        alive = infos["active"]
+        actions = policy.actions_batch(obs, alive) if per_world else policy.actions_batch(obs)
+        obs, rewards, _, _, infos = venv.step(actions)
+        record(k, step_infos(infos), rewards, alive)
+        if progress is not None:
+            progress()
