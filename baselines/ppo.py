@@ -58,14 +58,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from infogather_env import rollout
+from infogather_env import registry, rollout
+from infogather_env.spec import ENV_OPTIONS
 
-from . import POLICIES, callbacks, make_policy
+from . import POLICIES, callbacks
 from .arguments import SB3_MAX_SEED, check_bool, check_int
 from .callbacks import check_checkpoint_every, make_callbacks
 from .engine_vec_env import make_engine_vec_env
 from .policy_io import (  # re-exported: ppo.load_policy(...) etc.
-    ENV_OPTIONS,
     POLICY_FILE,
     VECNORMALIZE_FILE,
     DataOnlyPolicy,
@@ -290,10 +290,26 @@ def train(
                    **{k: v for k, v in overrides.items() if k in ENV_OPTIONS}}
     model.learning_curve = curve.rows
     model.scenario, model.env_options = sc, env_options
-    model.train_stats = {
+    model.train_stats = _train_stats(model, scenario, seed, n_envs, backend, centralized_critic, hp,
+                                     max_cycles, overrides, wall, torch_threads or torch.get_num_threads())
+    if out is not None:
+        model.save(out / "model.zip")
+        if normalize:
+            vec.save(str(out / VECNORMALIZE_FILE))
+        export_policy(model, out / POLICY_FILE, sc, env_options,
+                      vecnormalize=vec if normalize else None)
+        _write_curve(curve.rows, out)
+        (out / "train.json").write_text(json.dumps(model.train_stats, indent=2))
+    return model
+
+
+def _train_stats(model, scenario, seed, n_envs, backend, centralized_critic, hp, max_cycles,
+                 overrides, wall, torch_threads) -> dict:
+    """``model.train_stats`` (``train.json``): what the run was and how fast it went."""
+    return {
         "scenario": scenario if isinstance(scenario, str) else "custom",
         "total_timesteps": int(model.num_timesteps),
-        "env_steps": int(model.num_timesteps) // sc.n_robots,
+        "env_steps": int(model.num_timesteps) // model.scenario.n_robots,
         "seed": int(seed),
         "n_envs": int(n_envs),
         "backend": backend,
@@ -304,17 +320,8 @@ def train(
         "overrides": {k: repr(v) for k, v in overrides.items()},
         "wall_time_s": wall,
         "fps_agent_steps": model.num_timesteps / wall,
-        "torch_threads": torch_threads or torch.get_num_threads(),
+        "torch_threads": torch_threads,
     }
-    if out is not None:
-        model.save(out / "model.zip")
-        if normalize:
-            vec.save(str(out / VECNORMALIZE_FILE))
-        export_policy(model, out / POLICY_FILE, sc, env_options,
-                      vecnormalize=vec if normalize else None)
-        _write_curve(curve.rows, out)
-        (out / "train.json").write_text(json.dumps(model.train_stats, indent=2))
-    return model
 
 
 def _check_train_args(total_timesteps, seed, n_envs, num_envs, backend, n_cpus, max_cycles,
@@ -351,16 +358,19 @@ def _write_curve(rows: list[dict], out: Path) -> None:
 
 
 def _policy_factory(policy, trust_pickle: bool = False):
-    """``(name, make(env, episode_seed), uses_torch)`` for a baseline, a saved policy or a model.
+    """``(name, make(env, episode_seed), uses_torch)`` for a policy by name or path, or in memory.
 
-    A saved or trained policy is bound to each env with ``check(env)`` before it acts, which
-    refuses another observation layout or width.
+    Names and paths go through the registry (:func:`infogather_env.registry.policy_factory`: a
+    registered policy, a saved policy, ``module:factory``). A saved or trained policy is bound to
+    each env with ``check(env)`` before it acts, which refuses another observation layout or width.
     """
-    if isinstance(policy, str) and policy in POLICIES:
-        return policy, lambda env, s: make_policy(policy, env, seed=s), False
     if isinstance(policy, (str, Path)):
-        loaded = load_policy(policy, trust_pickle=trust_pickle)
-    elif isinstance(policy, (SharedPPOPolicy, DataOnlyPolicy)):
+        factory = registry.policy_factory(str(policy), trust_pickle=trust_pickle)
+        if not isinstance(factory, registry.CheckpointPolicy):
+            return str(policy), factory, False
+        path = Path(policy)
+        return "ppo", factory, not (path.suffix == ".npz" or (path / POLICY_FILE).is_file())
+    if isinstance(policy, (SharedPPOPolicy, DataOnlyPolicy)):
         loaded = policy
     elif hasattr(policy, "predict") and hasattr(policy, "policy"):
         loaded = SharedPPOPolicy.from_model(policy)

@@ -23,6 +23,7 @@ from baselines.policy_io import (  # noqa: E402
 )
 from infogather_env import infogather_v0, scenarios  # noqa: E402
 from infogather_env.cli import CheckpointPolicy, main  # noqa: E402
+from infogather_env.spec import ENV_OPTIONS, EnvSpec  # noqa: E402
 from infogather_env.sweep import policy_identity  # noqa: E402
 from infogather_env.world import Partition  # noqa: E402
 
@@ -66,7 +67,10 @@ def test_train_writes_the_data_only_policy_and_it_records_the_scenario(trained):
     assert isinstance(policy, DataOnlyPolicy)
     assert policy.scenario == scenarios.get("indoor", n_state_samples=30, n_obs_samples=30,
                                             n_robots=3)
-    assert policy.env_options == {"max_cycles": 8}
+    # the environment as EnvSpec serialises it: every env option, not only those given
+    assert sorted(policy.env_options) == sorted(ENV_OPTIONS)
+    assert policy.spec == EnvSpec.make("indoor", max_cycles=8, n_state_samples=30,
+                                       n_obs_samples=30, n_robots=3)
     vn = model.get_env()
     np.testing.assert_array_equal(policy.obs_mean, vn.obs_rms.mean)
     np.testing.assert_array_equal(policy.obs_var, vn.obs_rms.var)
@@ -74,6 +78,26 @@ def test_train_writes_the_data_only_policy_and_it_records_the_scenario(trained):
     # a folder means its data-only policy
     assert isinstance(ppo.load_policy(out), DataOnlyPolicy)
     assert isinstance(ppo.load_policy(out / "model.zip", trust_pickle=True), SharedPPOPolicy)
+
+
+def test_the_shipped_policy_files_of_the_older_record_load_with_their_spec():
+    import infogather_env
+
+    files = sorted((Path(infogather_env.__file__).parent / "benchmark" / "policies").glob("*.npz"))
+    assert files
+    for path in files:
+        policy = load_data_policy(path)
+        recorded = policy.meta["env_options"]
+        assert set(recorded) < set(ENV_OPTIONS)  # written before the full record
+        spec = policy.spec
+        assert spec.scenario == policy.scenario == scenario_from_dict(policy.meta["scenario"])
+        assert {k: getattr(spec, k) for k in recorded} == recorded
+        env = infogather_v0.parallel_env(scenario=spec.scenario, max_cycles=spec.max_cycles,
+                                         team_reward=spec.team_reward)
+        obs, _ = env.reset(seed=0)
+        actions = policy.check(env).actions(obs)
+        batch = policy.actions_batch(np.stack([obs[a] for a in env.agents])[None])
+        np.testing.assert_array_equal(batch[0], np.stack([actions[a] for a in env.agents]))
 
 
 @pytest.mark.parametrize("name", scenarios.names())
