@@ -227,7 +227,7 @@ class DataOnlyPolicy(_SharedPolicy):
 
     @property
     def env_options(self) -> dict:
-        """The env options it was trained with (files written before 0.3 record those given)."""
+        """The env options it was trained with (older files record only the options given)."""
         return dict(self.meta["env_options"])
 
     @property

@@ -829,17 +829,22 @@ def test_a_batched_run_has_the_single_runs_key_and_arrays(case):
 
 
 def test_a_sweep_directory_of_single_runs_is_reused_and_summarised_alike(tmp_path, monkeypatch):
+    import dataclasses
+
     old, new = tmp_path / "single", tmp_path / "batched"
     args = dict(scenario="indoor", rounds=[0, 2], runs=3, steps=4, overrides=TINY, policy=GRADIENT,
                 progress=False)
-    fresh = run_sweep(out=new, **args)
     (old / "runs").mkdir(parents=True)
-    for cell in json.loads((new / "config.json").read_text())["cells"]:
-        for s, name in zip(cell["seeds"], cell["files"]):
-            spec = _cell_specs(GRADIENT, {"n_consensus_rounds": cell["point"]["n_consensus_rounds"]},
-                               {}, False, [s], steps=4)[0]
-            assert spec.stem in name
-            np.savez_compressed(old / name, wall_time_s=np.float64(1.0), **oracle_sweep.simulate(spec))
+    for n_pi in (0, 2):  # the directory the single-run sweep wrote: its keys, names and arrays
+        for s in range(3):
+            spec = _cell_specs(GRADIENT, {"n_consensus_rounds": n_pi}, {}, False, [s], steps=4)[0]
+            key = oracle_sweep.run_key(spec.scenario, s, 4, False, (), GRADIENT)
+            spec = dataclasses.replace(spec, key=key)
+            np.savez_compressed(old / "runs" / f"{spec.stem}.npz", wall_time_s=np.float64(1.0),
+                                **oracle_sweep.simulate(spec))
+    fresh = run_sweep(out=new, **args)
+    assert sorted(p.name for p in (new / "runs").glob("*.npz")) == sorted(
+        p.name for p in (old / "runs").glob("*.npz"))
     monkeypatch.setattr(sweep.runs, "simulate_batch", _per_run(lambda spec: pytest.fail("redone")))
     assert run_sweep(out=old, **args) == fresh
     assert (old / "summary.csv").read_bytes() == (new / "summary.csv").read_bytes()
