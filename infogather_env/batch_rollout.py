@@ -6,7 +6,8 @@ worlds stepped together. A policy acts on the batched observations ``(W, n_r, ob
 through ``actions_batch``; :class:`WorldPolicies` gives every world its own policy instance
 (built with that world's seed, as a single env's episode would build it) and calls each on its
 world's rows, through ``actions_batch`` where the policy has it, else through ``actions`` with
-the dict of that world's live robots, as the single env hands it.
+the dict of the robots in that world's observations, as the single env hands it (a robot that
+failed in the last step is in it once more, with its last observation).
 
 :func:`rollout_batch` is the loop: reset with a seed, then ``steps`` steps, a callback after the
 reset and after every step with that step's infos (a world that ended in the step reports its
@@ -55,8 +56,8 @@ class WorldPolicies:
 
     Each is reset (when it has ``reset``) as ``rollout.run_episode`` resets a single env's
     policy. Its world's actions come from ``actions_batch`` on the world's ``(1, n_r, obs_dim)``
-    rows where the policy has it, else from ``actions`` (or a call) on the dict of the world's
-    live robots.
+    rows where the policy has it, else from ``actions`` (or a call) on the dict of the robots
+    in the world's observations (:func:`rollout_batch` says which).
 
     Parameters
     ----------
@@ -74,17 +75,17 @@ class WorldPolicies:
             if hasattr(policy, "reset"):
                 policy.reset()
 
-    def actions_batch(self, obs: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+    def actions_batch(self, obs: np.ndarray, observed: np.ndarray | None = None) -> np.ndarray:
         """``(W, n_r, obs_dim)`` observations -> ``(W, n_r, 2)`` float32 actions.
 
-        ``alive`` ``(W, n_r) bool``: the robots a dict-only policy is given (default: all).
+        ``observed`` ``(W, n_r) bool``: the robots a dict-only policy is given (default: all).
         """
         out = np.zeros((*obs.shape[:2], 2), dtype=np.float32)
         for k, policy in enumerate(self.policies):
             if hasattr(policy, "actions_batch"):
                 out[k] = policy.actions_batch(obs[k:k + 1])[0]
                 continue
-            rows = range(len(self.agents)) if alive is None else np.flatnonzero(alive[k])
+            rows = range(len(self.agents)) if observed is None else np.flatnonzero(observed[k])
             given = {self.agents[i]: obs[k, i] for i in rows}
             act = policy.actions(given) if hasattr(policy, "actions") else policy(given)
             for i in rows:
@@ -128,7 +129,9 @@ def rollout_batch(venv, policy, seed: int | None, steps: int, record: Callable,
     venv : InfoGatherVectorEnv
     policy : object with ``actions_batch(obs)``, or :class:`WorldPolicies`
         ``(W, n_r, obs_dim) -> (W, n_r, 2)``; a :class:`WorldPolicies` is also given the
-        robots alive in the observations.
+        robots in the observations, as a single env's observation dict holds them: after the
+        reset every robot, after a step the robots alive when it was taken (a robot failing in
+        it reports its last observation), in a world reset in the step its new episode's.
     seed : int or None
         World ``k`` is seeded with ``seed + k``.
     steps : int
@@ -142,10 +145,13 @@ def rollout_batch(venv, policy, seed: int | None, steps: int, record: Callable,
     obs, infos = venv.reset(seed=seed)
     record(0, infos, None, None)
     per_world = isinstance(policy, WorldPolicies)
+    observed = infos["active"]
     for k in range(1, steps + 1):
         alive = infos["active"]
-        actions = policy.actions_batch(obs, alive) if per_world else policy.actions_batch(obs)
+        actions = policy.actions_batch(obs, observed) if per_world else policy.actions_batch(obs)
         obs, rewards, _, _, infos = venv.step(actions)
         record(k, step_infos(infos), rewards, alive)
+        ended = infos.get("_final")
+        observed = alive if ended is None else np.where(ended[:, None], infos["active"], alive)
         if progress is not None:
             progress()

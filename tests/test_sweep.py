@@ -794,12 +794,24 @@ def test_workers_share_the_cores_without_oversubscribing_them():
 
 
 # --------------------------------------------------------------------- batches of worlds
+class DictOnlyRandom:
+    """A seeded random policy without ``actions_batch``: it draws for the robots it is given."""
+
+    def __init__(self, env, seed=None):
+        self.rng = np.random.default_rng(seed)
+
+    def actions(self, observations):
+        act = self.rng.uniform(-1.0, 1.0, size=(len(observations), 2)).astype(np.float32)
+        return {a: act[k] for k, a in enumerate(observations)}
+
+
 BATCHED_CASES = {
     "gradient": (GRADIENT, {}, {}, False),
     "gradient-failure-release-central": (
         GRADIENT, {"release_interval": 1}, {"failures": {"robot_1": 2}, "team_reward": True}, True),
     "random": (RANDOM, {"n_robots": 3}, {"reward": "entropy_drop"}, False),
     "lawnmower-failure": (BaselinePolicy("lawnmower"), {}, {"failures": {"robot_0": 3}}, False),
+    "dict-only-failure": (DictOnlyRandom, {}, {"failures": {"robot_2": 2}}, False),
 }
 
 
@@ -824,8 +836,8 @@ def test_a_batched_run_has_the_single_runs_key_and_arrays(case):
         for name, value in single.items():
             assert arrays[name].dtype == value.dtype and arrays[name].shape == value.shape, name
             np.testing.assert_array_equal(arrays[name], value, err_msg=name)
-    if env_options.get("failures"):  # the failed robot's rows are NaN in both, from its step on
-        assert np.isnan(batched[0]["entropy_bits"][3:, int(case.startswith("gradient"))]).all()
+    for agent, step in env_options.get("failures", {}).items():  # NaN in both from its step on
+        assert np.isnan(batched[0]["entropy_bits"][step:, int(agent[-1])]).all()
 
 
 def test_a_sweep_directory_of_single_runs_is_reused_and_summarised_alike(tmp_path, monkeypatch):
