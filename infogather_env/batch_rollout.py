@@ -12,6 +12,9 @@ failed in the last step is in it once more, with its last observation).
 :func:`rollout_batch` is the loop: reset with a seed, then ``steps`` steps, a callback after the
 reset and after every step with that step's infos (a world that ended in the step reports its
 last step, from ``final_info``, in the vector env's same-step autoreset mode).
+:func:`run_episodes` runs one seeded episode per world and returns their ``EpisodeLog``
+objects, equal to ``rollout.run_episode``'s of the single envs (:class:`EpisodeLogs` records
+them): the sweep's runs, and any evaluation of seeded episodes.
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-__all__ = ["BatchView", "WorldPolicies", "batch_policy", "step_infos", "rollout_batch"]
+__all__ = ["BatchView", "WorldPolicies", "batch_policy", "step_infos", "rollout_batch", "EpisodeLogs",
+           "run_episodes"]
 
 
 class BatchView:
@@ -155,3 +159,107 @@ def rollout_batch(venv, policy, seed: int | None, steps: int, record: Callable,
         observed = alive if ended is None else np.where(ended[:, None], infos["active"], alive)
         if progress is not None:
             progress()
+
+
+class EpisodeLogs:
+    """Every world's ``EpisodeLog`` arrays, step by step; NaN where a robot has failed.
+
+    As ``rollout.run_episode`` records a single env: entropies, positions, ``n_neighbors`` and
+    ``beta`` from the step's infos, ``U[i](c_k)`` from the engine state, the ground truth from
+    ``state()``, rewards of the robots alive when the step was taken. The vector env needs
+    next-step autoreset (``autoreset_mode="next_step"``), so that after the last step its
+    worlds still hold their episodes' ends.
+
+    Parameters
+    ----------
+    venv : InfoGatherVectorEnv
+    steps : int
+        Steps of every episode.
+
+    ``centralized_entropy_bits`` is recorded when the infos carry it (an env made with
+    ``centralized_reference=True``).
+    """
+
+    def __init__(self, venv, steps: int):
+        from .spec import state_layout
+
+        sc, w, n = venv.scenario, venv.num_envs, venv.scenario.n_robots
+        self.venv = venv
+        self.truth_slice = state_layout(sc)["truth"]
+        nan = np.nan
+        self.entropy_bits = np.full((steps + 1, w, n), nan)
+        self.positions = np.full((steps + 1, w, n, 2), nan)
+        self.utilities = np.full((steps + 1, w, n), nan)
+        self.n_neighbors = np.full((steps + 1, w, n), nan)
+        self.beta = np.full((steps + 1, w, n), nan)
+        self.rewards = np.full((steps, w, n), nan)
+        self.truth = np.zeros((steps + 1, w, sc.n_cells), dtype=np.int8)
+        self.central = None
+
+    def record(self, k: int, info: dict, rewards, alive) -> None:
+        """:func:`rollout_batch`'s callback: step ``k``'s rows of every world."""
+        live = info["active"]
+        self.entropy_bits[k] = np.where(live, info["entropy_bits"], np.nan)
+        self.positions[k] = np.where(live[..., None], info["position"], np.nan)
+        self.n_neighbors[k] = np.where(live, info["n_neighbors"], np.nan)
+        self.beta[k] = np.where(live, info["beta"], np.nan)
+        # U[i](c_k) of the engine state (the infos carry U where the observation was taken)
+        self.utilities[k] = np.where(live, self.venv._state.utility_k, np.nan)
+        self.truth[k] = self.venv.state()[:, self.truth_slice]
+        if rewards is not None:
+            self.rewards[k - 1] = np.where(alive, rewards, np.nan)
+        if "centralized_entropy_bits" in info:  # the same for every live robot of a world
+            if self.central is None:
+                self.central = np.full((len(self.truth), live.shape[0]), np.nan)
+            first = live.argmax(axis=1)
+            self.central[k] = info["centralized_entropy_bits"][np.arange(live.shape[0]), first]
+
+    def log(self, k: int, meta: dict):
+        """World ``k``'s ``EpisodeLog``."""
+        from .rollout import EpisodeLog
+
+        def world(a):
+            return np.ascontiguousarray(a[:, k])
+
+        return EpisodeLog(
+            entropy_bits=world(self.entropy_bits), positions=world(self.positions),
+            rewards=world(self.rewards), utilities=world(self.utilities),
+            n_neighbors=world(self.n_neighbors), beta=world(self.beta),
+            centralized_entropy_bits=None if self.central is None else world(self.central),
+            truth=world(self.truth), meta=meta,
+        )
+
+
+def run_episodes(venv, factory: Callable, seed: int, steps: int,
+                 progress: Callable | None = None) -> list:
+    """Episode ``k`` of every world of ``venv``, as ``rollout.run_episode`` logs a single env's.
+
+    World ``k`` is reset with ``seed + k`` and acts through its own policy
+    ``factory(view, seed=seed + k)`` (:class:`WorldPolicies`), so its ``EpisodeLog`` is the one
+    ``run_episode(env, factory(env, seed=seed + k), seed=seed + k)`` gives a single env (for a
+    policy whose ``actions_batch`` gives a world's robots what ``actions`` gives them).
+
+    Parameters
+    ----------
+    venv : InfoGatherVectorEnv
+        Made with ``max_cycles=steps`` and ``autoreset_mode="next_step"``.
+    factory : callable
+        ``(env, seed=None) -> policy``.
+    seed : int
+    steps : int
+    progress : callable, optional
+        Called after every step.
+
+    Returns
+    -------
+    list of EpisodeLog
+        One per world; ``meta`` holds ``seed``, ``policy`` (the world's policy's class name),
+        ``n_robots`` and ``n_consensus_rounds``, as ``run_episode``'s.
+    """
+    sc = venv.scenario
+    policy = WorldPolicies(factory, BatchView(venv), [seed + k for k in range(venv.num_envs)])
+    logs = EpisodeLogs(venv, steps)
+    rollout_batch(venv, policy, seed, steps, logs.record, progress)
+    return [logs.log(k, {"seed": seed + k, "policy": type(p).__name__, "n_robots": sc.n_robots,
+                         "n_consensus_rounds": sc.n_consensus_rounds})
+            for k, p in enumerate(policy.policies)]

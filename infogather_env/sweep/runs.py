@@ -21,7 +21,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ..batch_rollout import BatchView, WorldPolicies, rollout_batch
+from ..batch_rollout import run_episodes
 from ..serialize import canonical
 from .claims import _HOST
 from .keys import RunSpec, _spec, policy_identity
@@ -67,62 +67,6 @@ def batches(specs: Sequence[RunSpec], jobs: int = 1) -> list[list[RunSpec]]:
     return out
 
 
-class _Recorder:
-    """Every world's ``EpisodeLog`` arrays, step by step; NaN where a robot has failed.
-
-    As ``rollout.run_episode`` records a single env: entropies, positions, ``n_neighbors`` and
-    ``beta`` from the step's infos, ``U[i](c_k)`` from the engine state, the ground truth from
-    ``state()``, rewards of the robots alive when the step was taken.
-    """
-
-    def __init__(self, venv, steps: int, centralized: bool):
-        from ..spec import state_layout
-
-        sc, w, n = venv.scenario, venv.num_envs, venv.scenario.n_robots
-        self.venv = venv
-        self.truth_slice = state_layout(sc)["truth"]
-        nan = np.nan
-        self.entropy_bits = np.full((steps + 1, w, n), nan)
-        self.positions = np.full((steps + 1, w, n, 2), nan)
-        self.utilities = np.full((steps + 1, w, n), nan)
-        self.n_neighbors = np.full((steps + 1, w, n), nan)
-        self.beta = np.full((steps + 1, w, n), nan)
-        self.rewards = np.full((steps, w, n), nan)
-        self.truth = np.zeros((steps + 1, w, sc.n_cells), dtype=np.int8)
-        self.central = np.full((steps + 1, w), nan) if centralized else None
-
-    def record(self, k: int, info: dict, rewards, alive) -> None:
-        """``batch_rollout.rollout_batch``'s callback: step ``k``'s rows of every world."""
-        live = info["active"]
-        self.entropy_bits[k] = np.where(live, info["entropy_bits"], np.nan)
-        self.positions[k] = np.where(live[..., None], info["position"], np.nan)
-        self.n_neighbors[k] = np.where(live, info["n_neighbors"], np.nan)
-        self.beta[k] = np.where(live, info["beta"], np.nan)
-        # U[i](c_k) of the engine state (the infos carry U where the observation was taken)
-        self.utilities[k] = np.where(live, self.venv._state.utility_k, np.nan)
-        self.truth[k] = self.venv.state()[:, self.truth_slice]
-        if rewards is not None:
-            self.rewards[k - 1] = np.where(alive, rewards, np.nan)
-        if self.central is not None:  # the same for every live robot of a world
-            first = live.argmax(axis=1)
-            self.central[k] = info["centralized_entropy_bits"][np.arange(live.shape[0]), first]
-
-    def log(self, k: int, meta: dict):
-        """World ``k``'s ``EpisodeLog``."""
-        from ..rollout import EpisodeLog
-
-        def world(a):
-            return np.ascontiguousarray(a[:, k])
-
-        return EpisodeLog(
-            entropy_bits=world(self.entropy_bits), positions=world(self.positions),
-            rewards=world(self.rewards), utilities=world(self.utilities),
-            n_neighbors=world(self.n_neighbors), beta=world(self.beta),
-            centralized_entropy_bits=None if self.central is None else world(self.central),
-            truth=world(self.truth), meta=meta,
-        )
-
-
 def _run_file(spec: RunSpec, log, wall: float) -> dict[str, np.ndarray]:
     """A run file's arrays: the log's, ``mean_entropy_bits``, ``meta`` and ``wall_time_s``."""
     arrays = log.arrays()
@@ -163,17 +107,11 @@ def simulate_batch(specs: Sequence[RunSpec]) -> list[dict[str, np.ndarray]]:
                           centralized_reference=first.centralized, autoreset_mode="next_step",
                           **dict(first.env_options))
         try:
-            policy = WorldPolicies(first.policy, BatchView(venv), [s.seed for s in specs])
-            rec = _Recorder(venv, first.steps, first.centralized)
-            rollout_batch(venv, policy, first.seed, first.steps, rec.record)
+            logs = run_episodes(venv, first.policy, first.seed, first.steps)
         finally:
             venv.close()
     wall = (time.perf_counter() - t0) / len(specs)
-    sc = first.scenario
-    return [_run_file(spec, rec.log(k, {"seed": spec.seed, "policy": type(pol).__name__,
-                                        "n_robots": sc.n_robots,
-                                        "n_consensus_rounds": sc.n_consensus_rounds}), wall)
-            for k, (spec, pol) in enumerate(zip(specs, policy.policies))]
+    return [_run_file(spec, log, wall) for spec, log in zip(specs, logs)]
 
 
 def simulate_run(
