@@ -70,7 +70,7 @@ remote cluster needs no shared file system. The command line turns SIGTERM into 
 interrupt as Ctrl-C.
 
 The package's modules: :mod:`.keys` (run specs and keys), :mod:`.runs` (batches through the
-vector env), :mod:`.store` (run files), :mod:`.claims` (claims and the heartbeat),
+vector env), :mod:`.store` (run files, the record), :mod:`.claims` (claims and the heartbeat),
 :mod:`.backends` (local processes, Ray), :mod:`.summary`, :mod:`.grid` (grid parsing and
 planning), :mod:`.driver` (:func:`run_sweep`), :mod:`.cli` (``infogather sweep``).
 """

@@ -10,7 +10,6 @@ summary (:mod:`.summary`).
 from __future__ import annotations
 
 import contextlib
-import json
 import time
 import uuid
 import warnings
@@ -20,14 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from ..runner import prepare_out
-from ..serialize import canonical
 from . import backends
 from .claims import _claim_owner, _fs_now, _Heartbeat, _owns, _write_claim
 from .grid import _plan
-from .keys import RunSpec, _claim_path, policy_identity, run_path
+from .keys import RunSpec, _claim_path, run_path
 from .runs import batches
-from .store import _check_targets, _clean_temporaries, _validate, _write_atomic, check_path
-from .summary import NEVER_MOVED_FRACTION, _run_metrics, _summary_csv, summarize
+from .store import _check_targets, _clean_temporaries, _validate, _write_atomic, _write_results, check_path
+from .summary import NEVER_MOVED_FRACTION, _run_metrics, summarize
 
 __all__ = ["run_sweep"]
 
@@ -282,32 +280,3 @@ def _drive(out: Path, lock, todo: list[RunSpec], curves: dict, jobs: int, backen
     finally:
         claims.close()
         bar.close()
-
-
-def _write_results(out: Path, lock, rows, axes, points, cells, record: dict) -> None:
-    """config.json (the record of the sweep), summary.csv and sweep.png, together under the lock."""
-    import io
-
-    from .. import __version__
-    from ..plots import plot_sweep
-
-    name = record["scenario"] if isinstance(record["scenario"], str) else "custom"
-    config = {
-        "scenario": name, "grid": {f: [canonical(p[i]) for p in points] for i, f in enumerate(axes)},
-        "runs": record["runs"], "steps": record["steps"], "seed": record["seed"],
-        "overrides": canonical(record["overrides"]), "centralized": bool(record["centralized"]),
-        "env_options": canonical(dict(record["env_options"] or {})),
-        "policy": policy_identity(record["policy"]), "version": __version__,
-        "cells": [{"point": {f: canonical(v) for f, v in zip(axes, p)},
-                   "seeds": [s.seed for s in cell],
-                   "files": [f"runs/{s.stem}.npz" for s in cell],
-                   "keys": [s.key for s in cell]} for p, cell in zip(points, cells)],
-    }
-    fig = plot_sweep(rows, title=f"{name}: {record['runs']} run(s) per cell")
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=120)
-    text = json.dumps(config, indent=2, sort_keys=True) + "\n"
-    with lock:
-        _write_atomic(out / "config.json", lambda fh: fh.write(text.encode()))
-        _write_atomic(out / "summary.csv", lambda fh: fh.write(_summary_csv(rows).encode()))
-        _write_atomic(out / "sweep.png", lambda fh: fh.write(png.getvalue()))

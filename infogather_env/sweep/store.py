@@ -1,15 +1,17 @@
-"""Run files of a sweep directory: atomic writes, temporaries of dead processes, validation, paths.
+"""The files of a sweep directory: run files, validation, paths, and the record of a finished sweep.
 
 ``DIR/runs/seed{seed}_{key[:16]}.npz`` holds one finished run (the ``EpisodeLog`` arrays and
 metadata). A stored run is reused only when its file carries the run's key and its contents
 validate (shapes, finite values, the seed in its metadata, the mean entropy consistent with the
 per-robot entropies). Files are written to a temporary file beside their target and moved into
-place (``os.replace``).
+place (``os.replace``). :func:`_write_results` writes ``config.json`` (the record of the sweep),
+``summary.csv`` and ``sweep.png`` together.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import uuid
 import warnings
@@ -18,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .keys import RunSpec, _claim_path, run_path
-from .summary import NEVER_MOVED_FRACTION, _run_metrics
+from ..serialize import canonical
+from .keys import RunSpec, _claim_path, policy_identity, run_path
+from .summary import NEVER_MOVED_FRACTION, _run_metrics, _summary_csv
 
 __all__ = ["check_path"]
 
@@ -143,3 +146,30 @@ def _check_targets(out: Path, specs: Sequence[RunSpec]) -> None:
                              "remove it")
 
 
+def _write_results(out: Path, lock, rows, axes, points, cells, record: dict) -> None:
+    """config.json (the record of the sweep), summary.csv and sweep.png, together under the lock."""
+    import io
+
+    from .. import __version__
+    from ..plots import plot_sweep
+
+    name = record["scenario"] if isinstance(record["scenario"], str) else "custom"
+    config = {
+        "scenario": name, "grid": {f: [canonical(p[i]) for p in points] for i, f in enumerate(axes)},
+        "runs": record["runs"], "steps": record["steps"], "seed": record["seed"],
+        "overrides": canonical(record["overrides"]), "centralized": bool(record["centralized"]),
+        "env_options": canonical(dict(record["env_options"] or {})),
+        "policy": policy_identity(record["policy"]), "version": __version__,
+        "cells": [{"point": {f: canonical(v) for f, v in zip(axes, p)},
+                   "seeds": [s.seed for s in cell],
+                   "files": [f"runs/{s.stem}.npz" for s in cell],
+                   "keys": [s.key for s in cell]} for p, cell in zip(points, cells)],
+    }
+    fig = plot_sweep(rows, title=f"{name}: {record['runs']} run(s) per cell")
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=120)
+    text = json.dumps(config, indent=2, sort_keys=True) + "\n"
+    with lock:
+        _write_atomic(out / "config.json", lambda fh: fh.write(text.encode()))
+        _write_atomic(out / "summary.csv", lambda fh: fh.write(_summary_csv(rows).encode()))
+        _write_atomic(out / "sweep.png", lambda fh: fh.write(png.getvalue()))
