@@ -56,8 +56,9 @@ field) are one grid value, the first given, in the summary and in ``config.json`
 with consecutive seeds are stepped together as the worlds of one vector env (:mod:`.runs`),
 each world with its own policy ``policy(env, seed=seed + r)``. A batched run's key and arrays
 are the single run's, so sweep directories of single runs stay valid. A batch claims each of
-its runs and writes each run's file as it finishes; a job of a backend is a batch (at most
-``ceil(runs / jobs)`` runs, so every worker gets one, and at most ``runs.MAX_BATCH`` worlds).
+its runs and writes each run's file when it finishes; a job of a backend is a batch (at most
+``ceil(runs / workers)`` runs, so every worker gets one -- ``jobs`` workers, or on Ray the
+cluster's CPUs if more -- and at most ``runs.MAX_BATCH`` worlds).
 
 **Backends.** ``"local"`` runs serially in this process (``jobs == 1``) or in a pool of
 ``jobs`` spawned processes that exit when their parent dies (each polls its parent's pid), and

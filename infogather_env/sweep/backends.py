@@ -189,6 +189,9 @@ def _execute_ray(batches, jobs: int, address: str | None, on_done) -> None:
         started = True
         if callable(on_term):  # Ray's driver aborts on SIGTERM; keep the caller's clean shutdown
             signal.signal(signal.SIGTERM, on_term)
+    # a cluster's CPUs, not only --jobs, say how many batches the runs are cut into
+    cpus = int(ray.cluster_resources().get("CPU", jobs))
+    batches = runs.batches([s for batch in batches for s in batch], max(jobs, cpus))
     pending = []
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(_run_batch)
