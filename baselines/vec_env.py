@@ -12,15 +12,15 @@ Torch, stable-baselines3 and SuperSuit are imported only inside the functions.
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from infogather_env import infogather_v0
 from infogather_env.belief import entropy_bits
 from infogather_env.env import observation_layout
+from infogather_env.faces import NUM_ENVS, SCENARIO, Default, build_spec
 
 from .arguments import check_bool, check_int, check_seed
+from .engine_vec_env import MAX_CYCLES
 
 __all__ = ["make_vec_env", "final_entropy_from_obs", "require_rl"]
 
@@ -65,66 +65,22 @@ def final_entropy_from_obs(obs: np.ndarray, n_cells: int, n_values: int) -> np.n
     return entropy_bits(np.concatenate([first, rest], axis=-1))
 
 
-@functools.cache
 def _seeded_wrapper_class():
-    """SuperSuit's SB3 wrapper with a working ``seed`` (built once, after the lazy imports)."""
-    from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
-
-    class SeededSB3VecEnv(SB3VecEnvWrapper):
-        """SuperSuit's SB3 wrapper whose ``seed`` reaches the next ``reset``.
-
-        It also adds ``final_entropy_bits`` to the infos of finished episodes: from the
-        ``terminal_observation``, or, when that is ``black_death_v3``'s empty slot, from the
-        slot's observation one step earlier (NaN for a robot that had failed).
-        """
-
-        def __init__(self, venv, n_cells: int, n_values: int):
-            super().__init__(venv)
-            self._next_seed = None
-            self._cells = (n_cells, n_values)
-            self._radius = observation_layout(n_cells, n_values)["sensor_radius"]
-            self._last_obs = None
-
-        def seed(self, seed=None):
-            self._next_seed = seed = check_seed("seed", seed, n=self.num_envs)
-            return [None if seed is None else seed + i for i in range(self.num_envs)]
-
-        def get_attr(self, attr_name, indices=None):
-            if attr_name == "render_mode":
-                return [self.render_mode] * self.num_envs
-            return super().get_attr(attr_name, indices)
-
-        def reset(self, seed=None, options=None):
-            seed = self._next_seed if seed is None else seed
-            self._next_seed = None
-            observations, self.reset_infos = self.venv.reset(seed=seed, options=options)
-            self._last_obs = np.array(observations)
-            return observations
-
-        def step_wait(self):
-            obs, rewards, dones, infos = super().step_wait()
-            for i in np.flatnonzero(dones):
-                final = infos[i].get("terminal_observation")
-                # a zero sensor radius marks an empty slot (a failed robot, black death)
-                if (final is None or final[self._radius][0] <= 0) and self._last_obs is not None:
-                    final = self._last_obs[i]
-                alive = final is not None and final[self._radius][0] > 0
-                infos[i]["final_entropy_bits"] = (
-                    float(final_entropy_from_obs(final, *self._cells)) if alive else np.nan
-                )
-            self._last_obs = np.array(obs)
-            return obs, rewards, dones, infos
+    """:class:`baselines.sb3_vec_envs.SeededSB3VecEnv`, imported on first use (after the RL stack)."""
+    from .sb3_vec_envs import SeededSB3VecEnv
 
     return SeededSB3VecEnv
 
 
 def make_vec_env(
-    scenario="indoor",
-    n_envs: int = 1,
+    scenario=SCENARIO,
+    n_envs: int = NUM_ENVS,
     seed: int | None = None,
-    max_cycles: int = 100,
+    max_cycles: int = MAX_CYCLES,
     n_cpus: int = 0,
     monitor: bool = True,
+    *,
+    spec=None,
     **overrides,
 ):
     """A seeded SB3 ``VecEnv`` with one slot per robot and ``n_envs`` env copies.
@@ -153,23 +109,32 @@ def make_vec_env(
         ``infogather_v0.parallel_env``. With ``failures`` the env goes through SuperSuit's
         ``black_death_v3``, which ends an episode one step after its last real step (a step
         with zero observations and rewards in every slot).
+    spec : EnvSpec, optional
+        In place of ``scenario``, ``max_cycles`` and ``**overrides``; its ``num_envs`` worlds
+        are the ``n_envs`` copies.
 
     Returns
     -------
     stable_baselines3.common.vec_env.VecEnv
-        Observations ``(n_envs * n_robots, obs_size) float32``; ``.scenario`` is the Scenario.
+        Observations ``(n_envs * n_robots, obs_size) float32``; ``.scenario`` is the Scenario,
+        ``.env_spec`` the spec.
     """
     _, _, ss = require_rl()
     from stable_baselines3.common.vec_env import VecMonitor
 
-    n_envs = check_int("n_envs", n_envs, 1)
+    if not isinstance(n_envs, Default):
+        n_envs = check_int("n_envs", n_envs, 1)
+        if spec is not None:
+            raise ValueError("spec: given together with n_envs, which the spec holds (its num_envs)")
+    # one world per copy: the spec's num_envs worlds are the n_envs copies
+    spec = build_spec(spec, scenario=scenario, num_envs=n_envs, max_cycles=max_cycles, **overrides)
+    n_envs = spec.num_envs
     seed = check_seed("seed", seed, n=n_envs)  # copy j is reset with seed + j
-    max_cycles = check_int("max_cycles", max_cycles, 1)
     n_cpus = check_int("n_cpus", n_cpus, 0, max(n_envs, 1))  # a worker process per copy at most
     monitor = check_bool("monitor", monitor)
-    penv = infogather_v0.parallel_env(scenario=scenario, max_cycles=max_cycles, **overrides)
-    sc = penv.unwrapped.scenario
-    if overrides.get("failures"):
+    penv = infogather_v0.parallel_env(spec=spec.replace(num_envs=1))
+    sc = spec.scenario
+    if spec.failures:
         penv = ss.black_death_v3(penv)
     vec = ss.pettingzoo_env_to_vec_env_v1(penv)
     vec = ss.concat_vec_envs_v1(vec, n_envs, num_cpus=n_cpus, base_class="gymnasium")
@@ -178,5 +143,5 @@ def make_vec_env(
         vec.seed(seed)
     if monitor:
         vec = VecMonitor(vec, info_keywords=("final_entropy_bits",))
-    vec.scenario = sc
+    vec.scenario, vec.env_spec = sc, spec
     return vec

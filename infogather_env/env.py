@@ -101,15 +101,22 @@ robot the mean.
 
 ### Infos
 
-``entropy_bits``, ``utility_bits``, ``n_neighbors``, ``beta``, ``position`` per agent, and
-``centralized_entropy_bits`` (cell-marginal entropy of the exact centralized posterior,
-``exact.py``) with ``centralized_reference=True``.
+``entropy_bits``, ``utility_bits``, ``n_neighbors``, ``beta``, ``position``, ``alive``,
+``released`` and ``live`` per agent, and ``centralized_entropy_bits`` (cell-marginal entropy of
+the exact centralized posterior, ``exact.py``) with ``centralized_reference=True``: the batched
+infos of every face (``faces.infos``), one agent at a time. A failing agent gets its real last
+observation, reward and infos (``alive = False``) on its failing step, then leaves ``agents``
+(the slot convention of every face: ``faces``).
 
 ### Arguments
 
 ``InfoGatherEnv(scenario="indoor", max_cycles=200, render_mode=None, reward="utility",
-team_reward=False, centralized_reference=False, failures=None, threads=None, **scenario_overrides)``:
-``scenario`` is a preset's name or a ``Scenario``; keyword overrides replace its fields.
+team_reward=False, centralized_reference=False, failures=None, threads=None, *, spec=None,
+**scenario_overrides)``: ``scenario`` is a preset's name or a ``Scenario``; keyword overrides
+replace its fields. The keywords make the env's :class:`~infogather_env.spec.EnvSpec`
+(``EnvSpec.make``, which checks them all); ``spec=`` gives one instead (``num_envs = 1``), and
+then the keywords that it holds (scenario, env options, Scenario fields) are a ``ValueError``
+naming them. ``env.spec`` is the env's spec either way.
 The memory the env will allocate is estimated at construction (:func:`memory_estimate_bytes`)
 and a scenario needing more than the machine's available memory (or ``MEMORY_CAP_BYTES`` where
 that is unknown) is refused with a ``ValueError`` giving the estimate. ``n_state_samples=1``
@@ -151,7 +158,6 @@ like any robot's; ``log.beta > 0`` selects the released robots.
 from __future__ import annotations
 
 import copy
-import dataclasses
 from typing import Any
 
 import gymnasium
@@ -159,17 +165,16 @@ import numpy as np
 from gymnasium.utils import EzPickle, seeding
 from pettingzoo import ParallelEnv
 
-from . import engine, information, sensors
+from . import engine, faces, information, sensors
 from ._blas import check_threads, kernel_threads, single_threaded
 from .engine import REWARDS, observation_layout  # one layout for the single env and the engine
 from .exact import FactoredFilter
+from .faces import CENTRALIZED_REFERENCE, FAILURES, MAX_CYCLES, REWARD, SCENARIO, TEAM_REWARD, check_action
 from .physics import BatchedPhysics
-from .scenarios import Scenario, get
-from .spec import (  # the bounds and the memory check, re-exported: env.py was their home
+from .scenarios import Scenario
+from .spec import (  # the bounds and the memory estimate, re-exported: env.py was their home
     MEMORY_CAP_BYTES,
-    _check_float32,
-    _check_memory,
-    _warn_degenerate,
+    EnvSpec,
     gradient_bound_bits,
     memory_estimate_bytes,
     observation_bounds,
@@ -177,14 +182,7 @@ from .spec import (  # the bounds and the memory check, re-exported: env.py was 
     state_layout,
     utility_bound_bits,
 )
-from .validation import (
-    UnknownAgentError,
-    as_real_array,
-    check_actions,
-    check_bool,
-    check_int,
-    check_seed,
-)
+from .validation import as_real_array, check_seed
 
 __all__ = [
     "InfoGatherEnv",
@@ -202,14 +200,15 @@ __all__ = [
     "REWARDS",
 ]
 
-def _check_max_cycles(value) -> int:
-    """``value`` as an int if it is an integer in ``[1, 2**63)``, else ``ValueError``."""
-    return check_int(value, "max_cycles", 1)
-
 
 def _world_view(name: str, doc: str | None = None) -> property:
     """A read-only property: ``EngineState.<name>`` of the env's one world (``[0]``)."""
     return property(lambda self: self._world(name), doc=doc)
+
+
+def _spec_view(read, doc: str) -> property:
+    """A read-only property computed from the env's :class:`EnvSpec`."""
+    return property(lambda self: read(self.spec), doc=doc)
 
 
 class InfoGatherEnv(ParallelEnv, EzPickle):
@@ -218,10 +217,13 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     See the module docstring for observations, actions, rewards and arguments. The env is the
     one-world case of the batched engine (``engine.py``): ``reset`` and ``step`` call
     :func:`engine.reset_worlds` and :func:`engine.step` on a one-world
-    :class:`engine.EngineState`, and the attributes below are views of that world.
+    :class:`engine.EngineState`, and the attributes below are views of that world. Its
+    outputs are the batched ones of :mod:`infogather_env.faces` with ``W = 1``.
 
     Attributes
     ----------
+    spec : EnvSpec
+        The env's definition (``num_envs = 1``): given as ``spec=``, or made from the keywords.
     positions : (n_robots, 2) float64
         ``c[i]``.
     states : (n_robots, n_state_samples, n_cells) int8
@@ -242,7 +244,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     utility_bits : (n_robots,) float64
         ``U[i]`` where the last observation was taken (the ``utility`` reward).
     active, released : (n_robots,) bool
-        Robots that have not failed; robots the release schedule has let go.
+        Robots alive (not failed); robots the release schedule has let go.
     num_steps : int
     sensors : sensors.SensorArray
         The episode's sensors (drawn at each reset with ``resample_sensors``).
@@ -250,107 +252,60 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
 
     metadata = {
         "name": "infogather_v0",
-        "render_modes": ["human", "rgb_array"],
+        "render_modes": list(faces.RENDER_MODES),
         "render_fps": 4,
         "is_parallelizable": True,
     }
 
     def __init__(
         self,
-        scenario: str | Scenario = "indoor",
-        max_cycles: int = 200,
+        scenario: str | Scenario = SCENARIO,
+        max_cycles: int = MAX_CYCLES,
         render_mode: str | None = None,
-        reward: str = "utility",
-        team_reward: bool = False,
-        centralized_reference: bool = False,
-        failures: dict[str, int] | None = None,
+        reward: str = REWARD,
+        team_reward: bool = TEAM_REWARD,
+        centralized_reference: bool = CENTRALIZED_REFERENCE,
+        failures: dict[str, int] | None = FAILURES,
         threads: int | None = None,
+        *,
+        spec: EnvSpec | None = None,
         **scenario_overrides: Any,
     ):
-        EzPickle.__init__(
-            self,
-            scenario=scenario,
-            max_cycles=max_cycles,
-            render_mode=render_mode,
-            reward=reward,
-            team_reward=team_reward,
-            centralized_reference=centralized_reference,
-            failures=failures,
-            threads=threads,
-            **scenario_overrides,
+        self.spec = faces.build_spec(
+            spec, scenario=scenario, max_cycles=max_cycles, reward=reward, team_reward=team_reward,
+            centralized_reference=centralized_reference, failures=failures, **scenario_overrides,
         )
-        if not isinstance(scenario, (str, Scenario)):
-            raise ValueError("scenario: must be a preset's name or a Scenario")
-        self.scenario: Scenario = get(scenario, **scenario_overrides)
-        self._max_cycles = _check_max_cycles(max_cycles)
-        if render_mode is not None and (
-            not isinstance(render_mode, str) or render_mode not in self.metadata["render_modes"]
-        ):
-            raise ValueError(
-                f"render_mode: must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
-            )
-        if not isinstance(reward, str) or reward not in REWARDS:
-            raise ValueError(f"reward: must be one of {REWARDS}, got {reward!r}")
-        self.render_mode = render_mode
-        self.reward_mode = reward
-        self.team_reward = check_bool(team_reward, "team_reward")
-        self.centralized_reference = check_bool(centralized_reference, "centralized_reference")
+        if self.spec.num_envs != 1:
+            raise ValueError(f"num_envs: the single env has one world, got {self.spec.num_envs}; "
+                             "use vector_env, or spec.replace(num_envs=1)")
+        self.render_mode = faces.check_render_mode(render_mode)
         self.threads = check_threads(threads)
-
-        sc = self.scenario
-        self.possible_agents = [f"robot_{i}" for i in range(sc.n_robots)]
-        self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        self.failures = self._check_failures(failures)
-        _check_memory(sc)
-        _warn_degenerate(sc)
+        EzPickle.__init__(self, spec=self.spec, render_mode=render_mode, threads=threads)
+        self.scenario: Scenario = self.spec.scenario
+        self.possible_agents = list(self.spec.agents)
+        self._index = dict(self.spec.agent_index)
         self.agents: list[str] = []
-        fail_step = np.zeros(sc.n_robots, dtype=np.int64)
-        for i, k in self.failures.items():
-            fail_step[i] = k
-        self._config = engine.EngineConfig(
-            scenario=sc, n_worlds=1, max_cycles=self._max_cycles, reward=reward,
-            team_reward=self.team_reward, centralized_reference=self.centralized_reference,
-            fail_step=fail_step,
-        )
+        self._config = self.spec.engine_config()
         self._state: engine.EngineState | None = None  # allocated by the first reset
-        self.layout = observation_layout(sc.n_cells, sc.n_values)
-        self._build_spaces()
+        self.layout = self.spec.layout
+        self.observation_spaces = {a: self.spec.observation_space for a in self.possible_agents}
+        self.action_spaces = {a: self.spec.action_space for a in self.possible_agents}
+        self.state_space = self.spec.state_space
+        self._utility_max = self.spec.utility_max
         self._renderer = None
         self._initialized = False
         self._rng, self._np_random_seed = seeding.np_random(None)
 
-    # ------------------------------------------------------------------ spaces
-    def _check_failures(self, failures) -> dict[int, int]:
-        if failures is None:
-            return {}
-        if not isinstance(failures, dict):
-            raise ValueError("failures: must be a dict {agent: step}")
-        out = {}
-        for agent, step in failures.items():
-            i = self._agent_index(agent, "failures")
-            out[i] = check_int(step, f"failures: step for {agent!r}", 1)
-        return out
+    reward_mode = _spec_view(lambda spec: spec.reward, "``\"utility\"`` or ``\"entropy_drop\"``")
+    team_reward = _spec_view(lambda spec: spec.team_reward, "every robot gets the mean reward")
+    centralized_reference = _spec_view(lambda spec: spec.centralized_reference, "the exact posterior is kept")
+    failures = _spec_view(lambda spec: {spec.agent_index[a]: k for a, k in spec.failures},
+                          "``{robot index: failure step}``")
 
+    # ------------------------------------------------------------------ spaces
     def _agent_index(self, agent, name: str = "agent") -> int:
         """Robot index of ``agent``; :class:`UnknownAgentError` naming it if it is not one of ours."""
-        if not isinstance(agent, str) or agent not in self._index:
-            raise UnknownAgentError(
-                f"{name}: unknown agent {agent!r}; agents are robot_0 .. robot_{len(self._index) - 1}"
-            )
-        return self._index[agent]
-
-    def _build_spaces(self) -> None:
-        sc = self.scenario
-        low, high = observation_bounds(sc)
-        s_low, s_high = state_bounds(sc)
-        _check_float32(low, high, observation_layout(sc.n_cells, sc.n_values), "observation")
-        _check_float32(s_low, s_high, state_layout(sc), "state")
-        obs_space = gymnasium.spaces.Box(low.astype(np.float32), high.astype(np.float32))
-        act_space = gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        self.observation_spaces = {a: obs_space for a in self.possible_agents}
-        self.action_spaces = {a: act_space for a in self.possible_agents}
-        self.state_space = gymnasium.spaces.Box(s_low.astype(np.float32), s_high.astype(np.float32))
-        self._utility_max = high[self.layout["utility"]][0]
+        return faces.agent_index(agent, self._index, name)
 
     def observation_space(self, agent: str) -> gymnasium.spaces.Box:
         """The (shared) observation space; an unknown agent raises :class:`UnknownAgentError`."""
@@ -363,12 +318,12 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     @property
     def max_cycles(self) -> int:
         """Steps before truncation (settable, as PettingZoo's test utilities do)."""
-        return self._max_cycles
+        return self.spec.max_cycles
 
     @max_cycles.setter
     def max_cycles(self, value: int) -> None:
-        self._max_cycles = _check_max_cycles(value)
-        self._config = dataclasses.replace(self._config, max_cycles=int(value))
+        self.spec = self.spec.replace(max_cycles=value)  # checked again
+        self._config = self.spec.engine_config()
 
     # ------------------------------------------------------------------ the world's arrays
     @property
@@ -451,20 +406,8 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             engine.reset_worlds(self._config, self._state, np.ones(1, dtype=bool), seeds=[None])
             self._initialized = True
             self.agents = list(self.possible_agents)
-            return self._observations(), self._infos()
-
-    def _validate_actions(self, actions: dict) -> np.ndarray:
-        if not isinstance(actions, dict):
-            raise ValueError("actions: must be a dict {agent: action}")
-        u = np.zeros((self.scenario.n_robots, 2))
-        fast = _stack_plain_actions(actions, self._index)
-        if fast is not None:  # every action a finite real (2,) ndarray: no per-agent checks
-            rows, values = fast
-            u[rows] = np.clip(values, -1.0, 1.0)
-            return u
-        for agent, act in actions.items():
-            u[self._agent_index(agent, "actions")] = check_action(act, f"actions[{agent!r}]")
-        return u
+            live = self._state.active.copy()
+            return self._observations(live), self._infos(live)
 
     def __deepcopy__(self, memo):
         """The whole episode (the pymunk space included); the copy has no window of its own.
@@ -491,7 +434,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
             if not self._initialized:
                 raise RuntimeError("step() called before reset()")
             return {}, {}, {}, {}, {}
-        u = self._validate_actions(actions)  # raises before any state changes
+        u = faces.actions_from_dict(actions, self._index)  # raises before any state changes
         with single_threaded(), kernel_threads(self.threads):
             _, out = engine.step(self._config, self._state, u[None])
         live = list(self.agents)
@@ -501,7 +444,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         truncated = bool(out.truncated[0])
         truncations = {a: truncated for a in live}
         # self.agents is still the live agents: observations and infos are theirs
-        observations, infos = self._observations(), self._infos()
+        observations, infos = self._observations(out.live), self._infos(out.live)
         self.agents = [a for a in live if not terminations[a] and not truncated]
         if self.render_mode == "human":
             self.render()
@@ -516,35 +459,14 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         engine._sampled_consensus(self._config, self._state, np.ones(1, dtype=bool))
 
     # ------------------------------------------------------------------ outputs
-    def _observations(self) -> dict[str, np.ndarray]:
-        obs = engine.observations(self._config, self._state)[0]
-        # U(c_k) is a mutual information: clip the rounding outside [0, U_max]
-        u = obs[:, self.layout["utility"]]
-        np.clip(u, 0.0, self._utility_max, out=u)
+    def _observations(self, live: np.ndarray) -> dict[str, np.ndarray]:
+        """The live agents' observations (:func:`faces.observations` of the one world)."""
+        obs = faces.observations(self._config, self._state, live, self._utility_max)[0]
         return {a: obs[self._index[a]].copy() for a in self.agents}
 
-    def _infos(self) -> dict[str, dict]:
-        central = None
-        if self.reference is not None:
-            central = self.reference.marginal_entropy_bits()
-        out = {}
-        deg = self.adjacency.sum(axis=1)
-        entropy, utility, beta = self.entropy, self.utility_bits, self.beta
-        positions, released = self.positions, self.released
-        for a in self.agents:
-            i = self._index[a]
-            info = {
-                "entropy_bits": float(entropy[i]),
-                "utility_bits": float(utility[i]),
-                "n_neighbors": int(deg[i]),
-                "beta": float(beta[i]),
-                "position": positions[i].copy(),
-                "released": bool(released[i]),
-            }
-            if central is not None:
-                info["centralized_entropy_bits"] = central
-            out[a] = info
-        return out
+    def _infos(self, live: np.ndarray) -> dict[str, dict]:
+        """The live agents' infos (:func:`faces.infos` of the one world, per agent)."""
+        return faces.per_agent(faces.infos(self._config, self._state, live), self.agents, self._index)
 
     def state(self) -> np.ndarray:
         """Global state for centralized critics: ``state_space``-shaped float32 vector.
@@ -597,65 +519,13 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     # ------------------------------------------------------------------ rendering
     def render(self):
         """Draw the scene (Fig. 10 style): ``rgb_array`` returns an (H, W, 3) uint8 array."""
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() called without a render_mode; nothing drawn")
-            return None
-        if not self._initialized:
-            raise RuntimeError("call reset() before render()")
-        from .render import Renderer
-
-        sc = self.scenario
-        if self._renderer is None:
-            self._renderer = Renderer(
-                sc.partition.polygons, sc.bounds, render_mode=self.render_mode,
-                fps=self.metadata["render_fps"], n_values=sc.n_values,
-            )
-        marg = self.marginals[:, :, 1:] @ np.arange(1, sc.n_values) / (sc.n_values - 1)
-        return self._renderer.draw(
-            truth=self.truth,
-            positions=self.positions,
-            marginals=marg,
-            sensor_radii=self.sensors.radii,
-            adjacency=self.adjacency,
-            active=self.active,
-            step=self.num_steps,
-            entropy_bits=float(self.entropy[self.active].mean()) if self.active.any() else 0.0,
-        )
+        state = self._state if self._initialized else None
+        frame, self._renderer = faces.draw(self._renderer, self.render_mode, self._config, state,
+                                            fps=self.metadata["render_fps"])
+        return frame
 
     def close(self) -> None:
         """Close the renderer's window, if any."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-
-
-def _stack_plain_actions(actions: dict, index: dict):
-    """``(rows, (n, 2) float64)`` when every action is a finite real ``(2,)`` ndarray, else None.
-
-    The fast path of the action check: plain (unmasked) numpy arrays of float16/32/64 (which
-    float64 holds exactly) of the right shape, for known agents, all finite. Anything else goes through
-    :func:`check_action` one agent at a time, which names what is wrong.
-    """
-    values = list(actions.values())
-    if not values or not all(type(v) is np.ndarray and v.shape == (2,) and v.dtype.kind == "f"
-                             and v.dtype.itemsize <= 8 for v in values):
-        return None
-    try:
-        rows = [index[a] for a in actions]
-    except (KeyError, TypeError):
-        return None
-    stacked = np.array(values, dtype=np.float64)
-    if not np.isfinite(stacked).all():
-        return None
-    return np.asarray(rows, dtype=np.intp), stacked
-
-
-def check_action(action, name: str = "action") -> np.ndarray:
-    """One robot's command, validated and clipped to ``[-1, 1]``: ``(2,)`` float64.
-
-    Raises
-    ------
-    ValueError
-        Naming ``name`` when ``action`` is not a finite real array-like of shape ``(2,)``.
-    """
-    return check_actions(action, (2,), name)

@@ -12,11 +12,16 @@
 | terminations | ``(N,) bool``                  | every robot failed before ``max_cycles``          |
 | truncations  | ``(N,) bool``                  | ``max_cycles`` reached                            |
 
-A failed robot's slot is zeros from the step it fails on, as in the single view. Infos are
+Slots follow every face's convention (``faces``): a failing robot's slot holds its real last
+observation on the step it fails and zeros from the next step until its world resets. Infos are
 a dict of arrays with a leading ``N`` (and Gymnasium's ``_key`` masks): ``entropy_bits``
-``(N, n_r)`` (NaN for failed robots), ``mean_entropy_bits`` ``(N,)``, ``utility_bits``
-``(N, n_r)`` (NaN for failed robots), ``alive`` ``(N, n_r)`` bool and, with
+``(N, n_r)`` and ``utility_bits`` ``(N, n_r)`` (0 in an empty slot), ``mean_entropy_bits``
+``(N,)`` (over the live robots; NaN when there is none), ``alive`` ``(N, n_r)`` bool and, with
 ``centralized_reference=True``, ``centralized_entropy_bits`` ``(N,)``.
+
+Construction: ``CentralizedVectorEnv(spec=spec)`` (``num_envs`` is the spec's) or the keywords,
+which make the spec (``EnvSpec.make``). ``env.env_spec`` is it (Gymnasium's ``env.spec`` is the
+registry's ``gymnasium.envs.registration.EnvSpec``, set by ``make_vec``).
 
 Autoreset (``autoreset_mode``, in ``metadata["autoreset_mode"]``): ``"same_step"`` (default): a
 world whose episode ended is reset in the same call; ``infos["final_obs"]`` (an object array, an
@@ -45,17 +50,46 @@ import gymnasium
 import numpy as np
 from gymnasium.vector.utils import batch_space
 
-from .gym_view import CentralizedGymEnv
+from . import faces
+from .faces import MAX_CYCLES, NUM_ENVS, SCENARIO
 from .scenarios import Scenario
+from .spec import EnvSpec
 from .validation import check_actions, check_seed
 from .vector_env import InfoGatherVectorEnv, check_autoreset_mode
 
-__all__ = ["CentralizedVectorEnv"]
+__all__ = ["CentralizedVectorEnv", "joint_observation_space"]
 
 # gymnasium >= 1.1 names the autoreset modes with an enum; 1.0 has only the strings
 _ENUM = getattr(gymnasium.vector, "AutoresetMode", None)
 _MODES = {"same_step": getattr(_ENUM, "SAME_STEP", "same_step"),
           "next_step": getattr(_ENUM, "NEXT_STEP", "next_step")}
+
+
+def joint_observation_space(spec: EnvSpec) -> gymnasium.spaces.Box:
+    """Every robot's observation side by side, ``(n_r * obs_dim,)`` float32, bounds widened to 0."""
+    box, n = spec.observation_space, spec.n_robots
+    low = np.minimum(np.tile(box.low, n), 0.0).astype(np.float32)
+    high = np.maximum(np.tile(box.high, n), 0.0).astype(np.float32)
+    return gymnasium.spaces.Box(low, high, dtype=np.float32)
+
+
+def _view_infos(infos: dict, centralized: bool) -> dict[str, np.ndarray]:
+    """The view's infos of the vector env's ``infos``, with Gymnasium's ``_key`` masks (all True)."""
+    live = infos["live"]
+    n = live.sum(axis=1)
+    out = {
+        "entropy_bits": infos["entropy_bits"].copy(),
+        "mean_entropy_bits": np.where(n > 0, infos["entropy_bits"].sum(axis=1) / np.maximum(n, 1), np.nan),
+        "utility_bits": infos["utility_bits"].copy(),
+        "alive": infos["alive"].copy(),
+    }
+    if centralized:
+        # the same value in every live robot's slot (0 in an empty one; an entropy is >= 0)
+        out["centralized_entropy_bits"] = infos["centralized_entropy_bits"].max(axis=1)
+    every = np.ones(len(live), dtype=bool)
+    for key in list(out):
+        out["_" + key] = every
+    return out
 
 
 class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
@@ -71,42 +105,40 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
         ``"sum"`` or ``"mean"`` of the live robots' rewards.
     autoreset_mode : str or gymnasium.vector.AutoresetMode
         ``"same_step"`` (default) or ``"next_step"`` (module docstring).
+    spec : EnvSpec, optional
+        The worlds' definition, in place of ``num_envs``, ``scenario`` and ``**kwargs``.
     **kwargs
         The parallel env's options (``reward``, ``team_reward``, ``failures``,
         ``centralized_reference``) and Scenario fields.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4,
+    metadata = {"render_modes": list(faces.RENDER_MODES), "render_fps": 4,
                 "autoreset_mode": _MODES["same_step"]}
 
-    def __init__(self, num_envs: int = 1, scenario: str | Scenario = "indoor",
-                 max_cycles: int = 200, render_mode: str | None = None, aggregate: str = "sum",
-                 autoreset_mode: Any = _MODES["same_step"], **kwargs: Any):
+    def __init__(self, num_envs: int = NUM_ENVS, scenario: str | Scenario = SCENARIO,
+                 max_cycles: int = MAX_CYCLES, render_mode: str | None = None, aggregate: str = "sum",
+                 autoreset_mode: Any = _MODES["same_step"], *, spec: EnvSpec | None = None,
+                 **kwargs: Any):
+        self.aggregate = faces.check_aggregate(aggregate)
         mode = check_autoreset_mode(autoreset_mode)
-        # the single view checks aggregate and builds the single spaces: one source of truth
-        view = CentralizedGymEnv(scenario=scenario, max_cycles=max_cycles, aggregate=aggregate,
-                                 **kwargs)
-        self.vector_env = InfoGatherVectorEnv(num_envs, scenario=scenario, max_cycles=max_cycles,
-                                              render_mode=render_mode, autoreset_mode=mode, **kwargs)
-        self.num_envs = self.vector_env.num_envs
+        self.env_spec = spec = faces.build_spec(spec, num_envs=num_envs, scenario=scenario,
+                                                 max_cycles=max_cycles, **kwargs)
+        self.vector_env = InfoGatherVectorEnv(spec=spec, render_mode=render_mode, autoreset_mode=mode)
+        self.num_envs = spec.num_envs
         self.render_mode = render_mode
         self.autoreset_mode = _MODES[mode]  # as gymnasium's SyncVectorEnv (TorchRL reads it)
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
-        self.aggregate = aggregate
-        self.n_robots = len(self.vector_env.possible_agents)
-        self.single_observation_space = view.observation_space
-        self.single_action_space = view.action_space
+        self.n_robots = spec.n_robots
+        self.single_observation_space = joint_observation_space(spec)
+        self.single_action_space = gymnasium.spaces.Box(-1.0, 1.0, (2 * spec.n_robots,), dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self.centralized_reference = self.vector_env.config.centralized_reference
-        self._alive = np.ones((self.num_envs, self.n_robots), dtype=bool)
-        self._restarting = np.zeros(self.num_envs, dtype=bool)  # next-step: reset in this step
-        view.close()
+        self.centralized_reference = spec.centralized_reference
 
     @property
     def scenario(self) -> Scenario:
         """The ``Scenario`` in use (after overrides)."""
-        return self.vector_env.scenario
+        return self.env_spec.scenario
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         """Reset every world: world ``k`` with ``seed + k`` (a list must be ``s, s + 1, ...``).
@@ -128,9 +160,7 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
         if seed is not None:
             self._np_random, self._np_random_seed = gymnasium.utils.seeding.np_random(seed)
         obs, infos = self.vector_env.reset(seed=seed, options=options)
-        self._alive = infos["active"].copy()
-        self._restarting[:] = False
-        return obs.reshape(self.num_envs, -1), self._infos(infos, self._alive)
+        return obs.reshape(self.num_envs, -1), _view_infos(infos, self.centralized_reference)
 
     def step(self, actions):
         """Step every world with ``actions`` ``(num_envs, 2 n_robots)``; ended worlds reset."""
@@ -138,64 +168,30 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
         a = check_actions(actions, self.action_space.shape, "actions")
         obs, rewards, terms, truncs, infos = self.vector_env.step(
             a.reshape(self.num_envs, self.n_robots, 2))
-        restarting = self._restarting[:, None]  # next-step: the vector env has just reset them
-        stepped = self._alive & ~restarting  # the robots the single view steps (and sums rewards over)
-        # robots failing in this step show zeros, as in the single view
-        alive = np.where(restarting, infos["active"], stepped & ~terms)
-        if self.aggregate == "sum":
-            reward = rewards.sum(axis=1)
-        else:
-            n = stepped.sum(axis=1)
-            reward = np.where(n > 0, rewards.sum(axis=1) / np.maximum(n, 1), 0.0)
         truncated = truncs.any(axis=1)
-        if self.vector_env.autoreset_mode == "next_step":
-            ended = truncated | ~alive.any(axis=1)
-            self._restarting = ended
-            obs = np.where(alive[:, :, None], obs, 0.0).astype(np.float32)
-            out_infos = self._infos(infos, alive)
-            self._alive = alive
-        else:
+        final = infos.get("final_info")
+        if self.vector_env.autoreset_mode == "same_step":
             ended = infos["_final"]
-            obs, out_infos = self._same_step_outputs(obs, infos, alive, ended)
+        else:  # a world reset in this step has every robot alive again, and no truncation
+            ended = truncated | ~infos["alive"].any(axis=1)
+        live = infos["live"] if final is None else np.where(ended[:, None], final["live"], infos["live"])
+        reward = faces.aggregate_rewards(rewards, live, self.aggregate)
+        out_infos = _view_infos(infos, self.centralized_reference)
+        if final is not None:
+            out_infos.update(self._finals(infos, ended))
         return obs.reshape(self.num_envs, -1), reward, ended & ~truncated, truncated, out_infos
 
-    def _same_step_outputs(self, obs, infos, alive, ended):
-        """The new episodes' first observations and infos, the ended ones' last under ``final_*``."""
-        final_obs = np.where(alive[:, :, None], infos.get("final_observation", obs), 0.0)
-        obs = np.where(alive[:, :, None] | ended[:, None, None], obs, 0.0).astype(np.float32)
-        out_infos = self._infos(infos, np.where(ended[:, None], infos["active"], alive))
-        if ended.any():
-            final = np.full(self.num_envs, None, dtype=object)
-            for k in np.flatnonzero(ended):
-                final[k] = final_obs[k].reshape(-1).astype(np.float32)
-            out_infos["final_obs"], out_infos["_final_obs"] = final, ended.copy()
-            fin = self._infos(infos["final_info"], alive)
-            out_infos["final_info"] = {
-                key: val for key, val in fin.items() if not key.startswith("_")}
-            for key in list(out_infos["final_info"]):
-                out_infos["final_info"]["_" + key] = ended.copy()
-            out_infos["_final_info"] = ended.copy()
-        self._alive = np.where(ended[:, None], infos["active"], alive)
-        return obs, out_infos
-
-    def _infos(self, infos: dict, alive: np.ndarray) -> dict[str, np.ndarray]:
-        """The single view's infos, batched, with Gymnasium's ``_key`` masks (all True)."""
-        ent = np.where(alive, infos["entropy_bits"], np.nan)
-        n = alive.sum(axis=1)
-        mean = np.where(n > 0, np.where(alive, ent, 0.0).sum(axis=1) / np.maximum(n, 1), np.nan)
-        out = {
-            "entropy_bits": ent,
-            "mean_entropy_bits": mean,
-            "utility_bits": np.where(alive, infos["utility_bits"], np.nan),
-            "alive": alive.copy(),
-        }
-        if self.centralized_reference:
-            # the same value in every live robot's slot (0 in a failed one; an entropy is >= 0)
-            out["centralized_entropy_bits"] = infos["centralized_entropy_bits"].max(axis=1)
-        every = np.ones(self.num_envs, dtype=bool)
-        for key in list(out):
-            out["_" + key] = every
-        return out
+    def _finals(self, infos: dict, ended: np.ndarray) -> dict:
+        """Gymnasium's ``final_obs`` / ``final_info`` (and masks) of the worlds reset in this step."""
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for k in np.flatnonzero(ended):
+            final_obs[k] = infos["final_observation"][k].reshape(-1).astype(np.float32)
+        fin = _view_infos(infos["final_info"], self.centralized_reference)
+        final_info = {key: val for key, val in fin.items() if not key.startswith("_")}
+        for key in list(final_info):
+            final_info["_" + key] = ended.copy()
+        return {"final_obs": final_obs, "_final_obs": ended.copy(), "final_info": final_info,
+                "_final_info": ended.copy()}
 
     def render(self):
         """Every world's frame (``rgb_array``: a tuple of (H, W, 3) uint8 arrays)."""

@@ -26,9 +26,10 @@ arrays raise ``ValueError`` before any state changes.
 ``Box(float32)`` of shape ``(n_r * obs_size,)``: robot ``i``'s own observation (the parallel
 env's layout, ``observation_layout``) in ``obs[i * obs_size : (i + 1) * obs_size]``. The
 robots' observations are used rather than ``state()``, which holds the ground truth that no
-robot can see. A failed robot keeps its slot, filled with zeros, so the shape never changes
-(its zero ``sensor_radius`` marks it: a live robot's radius is positive); the bounds are the
-parallel env's finite per-slice bounds (see ``infogather_env.env``), widened to contain 0.
+robot can see. Slots follow every face's convention (``faces``): a failing robot's slot holds
+its real last observation on the step it fails, then zeros (its zero ``sensor_radius`` marks
+the empty slot: a live robot's radius is positive), so the shape never changes; the bounds are
+the parallel env's finite per-slice bounds (see ``infogather_env.env``), widened to contain 0.
 
 ### Rewards
 
@@ -41,15 +42,21 @@ parallel env's finite per-slice bounds (see ``infogather_env.env``), widened to 
 
 ### Infos
 
-``entropy_bits`` ``(n_r,)`` (NaN for failed robots), ``mean_entropy_bits``, ``utility_bits``
-``(n_r,)``, ``alive`` ``(n_r,)`` bool, and ``centralized_entropy_bits`` when the env is made with
-``centralized_reference=True``.
+``entropy_bits`` ``(n_r,)`` and ``utility_bits`` ``(n_r,)`` (0 in an empty slot),
+``mean_entropy_bits`` (over the live robots), ``alive`` ``(n_r,)`` bool, and
+``centralized_entropy_bits`` when the env is made with ``centralized_reference=True``.
 
 ### Arguments
 
-``CentralizedGymEnv(scenario="indoor", max_cycles=200, render_mode=None, aggregate="sum",
-**kwargs)``: ``kwargs`` are the parallel env's options (``reward``, ``team_reward``,
-``failures``, ``centralized_reference``) and Scenario fields.
+``CentralizedGymEnv(scenario="indoor", max_cycles=200, render_mode=None, aggregate="sum", *,
+spec=None, **kwargs)``: ``kwargs`` are the parallel env's options (``reward``, ``team_reward``,
+``failures``, ``centralized_reference``) and Scenario fields; they make the view's
+:class:`~infogather_env.spec.EnvSpec`, or ``spec=`` (one world) gives it. ``env.env_spec`` is
+it (Gymnasium's ``env.spec`` is the registry's, set by ``gymnasium.make``).
+
+The view is the one-world case of the batched view (``gym_vector.CentralizedVectorEnv``, in
+next-step autoreset mode, so that a ``reset()`` after an episode continues the world's
+generator as the parallel env's does): world 0 of its arrays.
 """
 
 from __future__ import annotations
@@ -59,8 +66,11 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from .env import InfoGatherEnv
+from . import faces
+from .faces import MAX_CYCLES, SCENARIO
+from .gym_vector import CentralizedVectorEnv
 from .scenarios import Scenario
+from .spec import EnvSpec
 from .validation import check_actions, check_seed
 
 __all__ = ["CentralizedGymEnv", "GYM_IDS", "register_envs"]
@@ -71,103 +81,77 @@ GYM_IDS = {
     "infogather/Outdoor-v0": "outdoor",
     "infogather/Swarm100-v0": "swarm100",
 }
-AGGREGATES = ("sum", "mean")
+AGGREGATES = faces.AGGREGATES
+
+
+def _world(infos: dict, k: int = 0) -> dict:
+    """World ``k`` of the batched view's infos: arrays per robot, Python floats per world."""
+    return {key: (val[k].copy() if val.ndim > 1 else float(val[k]))
+            for key, val in infos.items() if not key.startswith("_")}
 
 
 class CentralizedGymEnv(gymnasium.Env):
-    """Every robot of an ``InfoGatherEnv`` driven by one Gymnasium agent.
+    """Every robot of one world driven by one Gymnasium agent.
 
     See the module docstring for the spaces, the reward and the arguments.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
+    metadata = {"render_modes": list(faces.RENDER_MODES), "render_fps": 4}
 
     def __init__(
         self,
-        scenario: str | Scenario = "indoor",
-        max_cycles: int = 200,
+        scenario: str | Scenario = SCENARIO,
+        max_cycles: int = MAX_CYCLES,
         render_mode: str | None = None,
         aggregate: str = "sum",
+        *,
+        spec: EnvSpec | None = None,
         **kwargs: Any,
     ):
-        if aggregate not in AGGREGATES:
-            raise ValueError(f"aggregate: must be one of {AGGREGATES}, got {aggregate!r}")
-        self.par_env = InfoGatherEnv(
-            scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, **kwargs
-        )
+        faces.check_aggregate(aggregate)
+        self.env_spec = faces.build_spec(spec, scenario=scenario, max_cycles=max_cycles, **kwargs)
+        if self.env_spec.num_envs != 1:
+            raise ValueError(f"num_envs: the Gymnasium view has one world, got {self.env_spec.num_envs}; "
+                             "use gymnasium.make_vec, or spec.replace(num_envs=1)")
+        self.vector_env = CentralizedVectorEnv(spec=self.env_spec, render_mode=render_mode,
+                                               aggregate=aggregate, autoreset_mode="next_step")
         self.render_mode = render_mode
         self.aggregate = aggregate
-        self.agents = list(self.par_env.possible_agents)
-        self._index = {a: i for i, a in enumerate(self.agents)}
-        n = len(self.agents)
-        single = self.par_env.observation_space(self.agents[0])
-        self._obs_size = single.shape[0]
-        low = np.minimum(np.tile(single.low, n), 0.0).astype(np.float32)
-        high = np.maximum(np.tile(single.high, n), 0.0).astype(np.float32)
-        self.observation_space = gymnasium.spaces.Box(low, high, dtype=np.float32)
-        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (2 * n,), dtype=np.float32)
+        self.agents = list(self.env_spec.agents)
+        self.observation_space = self.vector_env.single_observation_space
+        self.action_space = self.vector_env.single_action_space
 
     @property
     def scenario(self) -> Scenario:
         """The ``Scenario`` in use (after overrides)."""
-        return self.par_env.scenario
-
-    def _flat_obs(self, observations: dict) -> np.ndarray:
-        out = np.zeros((len(self.agents), self._obs_size), dtype=np.float32)
-        alive = self.par_env.active
-        for i, a in enumerate(self.agents):
-            if a in observations and alive[i]:
-                out[i] = observations[a]
-        return out.reshape(-1)
-
-    def _info(self, infos: dict) -> dict:
-        n = len(self.agents)
-        ent = np.full(n, np.nan)
-        util = np.full(n, np.nan)
-        alive = np.zeros(n, dtype=bool)
-        for i, a in enumerate(self.agents):
-            if a in infos and self.par_env.active[i]:
-                ent[i] = infos[a]["entropy_bits"]
-                util[i] = infos[a]["utility_bits"]
-                alive[i] = True
-        info = {
-            "entropy_bits": ent,
-            "mean_entropy_bits": float(np.nanmean(ent)) if alive.any() else float("nan"),
-            "utility_bits": util,
-            "alive": alive,
-        }
-        for v in infos.values():
-            if "centralized_entropy_bits" in v:
-                info["centralized_entropy_bits"] = float(v["centralized_entropy_bits"])
-            break
-        return info
+        return self.env_spec.scenario
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Reset the parallel env (seeded like it) and return the joint observation."""
+        """Reset the world (seeded like the parallel env) and return the joint observation."""
         seed = check_seed(seed)  # numpy integers too; negative or non-integer: ValueError
         super().reset(seed=seed)
-        observations, infos = self.par_env.reset(seed=seed, options=options)
-        return self._flat_obs(observations), self._info(infos)
+        obs, infos = self.vector_env.reset(seed=seed, options=options)
+        return obs[0], _world(infos)
 
     def step(self, action):
         """Split ``action`` into per-robot commands and step every live robot at once."""
         # the parallel env's rule: finite reals only (no text, bool, complex or masked arrays)
-        a = check_actions(action, self.action_space.shape, "action").reshape(len(self.agents), 2)
-        actions = {ag: a[self._index[ag]] for ag in self.par_env.agents}
-        observations, rewards, terms, truncs, infos = self.par_env.step(actions)
-        r = np.array(list(rewards.values()), dtype=np.float64)
-        reward = float(r.sum() if self.aggregate == "sum" else r.mean()) if len(r) else 0.0
-        truncated = bool(truncs) and all(truncs.values())
-        terminated = not self.par_env.agents and not truncated
-        return self._flat_obs(observations), reward, terminated, truncated, self._info(infos)
+        a = check_actions(action, self.action_space.shape, "action")
+        obs, reward, terminated, truncated, infos = self.vector_env.step(a[None])
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), _world(infos)
+
+    def state(self) -> np.ndarray:
+        """The world's global state (the parallel env's ``state()``), ``(state_dim,)`` float32."""
+        return self.vector_env.vector_env.state()[0]
 
     def render(self):
-        """The parallel env's drawing (``rgb_array``: an (H, W, 3) uint8 array)."""
-        return self.par_env.render()
+        """The world's drawing (``rgb_array``: an (H, W, 3) uint8 array)."""
+        frames = self.vector_env.render()
+        return None if frames is None else frames[0]
 
     def close(self) -> None:
-        """Close the parallel env's renderer."""
-        self.par_env.close()
+        """Close the renderer."""
+        self.vector_env.close()
 
 
 def register_envs() -> None:

@@ -2,7 +2,8 @@
 
 ``parallel_env(**kwargs)`` is the native ``InfoGatherEnv``; ``raw_env`` its AEC form through
 ``parallel_to_aec``; ``env()`` adds :class:`ActionCheckWrapper` and PettingZoo's
-``OrderEnforcingWrapper``.
+``OrderEnforcingWrapper``. Each takes ``spec=`` (an ``EnvSpec``) in place of the keywords;
+``env(spec=spec).unwrapped.spec`` is it.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from .env import InfoGatherEnv, check_action, observation_layout
+from .faces import MAX_CYCLES, NUM_ENVS, SCENARIO
+from .spec import EnvSpec
 from .validation import UnknownAgentError
 
 __all__ = [
@@ -21,7 +24,7 @@ __all__ = [
 
 
 def parallel_env(**kwargs) -> InfoGatherEnv:
-    """The native parallel environment (keywords: see ``InfoGatherEnv``)."""
+    """The native parallel environment (keywords, ``spec=``: see ``InfoGatherEnv``)."""
     return InfoGatherEnv(**kwargs)
 
 
@@ -49,6 +52,11 @@ class ActionCheckWrapper(wrappers.BaseWrapper):
             action = check_action(action, f"action for {agent!r}").astype(np.float32)
         super().step(action)
 
+    @property
+    def spec(self) -> EnvSpec:
+        """The parallel env's :class:`EnvSpec`."""
+        return self.unwrapped.spec
+
     def observe(self, agent: str):
         """``agent``'s observation; an id that is not the env's raises ``UnknownAgentError``."""
         if not isinstance(agent, str) or agent not in self.possible_agents:
@@ -64,13 +72,14 @@ def env(**kwargs):
     return aec
 
 
-def vector_env(num_envs: int, scenario="indoor", max_cycles: int = 200, threads: int | None = None,
-               **options_and_overrides):
+def vector_env(num_envs: int = NUM_ENVS, scenario=SCENARIO, max_cycles: int = MAX_CYCLES,
+               threads: int | None = None, *, spec: EnvSpec | None = None, **options):
     """``num_envs`` worlds stepped together (``InfoGatherVectorEnv``; options as ``parallel_env``).
 
-    ``threads``: numba threads of the compiled kernels (default: every core).
+    ``vector_env(spec=spec)`` takes the number of worlds from the spec; ``vector_env(8, ...)``
+    makes one. ``threads``: numba threads of the compiled kernels (default: every core).
     """
     from .vector_env import InfoGatherVectorEnv
 
     return InfoGatherVectorEnv(num_envs, scenario=scenario, max_cycles=max_cycles, threads=threads,
-                               **options_and_overrides)
+                               spec=spec, **options)

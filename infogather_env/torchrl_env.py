@@ -30,7 +30,9 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from .faces import NUM_ENVS, SCENARIO
 from .infogather_v0 import vector_env
+from .spec import EnvSpec
 from .validation import check_seed
 
 __all__ = ["InfoGatherTorchEnv", "GROUP"]
@@ -48,12 +50,17 @@ class InfoGatherTorchEnv(EnvBase):
     scenario : str or Scenario
     device : str or torch.device
         Where the tensors live (the simulation runs on the CPU in numpy).
+    spec : EnvSpec, optional
+        The worlds' definition (``num_envs`` is the spec's), in place of ``num_envs``,
+        ``scenario`` and ``**options``; ``env.spec`` is it either way.
     **options
         Env options and Scenario fields, as ``infogather_v0.vector_env``.
     """
 
-    def __init__(self, num_envs: int, scenario="indoor", device="cpu", **options):
-        self._venv = vector_env(num_envs, scenario=scenario, **options)
+    def __init__(self, num_envs: int = NUM_ENVS, scenario=SCENARIO, device="cpu", *,
+                 spec: EnvSpec | None = None, **options):
+        self._venv = vector_env(num_envs, scenario=scenario, spec=spec, **options)
+        self.spec = self._venv.spec
         super().__init__(device=device, batch_size=torch.Size([self._venv.num_envs]))
         self.scenario = self._venv.scenario
         self.n_robots = self.scenario.n_robots

@@ -24,10 +24,11 @@ episodes of all worlds together use the seeds ``s, s + 1, s + 2, ...`` once each
 ``reset()`` without a seed (and every automatic reset after it) keeps each world's generator
 going, as the single environment's ``reset()`` does.
 
-Failed robots (``failures=``): a robot's slot is masked from the step after it failed until its
-world resets: observation all zeros, reward 0, termination ``True`` (on the failing step it gets
-its real last observation and reward, with termination ``True``, as in the single env), infos 0.
-``infos["active"]`` marks the robots alive in the returned observations.
+Failed robots (``failures=``) follow every face's slot convention (``faces``): on the failing
+step a robot gets its real last observation, reward and infos, with termination ``True`` and
+``infos["alive"]`` ``False``; from the next step until its world resets its slot is empty:
+observation all zeros, reward 0, termination ``True``, infos 0 / ``False``. ``infos["live"]``
+marks the slots that hold real values.
 
 Autoreset (``autoreset_mode``, Gymnasium's two modes). ``"same_step"`` (default;
 stable-baselines3's convention): a world whose episode ended in this step (truncated at
@@ -47,9 +48,14 @@ Spaces: ``single_observation_space`` and ``single_action_space`` are one agent's
 env's); ``observation_space`` ``(num_envs, n_robots, obs_dim)`` and ``action_space``
 ``(num_envs, n_robots, 2)`` are the batched ones.
 
-Infos (arrays with a leading ``(num_envs, n_robots)``): ``entropy_bits``, ``utility_bits``,
-``n_neighbors`` (int64), ``beta``, ``position`` (``(..., 2)``), ``active`` (bool), ``released``
-(bool), and ``centralized_entropy_bits`` with ``centralized_reference=True``.
+Infos (arrays with a leading ``(num_envs, n_robots)``, ``faces.infos``): ``entropy_bits``,
+``utility_bits``, ``n_neighbors`` (int64), ``beta``, ``position`` (``(..., 2)``), ``alive``,
+``released`` and ``live`` (bool), and ``centralized_entropy_bits`` with
+``centralized_reference=True``.
+
+Construction: ``InfoGatherVectorEnv(spec=spec)`` (``num_envs`` is the spec's), or the keywords
+of ``parallel_env`` with ``num_envs``, which make the spec (``EnvSpec.make``); ``venv.spec`` is
+it either way, and keywords given together with ``spec=`` are a ``ValueError`` naming them.
 
 Every Scenario option works as in the single env: the release schedule (``release_interval``:
 robots not yet released are live slots with reward 0, ``beta = 0`` and
@@ -61,14 +67,13 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium
 import numpy as np
 
-from . import engine
+from . import engine, faces
 from ._blas import check_threads, kernel_threads, single_threaded
-from .env import InfoGatherEnv
+from .faces import MAX_CYCLES, NUM_ENVS, SCENARIO
 from .scenarios import Scenario
-from .spec import _check_memory
+from .spec import EnvSpec
 from .validation import check_actions, check_int, check_seed
 
 __all__ = ["InfoGatherVectorEnv"]
@@ -80,80 +85,59 @@ class InfoGatherVectorEnv:
     Parameters
     ----------
     num_envs : int
-        Number of worlds, ``>= 1``.
+        Number of worlds, ``>= 1`` (default 1).
     scenario : str or Scenario
     max_cycles : int
     render_mode : str or None
         ``"rgb_array"``, ``"human"`` or None.
-    reward : str
-        ``"utility"`` or ``"entropy_drop"``.
-    team_reward, centralized_reference : bool
-    failures : dict of str -> int, optional
-        ``{"robot_2": 5}``: robot_2 fails at step 5 in every world.
     autoreset_mode : str or gymnasium.vector.AutoresetMode
         ``"same_step"`` (default) or ``"next_step"`` (module docstring); Gymnasium's
         ``AutoresetMode.SAME_STEP`` / ``NEXT_STEP`` and their values are accepted.
     threads : int, optional
         Numba threads of the compiled kernels inside ``reset`` and ``step`` (default: every
         thread numba has, ``NUMBA_NUM_THREADS`` honoured); the results do not depend on it.
-    **scenario_overrides
-        Any Scenario field.
+    spec : EnvSpec, optional
+        The worlds' definition, in place of ``num_envs``, ``scenario``, ``max_cycles`` and
+        ``**options``.
+    **options
+        The single env's options (``reward``, ``team_reward``, ``centralized_reference``,
+        ``failures``: robot_2 fails at step 5 in every world with ``{"robot_2": 5}``) and any
+        Scenario field.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 4, "autoreset_mode": "same_step"}
+    metadata = {"render_modes": list(faces.RENDER_MODES), "render_fps": 4, "autoreset_mode": "same_step"}
 
     def __init__(
         self,
-        num_envs: int,
-        scenario: str | Scenario = "indoor",
-        max_cycles: int = 200,
+        num_envs: int = NUM_ENVS,
+        scenario: str | Scenario = SCENARIO,
+        max_cycles: int = MAX_CYCLES,
         render_mode: str | None = None,
-        reward: str = "utility",
-        team_reward: bool = False,
-        centralized_reference: bool = False,
-        failures: dict[str, int] | None = None,
         autoreset_mode: Any = "same_step",
         threads: int | None = None,
-        **scenario_overrides: Any,
+        *,
+        spec: EnvSpec | None = None,
+        **options: Any,
     ):
-        num_envs = check_int(num_envs, "num_envs", 1)
+        self.spec = spec = faces.build_spec(spec, num_envs=num_envs, scenario=scenario,
+                                            max_cycles=max_cycles, **options)
         self.autoreset_mode = check_autoreset_mode(autoreset_mode)
         # per instance: the class's dict stays the default's
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
+        self.render_mode = faces.check_render_mode(render_mode)
         self.threads = check_threads(threads)
-        # the single environment checks every option and builds the spaces: one source of truth
-        single = InfoGatherEnv(
-            scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
-            team_reward=team_reward, centralized_reference=centralized_reference,
-            failures=failures, **scenario_overrides,
-        )
-        sc = single.scenario
-        _check_memory(sc, num_envs)  # every world, before anything is allocated
-        self.num_envs = num_envs
-        self.scenario = sc
-        self.max_cycles = single.max_cycles
-        self.render_mode = render_mode
-        self.possible_agents = list(single.possible_agents)
-        fail_step = np.zeros(sc.n_robots, dtype=np.int64)
-        for i, k in single.failures.items():
-            fail_step[i] = k
-        self.config = engine.EngineConfig(
-            scenario=sc,
-            n_worlds=self.num_envs,
-            max_cycles=self.max_cycles,
-            reward=single.reward_mode,
-            team_reward=single.team_reward,
-            centralized_reference=single.centralized_reference,
-            fail_step=fail_step,
-        )
-        self.layout = self.config.layout
-        self._utility_max = single.observation_space(self.possible_agents[0]).high[self.layout["utility"]][0]
-        agent = self.possible_agents[0]
-        self.single_observation_space = single.observation_space(agent)
-        self.single_action_space = single.action_space(agent)
-        self.single_state_space = single.state_space
-        self.observation_space = _batched_box(self.single_observation_space, (self.num_envs, sc.n_robots))
-        self.action_space = _batched_box(self.single_action_space, (self.num_envs, sc.n_robots))
+        self.num_envs = spec.num_envs
+        self.scenario = spec.scenario
+        self.max_cycles = spec.max_cycles
+        self.possible_agents = list(spec.agents)
+        self.config = spec.engine_config()
+        self.layout = spec.layout
+        self.single_observation_space = spec.observation_space
+        self.single_action_space = spec.action_space
+        self.single_state_space = spec.state_space
+        lead = (self.num_envs, spec.n_robots)
+        self.observation_space = faces.batched_box(self.single_observation_space, lead)
+        self.action_space = faces.batched_box(self.single_action_space, lead)
         self._state: engine.EngineState | None = None
         self._next_seed: np.ndarray | None = None  # per world, or None: keep the generators
         self._restarting = np.zeros(self.num_envs, dtype=bool)  # next-step: reset in the next step
@@ -275,29 +259,11 @@ class InfoGatherVectorEnv:
             infos[key][worlds] = val[worlds]
 
     # ------------------------------------------------------------------ outputs
-    def _observations(self, mask: np.ndarray) -> np.ndarray:
-        obs = engine.observations(self.config, self._state)
-        # U(c_k) is a mutual information: clip the rounding outside [0, U_max], as the single env
-        u = obs[..., self.layout["utility"]]
-        np.clip(u, 0.0, self._utility_max, out=u)
-        obs[~mask] = 0.0
-        return obs
+    def _observations(self, live: np.ndarray) -> np.ndarray:
+        return faces.observations(self.config, self._state, live, self.spec.utility_max)
 
-    def _infos(self, mask: np.ndarray) -> dict[str, np.ndarray]:
-        st = self._state
-        infos = {
-            "entropy_bits": np.where(mask, st.entropy, 0.0),
-            "utility_bits": np.where(mask, st.utility_bits, 0.0),
-            "n_neighbors": np.where(mask, st.adjacency.sum(axis=2), 0).astype(np.int64),
-            "beta": np.where(mask, st.beta, 0.0),
-            "position": np.where(mask[..., None], st.positions, 0.0),
-            "active": st.active.copy(),
-            "released": mask & st.released,
-        }
-        if self.config.centralized_reference:
-            central = engine.centralized_entropy_bits(st)
-            infos["centralized_entropy_bits"] = np.where(mask, central[:, None], 0.0)
-        return infos
+    def _infos(self, live: np.ndarray) -> dict[str, np.ndarray]:
+        return faces.infos(self.config, self._state, live)
 
     def state(self) -> np.ndarray:
         """Every world's global state (the single env's ``state()``): ``(num_envs, state_dim)`` float32."""
@@ -308,32 +274,11 @@ class InfoGatherVectorEnv:
     # ------------------------------------------------------------------ rendering
     def render(self, world: int = 0):
         """Draw world ``world`` (Fig. 10 style); ``rgb_array`` returns an (H, W, 3) uint8 array."""
-        if self.render_mode is None:
-            gymnasium.logger.warn("render() called without a render_mode; nothing drawn")
-            return None
-        if self._state is None:
-            raise RuntimeError("call reset() before render()")
-        world = check_int(world, "world", 0, self.num_envs - 1)
-        from .render import Renderer
-
-        sc, st = self.scenario, self._state
-        if self._renderer is None:
-            self._renderer = Renderer(
-                sc.partition.polygons, sc.bounds, render_mode=self.render_mode,
-                fps=self.metadata["render_fps"], n_values=sc.n_values,
-            )
-        marg = st.marginals[world, :, :, 1:] @ np.arange(1, sc.n_values) / (sc.n_values - 1)
-        active = st.active[world]
-        return self._renderer.draw(
-            truth=st.truth[world],
-            positions=st.positions[world],
-            marginals=marg,
-            sensor_radii=st.sensors.radii.reshape(self.num_envs, sc.n_robots)[world],
-            adjacency=st.adjacency[world],
-            active=active,
-            step=int(st.num_steps[world]),
-            entropy_bits=float(st.entropy[world][active].mean()) if active.any() else 0.0,
-        )
+        if self.render_mode is not None and self._state is not None:
+            world = check_int(world, "world", 0, self.num_envs - 1)
+        frame, self._renderer = faces.draw(self._renderer, self.render_mode, self.config, self._state,
+                                            world, self.metadata["render_fps"])
+        return frame
 
     def close(self) -> None:
         """Close the renderer's window, if any."""
@@ -358,10 +303,3 @@ def check_autoreset_mode(mode: Any) -> str:
             f"autoreset_mode: must be 'same_step' or 'next_step' (or gymnasium's AutoresetMode.SAME_STEP "
             f"/ NEXT_STEP), got {mode!r}")
     return modes[value]
-
-
-def _batched_box(box: gymnasium.spaces.Box, lead: tuple[int, ...]) -> gymnasium.spaces.Box:
-    """``box`` repeated over leading axes ``lead`` (shape ``lead + box.shape``)."""
-    low = np.broadcast_to(box.low, lead + box.shape)
-    high = np.broadcast_to(box.high, lead + box.shape)
-    return gymnasium.spaces.Box(low, high, dtype=box.dtype)

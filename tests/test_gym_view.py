@@ -43,7 +43,7 @@ def test_registered_ids_make_the_centralized_env(env_id):
     assert isinstance(base, CentralizedGymEnv)
     assert base.scenario == infogather_v0.parallel_env(scenario=GYM_IDS[env_id], **SMALL).scenario
     nr = base.scenario.n_robots
-    per_robot = base.par_env.observation_space("robot_0").shape[0]
+    per_robot = base.env_spec.observation_space.shape[0]
     assert env.action_space == gymnasium.spaces.Box(-1, 1, (2 * nr,), np.float32)
     assert env.observation_space.shape == (nr * per_robot,)
     obs, info = env.reset(seed=3)
@@ -98,9 +98,11 @@ def test_failed_robots_keep_zero_slots_and_the_shape():
         assert obs.shape == env.observation_space.shape
         assert env.observation_space.contains(obs)
         slot = obs.reshape(5, size)[1]
-        if k >= 2:
-            assert not info["alive"][1] and np.isnan(info["entropy_bits"][1])
+        if k >= 3:  # an empty slot from the step after the failure (the faces' slot convention)
+            assert not info["alive"][1] and info["entropy_bits"][1] == 0
             assert np.all(slot == 0)
+        elif k == 2:  # the failing step: its real last observation, no longer alive
+            assert not info["alive"][1] and slot[2] > 0
         else:
             assert info["alive"][1] and slot[2] > 0  # sensor radius of a live robot
     assert trunc and not term
@@ -113,7 +115,7 @@ def test_terminated_when_every_robot_fails():
     assert not term and not trunc
     obs, _, term, trunc, info = env.step(np.zeros(10, np.float32))
     assert term and not trunc
-    assert not info["alive"].any() and np.all(obs == 0)
+    assert not info["alive"].any() and np.all(obs.reshape(5, -1)[:, 2] > 0)  # their last observations
 
 
 def test_a_single_agent_algorithm_trains_on_the_view():
@@ -159,12 +161,12 @@ def test_bounds_are_finite():
 def test_bad_actions_raise_value_error_before_any_change(bad, words):
     env = make()
     env.reset(seed=0)
-    before = env.par_env.state().copy()
+    before = env.unwrapped.state().copy()
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no ComplexWarning on the way
         with pytest.raises(ValueError, match=words):
             env.step(bad)
-    np.testing.assert_array_equal(env.par_env.state(), before)
+    np.testing.assert_array_equal(env.unwrapped.state(), before)
 
 
 @pytest.mark.parametrize("factory", [

@@ -132,16 +132,16 @@ def test_autoreset_restarts_with_the_next_seed_of_the_worlds_stream(kw):
 def test_failed_robots_slots_are_masked_until_their_world_resets():
     venv = infogather_v0.vector_env(2, max_cycles=5, failures={"robot_2": 2}, **SMALL)
     obs, infos = venv.reset(seed=0)
-    assert infos["active"].all()
+    assert infos["alive"].all()
     for t in range(1, 6):
         obs, rewards, terms, truncs, infos = venv.step(np.full((2, 5, 2), 0.5))
         if t == 2:  # the failing step: its real last observation and reward
             assert terms[:, 2].all() and np.any(obs[:, 2] != 0, axis=-1).all() and np.all(rewards[:, 2] != 0)
         if 2 < t < 5:
             assert terms[:, 2].all() and np.all(obs[:, 2] == 0) and np.all(rewards[:, 2] == 0)
-            assert not infos["active"][:, 2].any() and np.all(infos["entropy_bits"][:, 2] == 0)
+            assert not infos["alive"][:, 2].any() and np.all(infos["entropy_bits"][:, 2] == 0)
         assert not terms[:, [0, 1, 3, 4]].any() and not truncs[:, 2].any()
-    assert infos["_final"].all() and infos["active"].all()  # reset: robot_2 is back
+    assert infos["_final"].all() and infos["alive"].all()  # reset: robot_2 is back
     assert np.any(obs[:, 2] != 0, axis=-1).all()
 
 
@@ -151,7 +151,7 @@ def test_all_robots_failed_ends_the_episode():
     _, _, terms, truncs, infos = venv.step(np.zeros((2, 5, 2)))
     assert not infos["_final"].any()
     _, _, terms, truncs, infos = venv.step(np.zeros((2, 5, 2)))
-    assert terms.all() and not truncs.any() and infos["_final"].all() and infos["active"].all()
+    assert terms.all() and not truncs.any() and infos["_final"].all() and infos["alive"].all()
 
 
 def test_actions_are_validated_before_any_state_changes_and_clipped():
@@ -295,7 +295,7 @@ def test_every_info_of_a_dead_slot_is_zero_or_false():
     for t in range(1, 7):
         obs, rewards, terms, truncs, infos = venv.step(np.full((2, 5, 2), 0.5))
         keys = [k for k in infos if not k.startswith(("_", "final_"))]
-        assert {"entropy_bits", "released", "active", "beta", "position"} <= set(keys)
+        assert {"entropy_bits", "released", "alive", "beta", "position"} <= set(keys)
         source = infos["final_info"] if infos["_final"].any() else infos  # the ended episode's
         for key in keys:
             assert not np.any(source[key][dead]), (t, key)
@@ -304,7 +304,7 @@ def test_every_info_of_a_dead_slot_is_zero_or_false():
         assert np.all(last_obs[dead] == 0) and np.all(rewards[dead] == 0) and terms[dead].all()
         dead = dead | terms  # robots that failed at this step are dead from the next on
     assert infos["_final"].all() and checked > 0
-    assert infos["active"].all() and infos["released"].all()  # the new episodes: every robot back
+    assert infos["alive"].all() and infos["released"].all()  # the new episodes: every robot back
 
 
 @pytest.mark.parametrize("seed", [2**63 - 1, 2**64 + 5, np.uint64(2**64 - 1)])
