@@ -371,7 +371,7 @@ def _inner(face):
     """The env that holds the face's state: the parallel env, or the vector env."""
     env = _FACES[face]
     if face == "gym":
-        return env.unwrapped.par_env
+        return env.unwrapped.vector_env.vector_env
     return env.unwrapped.vector_env if face == "gym_vector" else env
 
 
@@ -379,7 +379,7 @@ def _snapshot(face):
     if face == "aec":
         return _AEC.state().copy(), _AEC.agent_selection
     inner = _inner(face)
-    if face in ("parallel", "gym"):
+    if face == "parallel":
         return inner.state().copy(), inner.num_steps
     return inner.state().copy(), inner._state.num_steps.copy()
 
@@ -422,7 +422,7 @@ def _ensure_live(face):
             _AEC.reset(seed=0)
         return
     inner = _inner(face)
-    if (inner.agents == []) if face in ("parallel", "gym") else inner._state is None:
+    if (inner.agents == []) if face == "parallel" else inner._state is None:
         _FACES[face].reset(seed=0)
 
 
