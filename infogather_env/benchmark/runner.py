@@ -101,13 +101,13 @@ def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | 
     distance = np.zeros((e, venv.scenario.n_robots))
 
     def record(k, info):
-        alive = info["active"]
+        alive = info["alive"]
         team[:, k] = np.where(alive, info["entropy_bits"], 0.0).sum(axis=1) / np.maximum(alive.sum(axis=1), 1)
         if central is not None:
             central[:, k] = info["centralized_entropy_bits"][:, 0]
 
     record(0, infos)
-    pos, alive = infos["position"], infos["active"]
+    pos, alive = infos["position"], infos["alive"]
     for k in range(1, t + 1):
         obs, _, _, _, infos = venv.step(policy.actions_batch(obs))
         info = infos
@@ -115,9 +115,9 @@ def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | 
             ended = infos["_final"]
             info = {key: np.where(ended.reshape(-1, *([1] * (v.ndim - 1))), infos["final_info"][key], v)
                     for key, v in infos.items() if key in infos["final_info"]}
-        moved = alive & info["active"]
+        moved = alive & info["alive"]
         distance += np.where(moved, np.linalg.norm(info["position"] - pos, axis=2), 0.0)
-        pos, alive = info["position"], info["active"]
+        pos, alive = info["position"], info["alive"]
         record(k, info)
         if progress is not None:
             progress()
