@@ -104,7 +104,7 @@ def build_spec(spec: EnvSpec | None, **options: Any) -> EnvSpec:
     """
     given = sorted(k for k, v in options.items() if not isinstance(v, Default))
     if spec is None:
-        return EnvSpec.make(**{k: getattr(v, "value", v) for k, v in options.items()})
+        return EnvSpec.make(**{k: v.value if isinstance(v, Default) else v for k, v in options.items()})
     if not isinstance(spec, EnvSpec):
         raise ValueError(f"spec: must be an EnvSpec, got {type(spec).__name__}")
     if given:
@@ -168,8 +168,11 @@ def infos(config: engine.EngineConfig, state: engine.EngineState, live: np.ndarr
 def per_agent(arrays: dict, agents: list[str], index: dict[str, int], world: int = 0) -> dict:
     """``{agent: {key: value}}`` of one world's :func:`infos` (Python scalars, copied arrays)."""
     rows = {key: val[world] for key, val in arrays.items()}
-    return {a: {key: (val[i].copy() if val.ndim > 1 else val[i].item()) for key, val in rows.items()}
-            for a, i in ((a, index[a]) for a in agents)}
+    out = {}
+    for a in agents:
+        i = index[a]
+        out[a] = {key: (val[i].copy() if val.ndim > 1 else val[i].item()) for key, val in rows.items()}
+    return out
 
 
 def aggregate_rewards(rewards: np.ndarray, live: np.ndarray, how: str) -> np.ndarray:
