@@ -167,12 +167,11 @@ def infos(config: engine.EngineConfig, state: engine.EngineState, live: np.ndarr
 
 def per_agent(arrays: dict, agents: list[str], index: dict[str, int], world: int = 0) -> dict:
     """``{agent: {key: value}}`` of one world's :func:`infos` (Python scalars, copied arrays)."""
-    rows = {key: val[world] for key, val in arrays.items()}
-    out = {}
-    for a in agents:
-        i = index[a]
-        out[a] = {key: (val[i].copy() if val.ndim > 1 else val[i].item()) for key, val in rows.items()}
-    return out
+    # per-robot scalars as Python lists once (``tolist``), per-robot vectors copied per agent
+    rows = {key: val[world].tolist() if val.ndim == 2 else val[world] for key, val in arrays.items()}
+    vectors = {key for key, val in arrays.items() if val.ndim > 2}
+    return {a: {key: (val[index[a]].copy() if key in vectors else val[index[a]]) for key, val in rows.items()}
+            for a in agents}
 
 
 def aggregate_rewards(rewards: np.ndarray, live: np.ndarray, how: str) -> np.ndarray:
