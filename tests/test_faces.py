@@ -287,3 +287,21 @@ def test_a_robot_not_yet_released_is_live_with_reward_zero_on_every_face():
     g_obs, g_reward, *_ = gym.step(np.zeros((2, 10)))
     np.testing.assert_array_equal(g_obs, obs.reshape(2, -1))
     np.testing.assert_allclose(g_reward, rewards.sum(axis=1), rtol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["same_step", "next_step"])
+def test_the_gym_views_mean_reward_is_over_the_robots_live_in_the_step(mode):
+    """Through the failure and the truncation step (whose world is reset in the same call)."""
+    venv = infogather_v0.vector_env(spec=S2)
+    venv.reset(seed=SEED)
+    view = CentralizedVectorEnv(spec=S2, aggregate="mean", autoreset_mode=mode)
+    view.reset(seed=SEED)
+    single = CentralizedGymEnv(spec=S1, aggregate="mean")
+    single.reset(seed=SEED)
+    for t, a in enumerate([*_rng_actions(), np.zeros((2, 5, 2), np.float32)], start=1):
+        _, rewards, *_ = venv.step(a)
+        _, mean, _, truncated, _ = view.step(a.reshape(2, 10))
+        n = 5 if t <= FAIL else 4  # robot_1 is live through its failing step
+        np.testing.assert_allclose(mean, rewards.sum(axis=1) / n, rtol=1e-12)
+        assert single.step(a[0].reshape(10))[1] == pytest.approx(mean[0], rel=1e-12)
+    assert truncated.all()
