@@ -77,7 +77,7 @@ class EngineVecEnv(VecEnv):
                          self.vector_env.single_action_space)
         self._next_seed = None if seed is None else int(seed)
         self._actions = None
-        self._dead = np.zeros((self.n_worlds, self.n_robots), dtype=bool)
+        self._empty = np.zeros((self.n_worlds, self.n_robots), dtype=bool)
 
     # ------------------------------------------------------------ reset / step
     def seed(self, seed: int | None = None) -> list[int | None]:
@@ -91,7 +91,7 @@ class EngineVecEnv(VecEnv):
         """Reset every world (seeded by the last ``seed()``); ``(num_envs, obs_dim) float32``."""
         obs, infos = self.vector_env.reset(seed=self._next_seed)
         self._next_seed = None
-        self._dead[:] = False
+        self._empty[:] = False
         self.reset_infos = [{} for _ in range(self.num_envs)]
         return self._slots(obs, self.vector_env.state() if self.critic_state else None)
 
@@ -120,8 +120,8 @@ class EngineVecEnv(VecEnv):
         self._actions = None
         ended = infos["_final"]
         # a slot is done on the step its episode ends: its world ended, or it failed now
-        done = (terms | truncs) & ~self._dead
-        self._dead = terms & ~ended[:, None]  # masked from the next step until the reset
+        done = (terms | truncs) & ~self._empty
+        self._empty = terms & ~ended[:, None]  # the failed robots' slots, until their world resets
         state = self.vector_env.state() if self.critic_state else None
         terminal = obs.copy() if not ended.any() else np.where(
             ended[:, None, None], infos["final_observation"], obs)
@@ -132,9 +132,9 @@ class EngineVecEnv(VecEnv):
         entropy = infos["entropy_bits"] if not ended.any() else np.where(
             ended[:, None], infos["final_info"]["entropy_bits"], infos["entropy_bits"])
         obs = self._slots(obs, state)
-        # a dead robot's slot is zeros, from the step it fails on (the vector env masks only
-        # its own observation, and from the next step)
-        obs[self._dead.reshape(-1)] = 0.0
+        # a failed robot's slot is empty from the step it fails on: the returned observation
+        # starts the slot's next episode, its real last one is the terminal observation
+        obs[self._empty.reshape(-1)] = 0.0
         flat_done = done.reshape(-1)
         infos_out = [{} for _ in range(self.num_envs)]
         # a robot that fails on the truncation step is terminated (its failure is real):

@@ -198,13 +198,13 @@ class InfoGatherVectorEnv:
     def _step(self, u: np.ndarray):
         state = self._state
         restarting = self._restarting  # next-step: worlds that ended in the last step
-        dead_before = ~state.active
+        failed_before = ~state.active
         state, out = self._engine_step(u, restarting)
         live = out.live
         obs = self._observations(live)
         infos = self._infos(live)
         rewards = out.rewards
-        terminations = out.terminated | dead_before
+        terminations = out.terminated | failed_before
         truncations = live & out.truncated[:, None]
         ended = (out.truncated | ~state.active.any(axis=1)) & ~restarting
         if self.autoreset_mode == "next_step":
