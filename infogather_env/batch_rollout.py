@@ -149,14 +149,14 @@ def rollout_batch(venv, policy, seed: int | None, steps: int, record: Callable,
     obs, infos = venv.reset(seed=seed)
     record(0, infos, None, None)
     per_world = isinstance(policy, WorldPolicies)
-    observed = infos["active"]
+    observed = infos["alive"]
     for k in range(1, steps + 1):
-        alive = infos["active"]
+        alive = infos["alive"]
         actions = policy.actions_batch(obs, observed) if per_world else policy.actions_batch(obs)
         obs, rewards, _, _, infos = venv.step(actions)
         record(k, step_infos(infos), rewards, alive)
         ended = infos.get("_final")
-        observed = alive if ended is None else np.where(ended[:, None], infos["active"], alive)
+        observed = alive if ended is None else np.where(ended[:, None], infos["alive"], alive)
         if progress is not None:
             progress()
 
@@ -198,13 +198,13 @@ class EpisodeLogs:
 
     def record(self, k: int, info: dict, rewards, alive) -> None:
         """:func:`rollout_batch`'s callback: step ``k``'s rows of every world."""
-        live = info["active"]
+        live = info["alive"]
         self.entropy_bits[k] = np.where(live, info["entropy_bits"], np.nan)
         self.positions[k] = np.where(live[..., None], info["position"], np.nan)
         self.n_neighbors[k] = np.where(live, info["n_neighbors"], np.nan)
         self.beta[k] = np.where(live, info["beta"], np.nan)
         # U[i](c_k) of the engine state (the infos carry U where the observation was taken)
-        self.utilities[k] = np.where(live, self.venv._state.utility_k, np.nan)
+        self.utilities[k] = np.where(live, self.venv.utility_k, np.nan)
         self.truth[k] = self.venv.state()[:, self.truth_slice]
         if rewards is not None:
             self.rewards[k - 1] = np.where(alive, rewards, np.nan)

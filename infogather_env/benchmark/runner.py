@@ -52,7 +52,7 @@ def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | 
     last = {}
 
     def record(k, info, rewards, alive):
-        live = info["active"]
+        live = info["alive"]
         if k > 0:
             moved = last["alive"] & live
             distance[:] += np.where(moved, np.linalg.norm(info["position"] - last["position"], axis=2), 0.0)
