@@ -57,7 +57,7 @@ def observations(config: EngineConfig, state: EngineState) -> np.ndarray:
     obs[..., lay["sensor_radius"]] = state.sensors.radii.reshape(w, nr, 1)
     obs[..., lay["max_accuracy"]] = state.sensors.max_accuracy.reshape(w, nr, 1)
     obs[..., lay["marginals"]] = state.marginals[..., 1:].reshape(w, nr, -1)
-    offsets = sc.partition.centers[None, None] - state.positions[:, :, None]
+    offsets = state.cell_centers[:, None] - state.positions[:, :, None]
     obs[..., lay["cell_offsets"]] = offsets.reshape(w, nr, -1)
     obs[..., lay["n_neighbors"]] = state.adjacency.sum(axis=2, keepdims=True)
     obs[..., lay["beta"]] = state.beta[..., None]

@@ -69,8 +69,11 @@ def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):
     def join(a, b):
         return np.concatenate([a[old_rows], b])
 
+    centers = old.sensors.centers  # shared, or per row (random_partition)
+    if centers.ndim == 3:
+        centers = join(centers, new.sensors.centers)
     sensors_ = sensors.SensorArray(
-        old.sensors.centers, join(old.sensors.radii, new.sensors.radii),
+        centers, join(old.sensors.radii, new.sensors.radii),
         join(old.sensors.max_accuracy, new.sensors.max_accuracy), old.sensors.min_accuracy,
         old.sensors.profile,
     )

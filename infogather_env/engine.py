@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium.utils import seeding
 
-from . import belief, consensus, estimators, information, sensors
+from . import belief, consensus, estimators, information, procedural, sensors
 from ._engine_outputs import centralized_entropy_bits, global_state, observation_layout, observations
 from ._engine_phases import _merge_fields, _released, _shared_state_draws
 from .batched_physics import BatchedPhysics
@@ -200,6 +200,10 @@ class EngineState:
         next consensus keeps them for every graph that has not changed.
     draw_pool : streams.DrawPool or None
         Worker threads of the per-world draws (:class:`~infogather_env.streams.WorldStreams`).
+    partitions : list of world.Partition
+        Each world's cells: the scenario's, or drawn at each reset with ``random_partition``.
+    cell_centers : (W, n_w, 2) float64
+        Each world's cell centres (``partitions[k].centers``).
     """
 
     rngs: list
@@ -225,6 +229,8 @@ class EngineState:
     b_buffer: np.ndarray
     consensus_weights: object = None
     draw_pool: DrawPool | None = None
+    partitions: list = None
+    cell_centers: np.ndarray = None
 
 
 @dataclass(frozen=True)
@@ -280,14 +286,17 @@ def make_state(config: EngineConfig) -> EngineState:
         reference=[None] * w if config.centralized_reference else None,
         b_buffer=np.empty((w * nr, nx, sc.n_obs_samples), dtype=sc.dtype),
         draw_pool=DrawPool() if w > 1 else None,
+        partitions=[sc.partition] * w,
+        cell_centers=np.broadcast_to(sc.partition.centers, (w, nw, 2)).copy(),
     )
 
 
 def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -> EngineState:
     """Start new episodes in ``worlds``: ground truth, uniform beliefs, starts, step-0 consensus.
 
-    Draws as the single environment's ``reset``: the sensors (``resample_sensors``), the truth,
-    the initial samples, then the first sampled consensus, each from the world's own generator.
+    Draws as the single environment's ``reset``: the cells (``random_partition``), the sensors
+    (``resample_sensors``), the truth, the initial samples, then the first sampled consensus,
+    each from the world's own generator.
 
     Parameters
     ----------
@@ -315,6 +324,9 @@ def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -
         if seed is not None:
             state.rngs[k] = seeding.np_random(int(seed))[0]
         rng = state.rngs[k]
+        if sc.random_partition:  # new cells first (procedural.py)
+            state.partitions[k] = procedural.draw_partition(sc.partition, rng)
+            state.cell_centers[k] = state.partitions[k].centers
         if sc.resample_sensors:  # Sec. V-D: each robot's (radius, p_max) drawn from the set
             pick = rng.integers(0, len(pairs), size=sc.n_robots)
             radii[k], p_max[k] = pairs[pick, 0], pairs[pick, 1]
@@ -324,9 +336,11 @@ def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -
         )
         if state.reference is not None:
             state.reference[k] = FactoredFilter(sc.n_cells, sc.n_values, sc.stay_probability)
-    if sc.resample_sensors:
+    if sc.resample_sensors or sc.random_partition:
+        centers = (procedural.row_centers(state.cell_centers, sc.n_robots) if sc.random_partition
+                   else sc.partition.centers)
         state.sensors = sensors.SensorArray(
-            sc.partition.centers, radii.ravel(), p_max.ravel(), sc.min_accuracy, sc.sensor_profile
+            centers, radii.ravel(), p_max.ravel(), sc.min_accuracy, sc.sensor_profile
         )
     state.num_steps[worlds] = 0
     state.active[worlds] = True

@@ -278,6 +278,8 @@ def draw(renderer, render_mode: str | None, config: engine.EngineConfig, state: 
     if renderer is None:
         renderer = Renderer(sc.partition.polygons, sc.bounds, render_mode=render_mode, fps=fps,
                             n_values=sc.n_values)
+    if sc.random_partition:  # this episode's cells
+        renderer.set_polygons(state.partitions[world].polygons)
     alive = state.active[world]
     marg = state.marginals[world, :, :, 1:] @ np.arange(1, sc.n_values) / (sc.n_values - 1)
     frame = renderer.draw(

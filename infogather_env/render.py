@@ -59,6 +59,15 @@ def _import_pygame():
     return pygame
 
 
+def _checked_polygons(polygons) -> list:
+    """The cells as float64 ``(k >= 3, 2)`` arrays, ``ValueError`` for any other shape."""
+    out = [np.asarray(p, dtype=np.float64) for p in polygons]
+    for k, polygon in enumerate(out):
+        if polygon.ndim != 2 or polygon.shape[1] != 2 or len(polygon) < 3:
+            raise ValueError(f"polygons[{k}] must have shape (k >= 3, 2), got {polygon.shape}")
+    return out
+
+
 def _shade(values) -> np.ndarray:
     """Map values in [0, 1] to grey levels, 0 white and 1 black: (n, 3) int."""
     level = np.rint(255.0 * (1.0 - np.clip(values, 0.0, 1.0))).astype(int)
@@ -119,10 +128,7 @@ class Renderer:
             raise ValueError(f"fps must be > 0, got {fps}")
         if int(n_values) != n_values or n_values < 2:
             raise ValueError(f"n_values must be an integer >= 2, got {n_values}")
-        self.polygons = [np.asarray(p, dtype=np.float64) for p in polygons]
-        for k, polygon in enumerate(self.polygons):
-            if polygon.ndim != 2 or polygon.shape[1] != 2 or len(polygon) < 3:
-                raise ValueError(f"polygons[{k}] must have shape (k >= 3, 2), got {polygon.shape}")
+        self.polygons = _checked_polygons(polygons)
         self.arena = arena
         self.render_mode = render_mode
         self.fps = fps
@@ -161,6 +167,22 @@ class Renderer:
         x = (points[..., 0] - self.arena[0, 0]) * self.scale
         y = (self.arena[1, 1] - points[..., 1]) * self.scale  # flip y
         return np.stack([x, y], axis=-1)
+
+    def set_polygons(self, polygons) -> None:
+        """Draw new cells from the next frame on (a world whose partition is redrawn at reset).
+
+        Parameters
+        ----------
+        polygons : list of (k, 2) float arrays
+            As many cells as before.
+        """
+        polygons = _checked_polygons(polygons)
+        if len(polygons) != len(self.polygons):
+            raise ValueError(f"polygons: {len(self.polygons)} cells expected, got {len(polygons)}")
+        self.polygons = polygons
+        self._cells_screen = [self.world_to_screen(p) for p in self.polygons]
+        if self._pygame is not None:
+            self._miniature = self._miniature_index(self._pygame)
 
     def draw(
         self,

@@ -41,6 +41,7 @@ import numpy as np
 
 from .consensus import RULES
 from .estimators import ESTIMATORS
+from .procedural import check_template
 from .sensors import PROFILES
 from .starts import NAMED_STARTS, start_positions
 from .validation import INT64_MAX, as_real_array, check_bool, check_int, check_real, check_real_array
@@ -141,6 +142,12 @@ class Scenario:
         How the joint observation samples and ``p̌`` of eq. (11) are formed, one of
         ``estimators.ESTIMATORS``: ``"paper"`` (Sec. III-B, IV-D) or the alternatives
         ``"shared_draws"`` and ``"tempered"`` (see ``estimators``).
+    random_partition : bool
+        Draw new Voronoi cells at every reset, as many as ``partition``'s, over the box they tile
+        (``partition`` is then a template; see ``procedural``): each world from its own
+        generator, first in the reset. Needs a partition whose cells tile their bounding box
+        (``Partition.voronoi``) and a named start that does not depend on the cells
+        (``"bottom_edge"``, ``"spread"``, ``"center"``) or explicit positions.
     resample_threshold : float
         Systematic resampling when ESS < threshold * ``n_x``.
     consensus_rule : str
@@ -179,6 +186,7 @@ class Scenario:
     release_interval: int = 0
     resample_sensors: bool = False
     sampled_estimator: str = "paper"
+    random_partition: bool = False
 
     def __post_init__(self):
         if not isinstance(self.partition, Partition):
@@ -190,6 +198,7 @@ class Scenario:
         _check_start(self)
         _check_arena(self)
         _check_separation(self)
+        _check_random_partition(self)
 
     # ----------------------------------------------------------------- derived
     @property
@@ -276,7 +285,7 @@ def _check_choices(sc: Scenario) -> None:
     _check_choice(sc, "sensor_profile", PROFILES)
     _check_choice(sc, "consensus_rule", RULES)
     _check_choice(sc, "dtype", ("float64", "float32"))
-    for name in ("common_random_numbers", "resample_sensors"):
+    for name in ("common_random_numbers", "resample_sensors", "random_partition"):
         object.__setattr__(sc, name, check_bool(getattr(sc, name), name))
 
 
@@ -380,6 +389,18 @@ def _check_separation(sc: Scenario) -> None:
         raise ValueError(
             f"start: robots start {nearest.min():.3g} m apart, closer than "
             f"safety_radius={sc.safety_radius}"
+        )
+
+
+def _check_random_partition(sc: Scenario) -> None:
+    """``random_partition`` needs a partition it can redraw and starts independent of the cells."""
+    if not sc.random_partition:
+        return
+    check_template(sc.partition)
+    if sc.start in ("point", "bottom_boundary"):
+        raise ValueError(
+            f"random_partition: the start {sc.start!r} is placed from the cells, which are drawn "
+            f"anew at every reset; use 'bottom_edge', 'spread', 'center' or explicit positions"
         )
 
 

@@ -262,11 +262,13 @@ def sample_observations(
 
 
 class SensorArray:
-    """The robots' sensors over one partition, as stacked arrays (no per-robot objects).
+    """The robots' sensors over one partition (or one per robot), as stacked arrays.
 
     Parameters
     ----------
-    centers : (n_cells, 2) float64
+    centers : (n_cells, 2) or (n_robots, n_cells, 2) float64
+        The cell centres of every robot, or of each robot (its world's partition,
+        ``Scenario.random_partition``): rows with equal centres are evaluated together.
     radii : (n_robots,) float64
     max_accuracy : (n_robots,) float64
     min_accuracy : float
@@ -284,9 +286,13 @@ class SensorArray:
     def subset(self, robots: np.ndarray) -> SensorArray:
         """The sensors of ``robots`` (indices), in that order."""
         return SensorArray(
-            self.centers, self.radii[robots], self.max_accuracy[robots], self.min_accuracy,
-            self.profile,
+            self._centers(robots), self.radii[robots], self.max_accuracy[robots],
+            self.min_accuracy, self.profile,
         )
+
+    def _centers(self, robots) -> np.ndarray:
+        """The cell centres of ``robots`` (an index array or a slice)."""
+        return self.centers[robots] if self.centers.ndim == 3 else self.centers
 
     def accuracy_and_gradient(
         self, positions: np.ndarray, robots: np.ndarray | None = None
@@ -300,13 +306,39 @@ class SensorArray:
 
     def _accuracy(self, positions, robots, gradient):
         sel = slice(None) if robots is None else robots
-        return accuracy_and_gradient(
-            positions, self.centers, self.radii[sel], self.max_accuracy[sel],
-            self.min_accuracy, self.profile, gradient,
-        )
+        radii, p_max = self.radii[sel], self.max_accuracy[sel]
+        if self.centers.ndim == 2:
+            return accuracy_and_gradient(
+                positions, self.centers, radii, p_max, self.min_accuracy, self.profile, gradient,
+            )
+        # per-row centres: one call per run of consecutive rows with the same cells (a world)
+        centers = self.centers[sel]
+        positions = np.asarray(positions, dtype=np.float64)
+        q = np.empty(centers.shape[:2])
+        dq = np.empty(centers.shape) if gradient else None
+        for a, b in _equal_runs(centers):
+            q[a:b], g = accuracy_and_gradient(
+                positions[a:b], centers[a], radii[a:b], p_max[a:b], self.min_accuracy,
+                self.profile, gradient,
+            )
+            if gradient:
+                dq[a:b] = g
+        return q, dq
 
     def in_reach(self, positions: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
         """``(n, n_cells) bool``: cell centre strictly inside the footprint."""
         sel = slice(None) if robots is None else robots
-        d = np.linalg.norm(positions[:, None, :] - self.centers[None], axis=-1)
+        centers = self._centers(sel)
+        cells = centers if centers.ndim == 3 else centers[None]
+        d = np.linalg.norm(positions[:, None, :] - cells, axis=-1)
         return d < self.radii[sel][:, None]
+
+
+def _equal_runs(centers: np.ndarray) -> list[tuple[int, int]]:
+    """``(start, stop)`` of each run of consecutive rows of ``centers (n, n_cells, 2)`` that are equal."""
+    if len(centers) == 0:
+        return []
+    same = np.all(centers[1:] == centers[:-1], axis=(1, 2))
+    starts = np.flatnonzero(np.concatenate([[True], ~same]))
+    stops = np.append(starts[1:], len(centers))
+    return list(zip(starts.tolist(), stops.tolist()))

@@ -36,7 +36,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from . import engine, information
+from . import engine, information, procedural
 from .engine import REWARDS, observation_layout
 from .scenarios import Scenario, get
 from .serialize import canonical, digest, scenario_from_dict, scenario_to_dict
@@ -79,10 +79,15 @@ def gradient_bound_bits(sc: Scenario) -> float:
     """
     u_nats = utility_bound_bits(sc) / information.LOG2E
     per_robot = [
-        _cells_in_reach(sc.partition.centers, r) * _falloff_factor(p, sc.min_accuracy, sc.sensor_profile) / r
+        _reach(sc, r) * _falloff_factor(p, sc.min_accuracy, sc.sensor_profile) / r
         for r, p in set(zip(sc.sensor_radii, sc.max_accuracy, strict=True))
     ]
     return float(max(per_robot) * (u_nats + 2.0 / np.e) * information.LOG2E)
+
+
+def _reach(sc: Scenario, radius: float) -> int:
+    """``K(r)``: :func:`_cells_in_reach` of the partition; all cells if they are redrawn at resets."""
+    return sc.n_cells if sc.random_partition else _cells_in_reach(sc.partition.centers, radius)
 
 
 def _cells_in_reach(centers: np.ndarray, radius: float) -> int:
@@ -124,8 +129,11 @@ def observation_bounds(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     high[lay["sensor_radius"]] = max(sc.sensor_radii)
     high[lay["max_accuracy"]] = 1.0
     high[lay["marginals"]] = 1.0
-    low[lay["cell_offsets"]] = (centers - hi_xy).ravel()
-    high[lay["cell_offsets"]] = (centers - lo_xy).ravel()
+    if sc.random_partition:  # any cells tiling the template's box
+        low_off, high_off = procedural.offset_bounds(sc.partition, sc.bounds)
+    else:
+        low_off, high_off = centers - hi_xy, centers - lo_xy
+    low[lay["cell_offsets"]], high[lay["cell_offsets"]] = low_off.ravel(), high_off.ravel()
     high[lay["n_neighbors"]] = high[lay["beta"]] = sc.n_robots
     high[lay["utility"]] = utility_bound_bits(sc)
     g = gradient_bound_bits(sc)

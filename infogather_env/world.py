@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import Voronoi
 
-__all__ = ["Partition", "sample_truth", "evolve_truth"]
+__all__ = ["Partition", "draw_voronoi", "sample_truth", "evolve_truth"]
 
 
 def _polygon_area_centroid(poly: np.ndarray) -> tuple[float, np.ndarray]:
@@ -139,13 +139,7 @@ class Partition:
         (x0, y0), (x1, y1) = bounds
         if not (x1 > x0 and y1 > y0):
             raise ValueError(f"bounds: need x_max > x_min and y_max > y_min, got {bounds}")
-        rng = np.random.default_rng(seed)
-        sites = rng.uniform([x0, y0], [x1, y1], size=(int(n_cells), 2))
-        for _ in range(int(lloyd_iterations) + 1):
-            polys = _bounded_voronoi(sites, (x0, y0, x1, y1))
-            part = cls(polys)
-            sites = part.centers.copy()
-        return part
+        return draw_voronoi(int(n_cells), bounds, np.random.default_rng(seed), int(lloyd_iterations))
 
     # ------------------------------------------------------------------ queries
     def locate(self, points: np.ndarray) -> np.ndarray:
@@ -197,6 +191,27 @@ def _bounded_voronoi(sites: np.ndarray, box: tuple[float, float, float, float]) 
         order = np.argsort(np.arctan2(verts[:, 1] - c[1], verts[:, 0] - c[0]))
         polys.append(verts[order])
     return polys
+
+
+def draw_voronoi(
+    n_cells: int,
+    bounds: tuple[tuple[float, float], tuple[float, float]],
+    rng: np.random.Generator,
+    lloyd_iterations: int = 0,
+) -> Partition:
+    """Bounded Voronoi cells of ``n_cells`` sites drawn uniformly in ``bounds`` from ``rng``.
+
+    The one draw is ``rng.uniform((x_min, y_min), (x_max, y_max), size=(n_cells, 2))``; then
+    ``lloyd_iterations`` moves of the sites to their cells' centroids (:meth:`Partition.voronoi`
+    with ``rng = numpy.random.default_rng(seed)``). The cells tile the box exactly.
+    """
+    (x0, y0), (x1, y1) = bounds
+    sites = rng.uniform([x0, y0], [x1, y1], size=(n_cells, 2))
+    for _ in range(lloyd_iterations + 1):
+        polys = _bounded_voronoi(sites, (x0, y0, x1, y1))
+        part = Partition(polys)
+        sites = part.centers.copy()
+    return part
 
 
 def sample_truth(n_cells: int, n_values: int, rng: np.random.Generator) -> np.ndarray:

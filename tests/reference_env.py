@@ -27,7 +27,7 @@ from infogather_env.env import InfoGatherEnv, check_action, check_seed
 from infogather_env.exact import FactoredFilter
 from infogather_env.physics import RobotPhysics
 from infogather_env.scenarios import Scenario, start_positions
-from infogather_env.world import evolve_truth, sample_truth
+from infogather_env.world import draw_voronoi, evolve_truth, sample_truth
 
 __all__ = ["ReferenceEnv"]
 
@@ -74,6 +74,7 @@ class ReferenceEnv(ParallelEnv):
             setattr(self, name, getattr(checked, name))
         sc = self.scenario
         self.agents: list[str] = []
+        self.partition = sc.partition
         self.sensors = sensors.SensorArray(
             sc.partition.centers, sc.sensor_radii, sc.max_accuracy, sc.min_accuracy, sc.sensor_profile
         )
@@ -105,11 +106,17 @@ class ReferenceEnv(ParallelEnv):
         self.num_steps = 0
         self.active = np.ones(sc.n_robots, dtype=bool)
         self._update_released()
+        if sc.random_partition:  # first: n_w Voronoi sites over the box, one Lloyd move
+            self.partition = draw_voronoi(sc.n_cells, sc.partition.bounds, rng, 1)
+            self.sensors = sensors.SensorArray(
+                self.partition.centers, sc.sensor_radii, sc.max_accuracy,
+                sc.min_accuracy, sc.sensor_profile,
+            )
         if sc.resample_sensors:  # Sec. V-D: sensors drawn anew from the set for every run
             pairs = np.unique(np.stack([sc.sensor_radii, sc.max_accuracy], axis=1), axis=0)
             pick = rng.integers(0, len(pairs), size=sc.n_robots)
             self.sensors = sensors.SensorArray(
-                sc.partition.centers, pairs[pick, 0], pairs[pick, 1], sc.min_accuracy,
+                self.partition.centers, pairs[pick, 0], pairs[pick, 1], sc.min_accuracy,
                 sc.sensor_profile,
             )
         self.truth = sample_truth(sc.n_cells, sc.n_values, rng)
@@ -288,7 +295,7 @@ class ReferenceEnv(ParallelEnv):
         obs[:, lay["sensor_radius"]] = self.sensors.radii[:, None]
         obs[:, lay["max_accuracy"]] = self.sensors.max_accuracy[:, None]
         obs[:, lay["marginals"]] = self.marginals[:, :, 1:].reshape(nr, -1)
-        offsets = sc.partition.centers[None] - self.positions[:, None]
+        offsets = self.partition.centers[None] - self.positions[:, None]
         obs[:, lay["cell_offsets"]] = offsets.reshape(nr, -1)
         obs[:, lay["n_neighbors"]] = self.adjacency.sum(axis=1, keepdims=True)
         obs[:, lay["beta"]] = self.beta[:, None]

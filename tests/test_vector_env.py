@@ -73,10 +73,12 @@ def check_against_singles(n_worlds, n_steps, seed=5, single=infogather_v0.parall
         {"scenario": "swarm100", "n_robots": 8, "sampled_estimator": "tempered"},
         # components {0}, {1}, {2, 3, 4} at the start (neighbours 2.30, 2.30, 2.20, 2.20 m apart)
         {"scenario": "indoor", "sampled_estimator": "shared_draws", "comm_radius": 2.25},
+        {"scenario": "outdoor", "random_partition": True, "failures": {"robot_1": 6}},
+        {"scenario": "outdoor", "random_partition": True, "resample_sensors": True, "dtype": "float32"},
     ],
     ids=["indoor-failures", "outdoor-entropy", "swarm12-team", "rounds0-crn", "rounds10-metro", "crn-team",
          "float32", "release2", "release3-team-failures", "resample-sensors", "shared-draws", "tempered",
-         "shared-draws-components"],
+         "shared-draws-components", "random-partition", "random-partition-sensors-f32"],
 )
 @pytest.mark.parametrize("single", [infogather_v0.parallel_env, ReferenceEnv], ids=["engine", "reference"])
 def test_each_world_follows_parallel_env_with_its_seed(kw, single):
@@ -98,8 +100,9 @@ def test_release_schedule_on_the_sparse_consensus_path(monkeypatch, sampled_esti
 
 @pytest.mark.parametrize(
     "kw",
-    [{}, {"resample_sensors": True}, {"release_interval": 2, "sampled_estimator": "shared_draws"}],
-    ids=["default", "resample-sensors", "release-shared-draws"],
+    [{}, {"resample_sensors": True}, {"release_interval": 2, "sampled_estimator": "shared_draws"},
+     {"scenario": "outdoor", "random_partition": True}],
+    ids=["default", "resample-sensors", "release-shared-draws", "random-partition"],
 )
 def test_autoreset_restarts_with_the_next_seed_of_the_worlds_stream(kw):
     """Episode e of world k is parallel_env reset with seed s + k + e n: sensors redrawn and
