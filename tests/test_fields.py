@@ -32,6 +32,7 @@ WIRED_ELSEWHERE: dict[str, str] = {
     "dtype": "test_information.py::test_float32_env_over_100_indoor_steps",
     "release_interval": "test_release.py::test_unreleased_robots_neither_move_sense_nor_communicate",
     "resample_sensors": "test_release.py::test_resample_sensors_draws_pairs_from_the_set_at_every_reset",
+    "random_partition": "test_procedural.py::test_geometry_is_new_at_every_reset_and_in_every_world",
     "sampled_estimator": "test_fusion.py::test_shared_draws_and_tempering_restore_the_sign_in_part",
     "threads": "test_consensus_kernels.py::test_results_are_bit_identical_on_one_and_two_threads",
 }
