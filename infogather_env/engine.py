@@ -21,8 +21,9 @@ the same. Physics moves every world in one call (:class:`~infogather_env.physics
 
 The Scenario's options act as in the single environment: with ``release_interval = k`` only
 robots both active and released (robot ``i`` from step ``i k``) move, sense and communicate;
-``resample_sensors`` draws each world's sensors at its reset; ``sampled_estimator`` selects the
-sampled consensus's draws and exponent (``estimators.py``).
+``resample_sensors`` draws each world's sensors at its reset, ``random_partition`` its cells
+(before the sensors; :attr:`EngineState.cell_centers`, ``procedural.py``); ``sampled_estimator``
+selects the sampled consensus's draws and exponent (``estimators.py``).
 
 Seeding: each world has its own ``numpy.random.Generator``. :class:`WorldStreams` gives the
 kernels one generator-like object over the flattened robot axis that draws each world's rows

@@ -3,7 +3,7 @@
 With ``random_partition=True`` the scenario's partition is a template: it fixes the number of
 cells ``n_w`` and the rectangle they tile (its bounding box), so the observation layout, the
 spaces and the arena stay those of the template. At every reset each world draws its own cells
-from its own generator, before anything else of the reset (docs/ARCHITECTURE.md, "Seeding")::
+from its own generator, before anything else of the reset (the engine's seeding, ``engine.py``)::
 
     sites ~ U(box)^(n_w)            one rng.uniform(lo, hi, size=(n_w, 2))
     W = Voronoi(sites) clipped to the box, then LLOYD_ITERATIONS moves of the sites to the

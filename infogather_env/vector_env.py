@@ -60,7 +60,8 @@ it either way, and keywords given together with ``spec=`` are a ``ValueError`` n
 Every Scenario option works as in the single env: the release schedule (``release_interval``:
 robots not yet released are live slots with reward 0, ``beta = 0`` and
 ``infos["released"] = False``), ``resample_sensors`` (each world's sensors drawn anew from its
-own generator at every reset) and the ``sampled_estimator`` alternatives.
+own generator at every reset), ``random_partition`` (each world's cells drawn anew from its own
+generator at every reset, before the sensors) and the ``sampled_estimator`` alternatives.
 """
 
 from __future__ import annotations

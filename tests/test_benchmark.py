@@ -26,7 +26,8 @@ def test_tasks_are_versioned_with_disjoint_held_out_seeds():
         seen.update(task.seeds)
         overrides = dict(task.overrides)
         assert {"n_state_samples", "n_obs_samples", "n_consensus_rounds"} <= set(overrides)
-    expected = {"indoor", "indoor_failure", "outdoor", "swarm100_staggered", "swarm100_spread"}
+    expected = {"indoor", "indoor_failure", "outdoor", "swarm100_staggered", "swarm100_spread",
+                "procedural"}
     assert {t.name for t in TASKS.values()} >= expected
 
 
@@ -46,6 +47,21 @@ def test_every_task_builds_its_env():
         assert venv.max_cycles == task.steps
         for field, value in task.overrides:
             assert getattr(venv.scenario, field) == value
+
+
+def test_the_procedural_family_draws_one_map_per_held_out_seed():
+    """Episode e's cells are those of parallel_env reset with first_seed + e, new per episode."""
+    task = TASKS["procedural_v0"]
+    assert task.first_seed == HELD_OUT_FIRST_SEED + 50_000
+    venv = infogather_v0.vector_env(2, **task.env_options())
+    venv.reset(seed=task.first_seed)
+    centers = venv._state.cell_centers
+    for e in range(2):
+        env = infogather_v0.parallel_env(**task.env_options())
+        env.reset(seed=task.first_seed + e)
+        np.testing.assert_array_equal(env._state.cell_centers[0], centers[e])
+    assert not np.allclose(centers[0], centers[1])
+    assert not np.allclose(centers[0], venv.scenario.partition.centers)
 
 
 def test_unknown_task_names_the_known_ones():

@@ -109,6 +109,8 @@ BAD_VALUES = [
     ("release_interval", True),
     ("sampled_estimator", "exact"),
     ("resample_sensors", "yes"),
+    ("random_partition", "yes"),
+    ("random_partition", True),  # the indoor hexagons do not tile their box
 ]
 
 

@@ -12,6 +12,10 @@ Held-out seeds: episode ``e`` of a task resets with ``first_seed + e``; every ta
 ``>= HELD_OUT_FIRST_SEED``. Training runs must stay below it: an env reset with seed ``s`` whose
 vector env autoresets uses ``s, s + 1, ...`` once each, so a training run of ``N`` episodes with
 seed ``s`` uses ``s .. s + N - 1`` (docs/BENCHMARK.md).
+
+The procedurally generated family (``procedural_v0``, ``Scenario.random_partition``): every
+episode draws its own cells from its seed, so the held-out seeds are held-out maps; a policy
+trained on seeds below ``HELD_OUT_FIRST_SEED`` has never seen one of them.
 """
 
 from __future__ import annotations
@@ -117,6 +121,11 @@ TASKS: dict[str, Task] = {
         Task("swarm100_spread", 0, "swarm100_spread", (*_SAMPLES, ("n_consensus_rounds", 10)),
              steps=200, episodes=10, first_seed=HELD_OUT_FIRST_SEED + 40_000,
              description="100 robots started along the bottom edge"),
+        Task("procedural", 0, "outdoor",
+             (*_SAMPLES, ("n_consensus_rounds", 3), ("random_partition", True)), steps=150,
+             centralized=True, first_seed=HELD_OUT_FIRST_SEED + 50_000,
+             description="outdoor's 58 Voronoi cells of the 150 m square drawn anew at every reset "
+                         "(geometry, truth, samples; generalisation to unseen maps)"),
     )
 }
 
