@@ -137,7 +137,7 @@ class EngineConfig:
         """The scenario's sensors for every world, world-major: ``n_worlds * n_robots`` rows.
 
         The sensors of an episode are :attr:`EngineState.sensors` (they differ from these with
-        ``resample_sensors``).
+        ``resample_sensors``, and hold each world's cell centres with ``random_partition``).
         """
         sc = self.scenario
         return sensors.SensorArray(
