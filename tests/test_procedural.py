@@ -141,3 +141,13 @@ def test_rendering_draws_the_episodes_cells():
     np.testing.assert_array_equal(env._renderer.polygons[3], env._state.partitions[0].polygons[3])
     assert first.shape == second.shape and np.any(first != second)
     env.close()
+
+
+def test_the_option_survives_the_canonical_serialisation():
+    """The template is judged by its geometry (cells tiling the box), so a scenario written as
+    polygons (EnvSpec, policy files, sweep keys) reads back with the option."""
+    from infogather_env import serialize
+
+    sc = scenarios.get("outdoor", random_partition=True)
+    back = serialize.scenario_from_dict(serialize.scenario_to_dict(sc))
+    assert back == sc and back.random_partition
