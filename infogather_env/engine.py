@@ -17,7 +17,7 @@ The numerical kernels see the live robots of every world flattened into one robo
 treat each robot independently, and consensus runs in each world separately (compiled kernels
 over the worlds; for large swarms the sparse form over the block-diagonal adjacency of all
 worlds' disk graphs), its weights kept from one consensus to the next while the graph stays
-the same. Physics moves every world in one call (:class:`~infogather_env.physics.BatchedPhysics`).
+the same. Physics moves every world in one call (:class:`~infogather_env.batched_physics.BatchedPhysics`).
 
 The Scenario's options act as in the single environment: with ``release_interval = k`` only
 robots both active and released (robot ``i`` from step ``i k``) move, sense and communicate;

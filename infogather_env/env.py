@@ -167,10 +167,10 @@ from pettingzoo import ParallelEnv
 
 from . import engine, faces, information, sensors
 from ._blas import check_threads, kernel_threads, single_threaded
+from .batched_physics import BatchedPhysics
 from .engine import REWARDS, observation_layout  # one layout for the single env and the engine
 from .exact import FactoredFilter
 from .faces import CENTRALIZED_REFERENCE, FAILURES, MAX_CYCLES, REWARD, SCENARIO, TEAM_REWARD, check_action
-from .physics import BatchedPhysics
 from .scenarios import Scenario
 from .spec import (  # the bounds and the memory estimate, re-exported: env.py was their home
     MEMORY_CAP_BYTES,
@@ -376,7 +376,7 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
 
     @property
     def physics(self) -> BatchedPhysics:
-        """The robots' motion (one world of :class:`~infogather_env.physics.BatchedPhysics`)."""
+        """The robots' motion (one world of :class:`~infogather_env.batched_physics.BatchedPhysics`)."""
         if self._state is None:
             raise AttributeError("physics: call reset() first")
         return self._state.physics

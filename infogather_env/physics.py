@@ -57,7 +57,7 @@ give the same outputs.
 
 Many worlds at once
 -------------------
-:class:`BatchedPhysics` (:mod:`infogather_env.batched_physics`, importable from here too) moves
+:class:`~infogather_env.batched_physics.BatchedPhysics` (built on this module) moves
 ``n_worlds`` independent worlds at once, world ``k`` bit for bit as a :class:`RobotPhysics` of
 world ``k``.
 """
@@ -68,7 +68,7 @@ import numpy as np
 import pymunk
 import pymunk.batch
 
-__all__ = ["RobotPhysics", "BatchedPhysics"]  # noqa: F822 (BatchedPhysics: module __getattr__)
+__all__ = ["RobotPhysics"]
 
 #: native record of a body in the batched setter: position (x, y), then velocity (x, y)
 _RECORD = pymunk.batch.BodyFields.POSITION | pymunk.batch.BodyFields.VELOCITY
@@ -446,11 +446,3 @@ def _as_positions(values, name) -> np.ndarray:
         raise ValueError(f"{name} must be finite")
     return values
 
-
-def __getattr__(name):
-    """``BatchedPhysics``, defined in :mod:`infogather_env.batched_physics` on top of this module."""
-    if name == "BatchedPhysics":
-        from .batched_physics import BatchedPhysics
-
-        return BatchedPhysics
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

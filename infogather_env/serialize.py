@@ -21,15 +21,24 @@ import numpy as np
 from .scenarios import Scenario
 from .world import Partition
 
-__all__ = ["canonical", "digest", "scenario_to_dict", "scenario_from_dict"]
+__all__ = ["canonical", "digest", "scenario_to_dict", "scenario_from_dict", "LATER_FIELDS"]
 
 _NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+
+#: Scenario fields added after the sweep's run format 2: written only where they differ from
+#: their default, so the record (and a sweep's run keys) of a scenario that does not use them is
+#: the one earlier versions wrote, and existing sweep directories stay valid. A new Scenario field
+#: goes here too.
+LATER_FIELDS = frozenset({"random_partition"})
 
 
 def canonical(value):
     """A JSON-able, order-stable form of ``value`` (floats kept exactly by ``repr``)."""
     if isinstance(value, Partition):
         return {"polygons": [canonical(p) for p in value.polygons]}
+    if isinstance(value, Scenario):
+        return {f.name: canonical(getattr(value, f.name)) for f in dataclasses.fields(value)
+                if not (f.name in LATER_FIELDS and getattr(value, f.name) == f.default)}
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, np.ndarray):

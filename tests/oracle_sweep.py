@@ -16,11 +16,26 @@ from collections.abc import Mapping
 import numpy as np
 
 
+#: the Scenario fields of run format 2, as sweep directories written by earlier versions hold
+#: them: the record of a Scenario that uses no later field must stay exactly this
+FORMAT_2_FIELDS = (
+    "partition", "n_robots", "sensor_radii", "max_accuracy", "min_accuracy", "n_values",
+    "n_state_samples", "n_obs_samples", "n_consensus_rounds", "comm_radius", "safety_radius",
+    "control_gain", "max_speed", "sample_period", "stay_probability", "truth_flip_probability",
+    "start", "arena", "sensor_profile", "common_random_numbers", "resample_threshold",
+    "consensus_rule", "physics_substeps", "dtype", "release_interval", "resample_sensors",
+    "sampled_estimator",
+)
+
+
 def _canonical(value):
+    from infogather_env.scenarios import Scenario
     from infogather_env.world import Partition
 
     if isinstance(value, Partition):
         return {"polygons": [_canonical(p) for p in value.polygons]}
+    if isinstance(value, Scenario):
+        return {name: _canonical(getattr(value, name)) for name in FORMAT_2_FIELDS}
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
     if isinstance(value, np.ndarray):

@@ -35,6 +35,7 @@ WIRED_ELSEWHERE: dict[str, str] = {
     "random_partition": "test_procedural.py::test_geometry_is_new_at_every_reset_and_in_every_world",
     "sampled_estimator": "test_fusion.py::test_shared_draws_and_tempering_restore_the_sign_in_part",
     "threads": "test_consensus_kernels.py::test_results_are_bit_identical_on_one_and_two_threads",
+    "spec": "test_faces.py::test_each_face_from_a_spec_equals_its_keyword_form",
 }
 
 

@@ -170,8 +170,14 @@ def _imports(path, own_level=1):
 
     if path.is_dir():
         return set().union(*(_imports(p, 2) for p in path.rglob("*.py")))
+    tree = ast.parse(path.read_text())
+    typing_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If)
+                   and ast.unparse(block.test) in ("TYPE_CHECKING", "typing.TYPE_CHECKING")
+                   for n in ast.walk(block)}  # imports for annotations only: not run, no cycle
     found = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.ImportFrom):
             if 0 < node.level < own_level:
                 continue

@@ -12,7 +12,8 @@ import pytest
 
 from infogather_env import _physics_kernels as kernels
 from infogather_env import scenarios
-from infogather_env.physics import BatchedPhysics, RobotPhysics
+from infogather_env.batched_physics import BatchedPhysics
+from infogather_env.physics import RobotPhysics
 
 TESTS = Path(__file__).resolve().parent
 
@@ -579,7 +580,7 @@ import numpy as np
 import oracle_physics as oracle
 from test_physics import ARENA, jammed_crowds, one_point_release, project, wall_crowds
 from infogather_env import _physics_kernels as kernels
-from infogather_env.physics import BatchedPhysics
+from infogather_env.batched_physics import BatchedPhysics
 
 assert numba.config.NUMBA_NUM_THREADS == 2, numba.config.NUMBA_NUM_THREADS
 results = {}

@@ -115,3 +115,21 @@ def test_scenario_from_dict_reads_the_older_plain_list_form():
     old = {k: (np.asarray(v).tolist() if isinstance(v, tuple) else v)
            for k, v in serialize.canonical(sc).items()}
     assert serialize.canonical(serialize.scenario_from_dict(_json(old))) == serialize.canonical(sc)
+
+
+def test_fields_added_later_are_recorded_only_away_from_their_default():
+    """A sweep directory of an earlier version keeps its run keys: its Scenario records lacked them."""
+    import dataclasses
+
+    from infogather_env.scenarios import Scenario
+
+    names = {f.name for f in dataclasses.fields(Scenario)}
+    assert serialize.LATER_FIELDS <= names
+    for preset in scenarios.names():
+        record = serialize.canonical(scenarios.get(preset))
+        assert set(record) == names - serialize.LATER_FIELDS
+        back = serialize.scenario_from_dict(_json(record))
+        assert serialize.canonical(back) == record and back.random_partition is False
+    drawn = serialize.canonical(scenarios.get("outdoor", random_partition=True))
+    assert drawn["random_partition"] is True
+    assert serialize.scenario_from_dict(_json(drawn)).random_partition is True

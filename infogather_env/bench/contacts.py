@@ -4,7 +4,7 @@ Constant actions (:func:`contact_actions`) drive every robot towards the middle 
 wall, so that after the untimed warm-up steps they press against each other and the wall; the
 single env and ``vector_env(N)`` are timed over the following steps, in CPU time per
 agent-step. The physics' share is the time of as many steps of a copy of the worlds' physics
-(``physics.BatchedPhysics.step``, pymunk, under the same commands, still in contact) over the
+(``batched_physics.BatchedPhysics.step``, pymunk, under the same commands, still in contact) over the
 time of the env steps. The vector env's physics is that of an engine state of the same worlds
 stepped beside it through the public engine API (as in :mod:`infogather_env.bench.vector`).
 """
@@ -54,7 +54,7 @@ def _physics_time(physics, velocities: np.ndarray, duration: float, steps: int) 
 
     Parameters
     ----------
-    physics : physics.BatchedPhysics
+    physics : batched_physics.BatchedPhysics
         Left as it is.
     velocities : (n_worlds, n_robots, 2) float64
         Commands in m/s.

@@ -40,7 +40,7 @@ SPLIT_PARTS = MappingProxyType({
     "reward": ("information:evaluate",),
     "samples": ("belief:observation_samples", "sensors:read"),
     "sir": ("belief:observed_sir_update",),
-    "physics": ("physics:BatchedPhysics.step",),
+    "physics": ("batched_physics:BatchedPhysics.step",),
 })
 
 #: the parts that make the inference step: observation and its likelihood, observed and
