@@ -2,6 +2,14 @@
 
 ``evaluate(policy_factory, scenario, episodes, seed)`` rolls a policy out on seeded episodes
 and summarises them (stable-baselines3's ``evaluate_policy`` is the model).
+
+Batches of episodes: world ``k`` of ``vector_env(W, ...)`` reset with seed ``s`` is the single
+env reset with ``s + k``, so ``W`` seeded episodes are one batch of worlds. :func:`rollout_batch`
+is the one loop that steps such a batch under a policy and records a :class:`BatchLog`;
+:func:`evaluate` and the benchmark (:mod:`infogather_env.benchmark.runner`) both run on it. A
+policy acts on the whole batch through ``actions_batch`` ``(W, n_r, obs_dim) -> (W, n_r, 2)``;
+:class:`PerWorldPolicy` runs policies without it (or seeded ones) one per world, each fed its
+world's live agents as a dict, as the single env does. Factories see a :class:`BatchView`.
 """
 
 from __future__ import annotations
@@ -13,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["EpisodeLog", "run_episode", "evaluate"]
+__all__ = ["EpisodeLog", "run_episode", "evaluate", "BatchView", "PerWorldPolicy", "batch_policy",
+           "BatchLog", "rollout_batch"]
 
 
 @dataclass
@@ -204,6 +213,202 @@ def run_episode(
     )
 
 
+# --------------------------------------------------------------------------- batches of worlds
+class BatchView:
+    """What a policy factory reads of an env, for a batch of worlds of one scenario.
+
+    ``unwrapped`` is the view itself; ``scenario``, ``possible_agents``,
+    ``observation_space(agent)`` and ``action_space(agent)`` are the single env's.
+    """
+
+    def __init__(self, venv):
+        self.scenario = venv.scenario
+        self.possible_agents = list(venv.possible_agents)
+        self.num_envs = venv.num_envs
+        self._obs_space = venv.single_observation_space
+        self._act_space = venv.single_action_space
+
+    @property
+    def unwrapped(self):
+        """The view itself (policies read ``env.unwrapped.scenario``)."""
+        return self
+
+    def observation_space(self, agent):
+        """One agent's observation space."""
+        return self._obs_space
+
+    def action_space(self, agent):
+        """One agent's action space."""
+        return self._act_space
+
+
+class PerWorldPolicy:
+    """One policy per world, each called as the single env calls it: with its world's live agents.
+
+    For policies without ``actions_batch`` (``actions(dict)``, or a plain callable) and for seeded
+    ones, whose per-episode random streams one batched call would merge into one.
+
+    Parameters
+    ----------
+    policies : list
+        World ``k``'s policy at index ``k``.
+    agents : list of str
+        The agents' names in slot order (``possible_agents``).
+    """
+
+    def __init__(self, policies, agents):
+        self.policies = list(policies)
+        self.agents = list(agents)
+
+    def reset(self) -> None:
+        """Reset every world's policy that has ``reset``."""
+        for policy in self.policies:
+            if hasattr(policy, "reset"):
+                policy.reset()
+
+    def actions_batch(self, observations: np.ndarray, live: np.ndarray | None = None) -> np.ndarray:
+        """``(W, n_r, obs_dim)`` -> ``(W, n_r, 2) float32``, world by world.
+
+        ``live`` ``(W, n_r)`` bool: the agents each world's policy is given (default: all), as
+        the single env's observation dict holds only the robots with a real observation (not
+        failed before the last step); the other slots get zeros.
+        """
+        obs = np.asarray(observations)
+        live = np.ones(obs.shape[:2], dtype=bool) if live is None else np.asarray(live)
+        out = np.zeros((*obs.shape[:2], 2), dtype=np.float32)
+        for k, policy in enumerate(self.policies):  # policies without one batched form
+            slots = np.flatnonzero(live[k])
+            act = _policy_actions(policy, {self.agents[i]: obs[k, i] for i in slots})
+            for i in slots:
+                out[k, i] = act[self.agents[i]]
+        return out
+
+
+def batch_policy(factory: Callable, view: BatchView, seeds: list[int]):
+    """The policy of a batch of seeded episodes, one fresh ``factory(view, seed)`` per episode.
+
+    The first world's policy acts for the whole batch through its ``actions_batch`` when it has
+    one and keeps no seed (no ``seed`` attribute, or ``None``): it acts the same in every world.
+    A seeded policy (``RandomPolicy(env, seed)``, whose random stream is its episode's) and a
+    policy without ``actions_batch`` run per world (:class:`PerWorldPolicy`), so every world
+    gets the actions its single env would.
+
+    Parameters
+    ----------
+    factory : callable ``(env, seed) -> policy``
+    view : BatchView
+    seeds : list of int
+        World ``k``'s episode seed at index ``k``.
+
+    Returns
+    -------
+    policy with ``actions_batch`` (the first world's, or a :class:`PerWorldPolicy`)
+    """
+    policies = [factory(view, s) for s in seeds]
+    first = policies[0]
+    if hasattr(first, "actions_batch") and getattr(first, "seed", None) is None:
+        return first
+    return PerWorldPolicy(policies, view.possible_agents)
+
+
+@dataclass
+class BatchLog:
+    """What a batch of ``W`` seeded episodes did; world ``k`` is the episode of ``seeds[k]``.
+
+    Rows after a world's episode ended (``k > lengths[w]``) are NaN (``active`` False).
+
+    Attributes
+    ----------
+    entropy_bits : (T + 1, W, n_robots) float64
+        Each robot's belief entropy as the infos give it (0 in failed robots' slots).
+    active : (T + 1, W, n_robots) bool
+        The robots alive (not failed) in that row's observations.
+    positions : (T + 1, W, n_robots, 2) float64
+    rewards : (T, W, n_robots) float64
+        Row ``k - 1``: step ``k``'s rewards of every slot (0 for robots failed before it).
+    centralized_entropy_bits : (T + 1, W) float64 or None
+        The exact centralized reference (env option ``centralized_reference=True``).
+    lengths : (W,) int64
+        Steps of each episode: ``max_cycles``, or fewer when every robot failed.
+    seeds : list of int
+    """
+
+    entropy_bits: np.ndarray
+    active: np.ndarray
+    positions: np.ndarray
+    rewards: np.ndarray
+    centralized_entropy_bits: np.ndarray | None
+    lengths: np.ndarray
+    seeds: list
+
+    def record(self, k: int, infos: dict, rows: np.ndarray) -> None:
+        """Row ``k`` of the worlds ``rows`` ``(W,) bool`` from the vector env's ``infos``."""
+        self.entropy_bits[k, rows] = infos["entropy_bits"][rows]
+        self.active[k, rows] = infos["active"][rows]
+        self.positions[k, rows] = infos["position"][rows]
+        if self.centralized_entropy_bits is not None:
+            self.centralized_entropy_bits[k, rows] = infos["centralized_entropy_bits"][rows, 0]
+
+
+def _last_rows(infos: dict, ended: np.ndarray) -> dict:
+    """``infos`` with the worlds that ended (and were reset) read from ``infos["final_info"]``."""
+    if not ended.any():
+        return infos
+    final = infos["final_info"]
+    return {key: np.where(ended.reshape(-1, *([1] * (val.ndim - 1))), final[key], val)
+            for key, val in infos.items() if key in final}
+
+
+def rollout_batch(venv, policy, seed: int, progress=None) -> BatchLog:
+    """Step every world of ``venv`` through one episode under ``policy``.
+
+    Parameters
+    ----------
+    venv : InfoGatherVectorEnv
+        In the default ``"same_step"`` autoreset mode: a world whose episode ends is reset in
+        the same step, and its last row is read from ``infos["final_info"]``.
+    policy : object with ``actions_batch(obs) -> (W, n_r, 2)``, or a :class:`PerWorldPolicy`
+        ``reset()`` is called first when it has one.
+    seed : int
+        World ``k`` resets with ``seed + k``.
+    progress : callable, optional
+        Called with no argument after every step.
+
+    Returns
+    -------
+    BatchLog
+    """
+    w, n, t = venv.num_envs, venv.scenario.n_robots, venv.max_cycles
+    log = BatchLog(np.full((t + 1, w, n), np.nan), np.zeros((t + 1, w, n), dtype=bool),
+                   np.full((t + 1, w, n, 2), np.nan), np.full((t, w, n), np.nan), None,
+                   np.full(w, t, dtype=np.int64), [int(seed) + k for k in range(w)])
+    if hasattr(policy, "reset"):
+        policy.reset()
+    per_world = isinstance(policy, PerWorldPolicy)
+    obs, infos = venv.reset(seed=int(seed))
+    if "centralized_entropy_bits" in infos:
+        log.centralized_entropy_bits = np.full((t + 1, w), np.nan)
+    running = np.ones(w, dtype=bool)
+    log.record(0, infos, running)
+    # robots with a real observation: alive before the last step (a robot that failed in it
+    # still reports its last one, as the single env's dict holds it once more)
+    observed = infos["active"]
+    for k in range(1, t + 1):
+        actions = policy.actions_batch(obs, observed) if per_world else policy.actions_batch(obs)
+        observed = infos["active"]
+        obs, rewards, _, _, infos = venv.step(actions)
+        ended = infos["_final"]
+        log.rewards[k - 1, running] = rewards[running]
+        log.record(k, _last_rows(infos, ended), running)
+        log.lengths[running & ended] = k
+        running &= ~ended
+        if progress is not None:
+            progress()
+        if not running.any():
+            break
+    return log
+
+
 def evaluate(
     policy_factory: Callable,
     scenario="indoor",
@@ -212,16 +417,22 @@ def evaluate(
     name: str | None = None,
     **overrides,
 ) -> dict:
-    """Roll a policy out on ``episodes`` seeded episodes and summarise them.
+    """Roll a policy out on ``episodes`` seeded episodes, as one batch of worlds, and summarise them.
 
-    Episode ``e`` resets with seed ``seed + e`` and gets a fresh policy
-    ``policy_factory(env, seed + e)``, so every policy evaluated with the same arguments meets
-    the same worlds, and a seeded random policy is reproducible.
+    Episode ``e`` is world ``e`` of ``vector_env(episodes, ...)`` reset with ``seed``, i.e. the
+    single env reset with ``seed + e``, and gets a fresh policy ``policy_factory(view, seed + e)``
+    (``view`` a :class:`BatchView`: the env's scenario, agents and spaces), so every policy
+    evaluated with the same arguments meets the same worlds, a seeded random policy is
+    reproducible, and each episode's results are those of :func:`run_episode` on the single env.
+    The policies act through ``actions_batch`` on the whole batch where they have it; seeded
+    policies and those with only ``actions(dict)`` (or plain callables) are called per world
+    with that world's live agents (:func:`batch_policy`).
 
     Parameters
     ----------
     policy_factory : callable ``(env, seed) -> policy``
-        E.g. a ``baselines.POLICIES`` class; the policy is anything :func:`run_episode` takes.
+        E.g. a ``baselines.POLICIES`` class; the policy has ``actions_batch``, ``actions(dict)``
+        or is a callable ``dict -> dict``.
     scenario : str or Scenario
     episodes : int
     seed : int
@@ -230,7 +441,7 @@ def evaluate(
         The ``policy`` entry of the result (default: the first policy's class name).
     **overrides
         Env options (``max_cycles``, ``reward``, ``failures``, ...) and Scenario fields,
-        passed to ``infogather_v0.parallel_env``.
+        passed to ``infogather_v0.vector_env``.
 
     Returns
     -------
@@ -251,29 +462,38 @@ def evaluate(
     if not callable(policy_factory):
         raise ValueError(f"policy_factory: must be a callable (env, seed) -> policy, "
                          f"got {policy_factory!r}")
-    env = infogather_v0.parallel_env(scenario=scenario, **overrides)
-    seeds = [int(seed) + e for e in range(int(episodes))]
     t0 = time.perf_counter()
+    venv = infogather_v0.vector_env(int(episodes), scenario=scenario, **overrides)
+    seeds = [int(seed) + e for e in range(int(episodes))]
     try:
-        logs = []
-        for s in seeds:
-            policy = policy_factory(env, s)
-            if name is None:
-                name = type(policy).__name__
-            logs.append(run_episode(env, policy, seed=s))
+        policy = batch_policy(policy_factory, BatchView(venv), seeds)
+        if name is None:
+            first = policy.policies[0] if isinstance(policy, PerWorldPolicy) else policy
+            name = type(first).__name__
+        log = rollout_batch(venv, policy, int(seed))
     finally:
-        env.close()
-    # per-robot return (NaN-free over the steps a robot lived), mean over robots
-    rewards = np.array([np.nanmean(np.nansum(log.rewards, axis=0)) for log in logs])
-    curves = [log.mean_entropy_bits for log in logs]
+        venv.close()
+    return {"policy": name, "episodes": int(episodes), "seeds": seeds, **_summary(log),
+            "wall_time_s": time.perf_counter() - t0}
+
+
+def _summary(log: BatchLog) -> dict:
+    """:func:`evaluate`'s statistics of a batch, each episode's computed as from its EpisodeLog."""
+    rewards, curves = [], []
+    for e, steps in enumerate(log.lengths):
+        # an EpisodeLog's arrays: NaN for the robots absent from the step's dicts
+        alive = log.active[: steps + 1, e]
+        entropy = np.ascontiguousarray(np.where(alive, log.entropy_bits[: steps + 1, e], np.nan))
+        reward = np.ascontiguousarray(np.where(alive[:-1], log.rewards[:steps, e], np.nan))
+        # per-robot return (NaN-free over the steps a robot lived), mean over robots
+        rewards.append(np.nanmean(np.nansum(reward, axis=0)))
+        curves.append(np.nanmean(entropy, axis=1))
+    rewards = np.array(rewards)
     finals = np.array([c[-1] for c in curves])
-    lengths = [log.n_steps for log in logs]
+    lengths = [int(n) for n in log.lengths]
     mean_curve = (np.mean(np.stack(curves), axis=0).tolist()
                   if len(set(lengths)) == 1 else None)
     return {
-        "policy": name,
-        "episodes": int(episodes),
-        "seeds": seeds,
         "mean_reward": float(np.mean(rewards)),
         "std_reward": float(np.std(rewards)),
         "mean_final_entropy_bits": float(np.mean(finals)),
@@ -283,5 +503,4 @@ def evaluate(
         "episode_lengths": lengths,
         "entropy_curves": [c.tolist() for c in curves],
         "entropy_curve": mean_curve,
-        "wall_time_s": time.perf_counter() - t0,
     }

@@ -2,9 +2,11 @@
 
 Episode ``e`` of a task is world ``e`` of ``vector_env(episodes, ...)`` reset with the task's
 first seed, so it equals ``parallel_env(...)`` reset with ``first_seed + e`` (the vector env's
-seeding guarantee). The policy acts on the batched observations through ``actions_batch``
-(the baselines and saved policies have it); a policy with only ``actions(dict)`` gets one
-instance per world, fed that world's observations.
+seeding guarantee); the batch is stepped by :func:`infogather_env.rollout.rollout_batch`. The
+policy, made once with the first seed, acts on the batched observations through
+``actions_batch`` (the baselines and saved policies have it; a seeded one draws one stream for
+the batch); a policy with only ``actions(dict)`` gets one instance per world (seed
+``first_seed + k``), fed that world's live agents (:class:`~infogather_env.rollout.PerWorldPolicy`).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 
 from .. import __version__, registry
 from ..infogather_v0 import vector_env
+from ..rollout import BatchView, PerWorldPolicy, rollout_batch
 from ..validation import check_int, check_seed
 from .metrics import EpisodeBatch, curve_band, episode_metrics, paired, summarize
 from .tasks import TASKS, Task, get_task
@@ -26,59 +29,18 @@ FORMAT = "infogather-benchmark"
 _REFERENCE_POLICY = "gradient"
 
 
-class BatchView:
-    """What a policy factory reads of an env, for a batch of worlds of one scenario.
-
-    ``unwrapped`` is the view itself; ``scenario``, ``possible_agents``,
-    ``observation_space(agent)`` and ``action_space(agent)`` are the single env's.
-    """
-
-    def __init__(self, venv):
-        self.scenario = venv.scenario
-        self.possible_agents = list(venv.possible_agents)
-        self.num_envs = venv.num_envs
-        self._obs_space = venv.single_observation_space
-        self._act_space = venv.single_action_space
-
-    @property
-    def unwrapped(self):
-        """The view itself (policies read ``env.unwrapped.scenario``)."""
-        return self
-
-    def observation_space(self, agent):
-        """One agent's observation space."""
-        return self._obs_space
-
-    def action_space(self, agent):
-        """One agent's action space."""
-        return self._act_space
-
-
-class _PerWorld:
-    """A dict-only policy run once per world: ``actions_batch`` over ``W`` instances."""
-
-    def __init__(self, factory, view, seed):
-        self.agents = view.possible_agents
-        self.policies = [factory(view, seed=None if seed is None else seed + k)
-                         for k in range(view.num_envs)]
-
-    def actions_batch(self, obs: np.ndarray) -> np.ndarray:
-        out = np.zeros((*obs.shape[:2], 2), dtype=np.float32)
-        for k, pol in enumerate(self.policies):  # user policies without a batched form
-            act = pol.actions({a: obs[k, i] for i, a in enumerate(self.agents)})
-            for i, a in enumerate(self.agents):
-                out[k, i] = act[a]
-        return out
-
-
 def _batched(factory, view, seed):
+    """``factory(view, seed=seed)`` if it has ``actions_batch``, else one per world (``seed + k``)."""
     policy = factory(view, seed=seed)
-    return policy if hasattr(policy, "actions_batch") else _PerWorld(factory, view, seed)
+    if hasattr(policy, "actions_batch"):
+        return policy
+    return PerWorldPolicy([factory(view, seed=None if seed is None else seed + k)
+                           for k in range(view.num_envs)], view.possible_agents)
 
 
 def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | None = None,
             progress=None) -> EpisodeBatch:
-    """Run ``episodes`` episodes of ``task`` as one batch of worlds.
+    """Run ``episodes`` episodes of ``task`` as one batch of worlds (``rollout.rollout_batch``).
 
     Parameters
     ----------
@@ -93,36 +55,22 @@ def rollout(task: Task, factory, episodes: int | None = None, first_seed: int | 
     e = task.episodes if episodes is None else int(episodes)
     s0 = task.first_seed if first_seed is None else int(first_seed)
     venv = vector_env(e, **task.env_options())
-    policy = _batched(factory, BatchView(venv), s0)
-    obs, infos = venv.reset(seed=s0)
-    t = task.steps
-    team = np.empty((e, t + 1))
-    central = np.empty((e, t + 1)) if task.centralized else None
-    distance = np.zeros((e, venv.scenario.n_robots))
-
-    def record(k, info):
-        alive = info["active"]
-        team[:, k] = np.where(alive, info["entropy_bits"], 0.0).sum(axis=1) / np.maximum(alive.sum(axis=1), 1)
-        if central is not None:
-            central[:, k] = info["centralized_entropy_bits"][:, 0]
-
-    record(0, infos)
-    pos, alive = infos["position"], infos["active"]
-    for k in range(1, t + 1):
-        obs, _, _, _, infos = venv.step(policy.actions_batch(obs))
-        info = infos
-        if infos["_final"].any():  # the worlds that ended report their last step in final_info
-            ended = infos["_final"]
-            info = {key: np.where(ended.reshape(-1, *([1] * (v.ndim - 1))), infos["final_info"][key], v)
-                    for key, v in infos.items() if key in infos["final_info"]}
-        moved = alive & info["active"]
-        distance += np.where(moved, np.linalg.norm(info["position"] - pos, axis=2), 0.0)
-        pos, alive = info["position"], info["active"]
-        record(k, info)
-        if progress is not None:
-            progress()
-    venv.close()
-    return EpisodeBatch(team, central, distance.mean(axis=1), list(range(s0, s0 + e)))
+    try:
+        log = rollout_batch(venv, _batched(factory, BatchView(venv), s0), s0, progress)
+    finally:
+        venv.close()
+    alive = log.active
+    # team entropy: the mean over the robots alive at each step
+    team = np.where(alive, log.entropy_bits, 0.0).sum(axis=2) / np.maximum(alive.sum(axis=2), 1)
+    distance = np.zeros(alive.shape[1:])
+    for k in range(1, task.steps + 1):
+        moved = alive[k - 1] & alive[k]
+        step = np.linalg.norm(log.positions[k] - log.positions[k - 1], axis=2)
+        distance += np.where(moved, step, 0.0)
+    central = log.centralized_entropy_bits
+    if central is not None:
+        central = np.ascontiguousarray(central.T)
+    return EpisodeBatch(np.ascontiguousarray(team.T), central, distance.mean(axis=1), log.seeds)
 
 
 def policy_label(spec) -> str:
