@@ -378,6 +378,9 @@ def rollout_batch(venv, policy, seed: int, progress=None) -> BatchLog:
     -------
     BatchLog
     """
+    if venv.autoreset_mode != "same_step":
+        raise ValueError(f"venv: rollout_batch reads ended worlds from final_info, which needs "
+                         f"autoreset_mode='same_step', got {venv.autoreset_mode!r}")
     w, n, t = venv.num_envs, venv.scenario.n_robots, venv.max_cycles
     log = BatchLog(np.full((t + 1, w, n), np.nan), np.zeros((t + 1, w, n), dtype=bool),
                    np.full((t + 1, w, n, 2), np.nan), np.full((t, w, n), np.nan), None,

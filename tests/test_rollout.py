@@ -198,3 +198,7 @@ def test_batch_policy_calls_a_seedless_policy_once_per_step_for_every_world():
     seeded = batch_policy(lambda env, s: RandomPolicy(env, seed=s), view, [7, 8, 9])
     assert isinstance(seeded, PerWorldPolicy) and [p.seed for p in seeded.policies] == [7, 8, 9]
     venv.close()
+    nxt = infogather_v0.vector_env(1, autoreset_mode="next_step", **TINY_EVAL)
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        rollout_batch(nxt, shared, 7)
+    nxt.close()
