@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._blas import single_threaded
+
 __all__ = ["EpisodeLog", "run_episode", "evaluate", "BatchView", "PerWorldPolicy", "batch_policy",
            "BatchLog", "rollout_batch"]
 
@@ -368,7 +370,9 @@ def rollout_batch(venv, policy, seed: int, progress=None) -> BatchLog:
         In the default ``"same_step"`` autoreset mode: a world whose episode ends is reset in
         the same step, and its last row is read from ``infos["final_info"]``.
     policy : object with ``actions_batch(obs) -> (W, n_r, 2)``, or a :class:`PerWorldPolicy`
-        ``reset()`` is called first when it has one.
+        ``reset()`` is called first when it has one. It acts with BLAS limited to one thread:
+        a saved network's float32 products are summed in an order that depends on the BLAS
+        threads, and the episodes would follow it.
     seed : int
         World ``k`` resets with ``seed + k``.
     progress : callable, optional
@@ -397,7 +401,8 @@ def rollout_batch(venv, policy, seed: int, progress=None) -> BatchLog:
     # still reports its last one, as the single env's dict holds it once more)
     observed = infos["active"]
     for k in range(1, t + 1):
-        actions = policy.actions_batch(obs, observed) if per_world else policy.actions_batch(obs)
+        with single_threaded():  # a float32 network's products: the same sums for any BLAS setting
+            actions = policy.actions_batch(obs, observed) if per_world else policy.actions_batch(obs)
         observed = infos["active"]
         obs, rewards, _, _, infos = venv.step(actions)
         ended = infos["_final"]

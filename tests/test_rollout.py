@@ -177,11 +177,14 @@ def test_batch_policy_calls_a_seedless_policy_once_per_step_for_every_world():
 
     venv = infogather_v0.vector_env(3, **TINY_EVAL)
     view = BatchView(venv)
-    made, shapes = [], []
+    made, shapes, blas = [], [], []
+
+    from threadpoolctl import threadpool_info
 
     class Counting(GradientPolicy):
         def actions_batch(self, obs):
             shapes.append(np.shape(obs))
+            blas.append({lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"})
             return super().actions_batch(obs)
 
     def factory(env, seed):
@@ -194,6 +197,7 @@ def test_batch_policy_calls_a_seedless_policy_once_per_step_for_every_world():
 
     log = rollout_batch(venv, shared, 7)
     assert shapes == [(3, 5, venv.single_observation_space.shape[0])] * 6
+    assert blas and all(n == {1} for n in blas)  # one BLAS thread: a network's sums the same on any machine
     assert log.seeds == [7, 8, 9] and list(log.lengths) == [6, 6, 6]
     seeded = batch_policy(lambda env, s: RandomPolicy(env, seed=s), view, [7, 8, 9])
     assert isinstance(seeded, PerWorldPolicy) and [p.seed for p in seeded.policies] == [7, 8, 9]
