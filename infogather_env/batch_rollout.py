@@ -23,36 +23,10 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from .rollout import BatchView, EpisodeLog
+
 __all__ = ["BatchView", "WorldPolicies", "batch_policy", "step_infos", "rollout_batch", "EpisodeLogs",
            "run_episodes"]
-
-
-class BatchView:
-    """What a policy factory reads of an env, for a batch of worlds of one scenario.
-
-    ``unwrapped`` is the view itself; ``scenario``, ``possible_agents``,
-    ``observation_space(agent)`` and ``action_space(agent)`` are the single env's.
-    """
-
-    def __init__(self, venv):
-        self.scenario = venv.scenario
-        self.possible_agents = list(venv.possible_agents)
-        self.num_envs = venv.num_envs
-        self._obs_space = venv.single_observation_space
-        self._act_space = venv.single_action_space
-
-    @property
-    def unwrapped(self):
-        """The view itself (policies read ``env.unwrapped.scenario``)."""
-        return self
-
-    def observation_space(self, agent):
-        """One agent's observation space."""
-        return self._obs_space
-
-    def action_space(self, agent):
-        """One agent's action space."""
-        return self._act_space
 
 
 class WorldPolicies:
@@ -216,8 +190,6 @@ class EpisodeLogs:
 
     def log(self, k: int, meta: dict):
         """World ``k``'s ``EpisodeLog``."""
-        from .rollout import EpisodeLog
-
         def world(a):
             return np.ascontiguousarray(a[:, k])
 

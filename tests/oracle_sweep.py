@@ -15,7 +15,6 @@ from collections.abc import Mapping
 
 import numpy as np
 
-
 #: the Scenario fields of run format 2, as sweep directories written by earlier versions hold
 #: them: the record of a Scenario that uses no later field must stay exactly this
 FORMAT_2_FIELDS = (
