@@ -170,6 +170,28 @@ def test_imports_point_down_the_layer_table(text):
     assert downward_violations(layer_rows(text)) == []
 
 
+def _top_level_imports(module: str) -> set[str]:
+    """The first dotted part of every absolute import in ``module``'s file."""
+    tree = ast.parse(Path(importlib.util.find_spec(module).origin).read_text())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name.split(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            out.add((node.module or "").split(".")[0])
+    return out
+
+
+def test_the_ground_imports_nothing_and_the_numerical_layer_no_framework(text):
+    rows = dict(layer_rows(text))
+    assert {m: sorted(imported_modules(m)) for m in rows["ground"] if imported_modules(m)} == {}
+    rank = row_of(layer_rows(text))
+    numerical = [m for m in package_modules() if rank[m] == list(rows).index("numerical")]
+    frameworks = {"gymnasium", "pettingzoo", "pygame"}
+    assert {m: sorted(_top_level_imports(m) & frameworks) for m in numerical
+            if _top_level_imports(m) & frameworks} == {}
+
+
 def test_the_check_sees_an_import_that_points_up(text):
     rows = layer_rows(text)
     swapped = [rows[-1], *rows[1:-1], rows[0]]  # the ground on top, the command line at the bottom
