@@ -112,7 +112,7 @@ observation, reward and infos (``alive = False``) on its failing step, then leav
 
 ``InfoGatherEnv(scenario="indoor", max_cycles=200, render_mode=None, reward="utility",
 team_reward=False, centralized_reference=False, failures=None, threads=None, *, spec=None,
-**scenario_overrides)``: ``scenario`` is a preset's name or a ``Scenario``; keyword overrides
+**overrides)``: ``scenario`` is a preset's name or a ``Scenario``; keyword overrides
 replace its fields. The keywords make the env's :class:`~infogather_env.spec.EnvSpec`
 (``EnvSpec.make``, which checks them all); ``spec=`` gives one instead (``num_envs = 1``), and
 then the keywords that it holds (scenario, env options, Scenario fields) are a ``ValueError``
@@ -269,11 +269,11 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         threads: int | None = None,
         *,
         spec: EnvSpec | None = None,
-        **scenario_overrides: Any,
+        **overrides: Any,
     ):
         self.spec = faces.build_spec(
             spec, scenario=scenario, max_cycles=max_cycles, reward=reward, team_reward=team_reward,
-            centralized_reference=centralized_reference, failures=failures, **scenario_overrides,
+            centralized_reference=centralized_reference, failures=failures, **overrides,
         )
         if self.spec.num_envs != 1:
             raise ValueError(f"num_envs: the single env has one world, got {self.spec.num_envs}; "

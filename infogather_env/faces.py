@@ -86,25 +86,25 @@ RENDER_MODES = ("human", "rgb_array")
 AGGREGATES = ("sum", "mean")
 
 
-def build_spec(spec: EnvSpec | None, **options: Any) -> EnvSpec:
-    """The face's spec: ``spec`` itself, or ``EnvSpec.make(**options)`` (the keyword form).
+def build_spec(spec: EnvSpec | None, **overrides: Any) -> EnvSpec:
+    """The face's spec: ``spec`` itself, or ``EnvSpec.make(**overrides)`` (the keyword form).
 
     Parameters
     ----------
     spec : EnvSpec or None
-    **options
+    **overrides
         ``scenario``, ``num_envs``, the env options and Scenario fields as the face got them;
         values that are :class:`Default` were not given.
 
     Raises
     ------
     ValueError
-        ``spec`` is not an ``EnvSpec``; options given together with it (naming them); or any
-        bad option (:class:`EnvSpec` names it).
+        ``spec`` is not an ``EnvSpec``; overrides given together with it (naming them); or any
+        bad override (:class:`EnvSpec` names it).
     """
-    given = sorted(k for k, v in options.items() if not isinstance(v, Default))
+    given = sorted(k for k, v in overrides.items() if not isinstance(v, Default))
     if spec is None:
-        return EnvSpec.make(**{k: v.value if isinstance(v, Default) else v for k, v in options.items()})
+        return EnvSpec.make(**{k: v.value if isinstance(v, Default) else v for k, v in overrides.items()})
     if not isinstance(spec, EnvSpec):
         raise ValueError(f"spec: must be an EnvSpec, got {type(spec).__name__}")
     if given:

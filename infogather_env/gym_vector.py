@@ -106,8 +106,8 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
     autoreset_mode : str or gymnasium.vector.AutoresetMode
         ``"same_step"`` (default) or ``"next_step"`` (module docstring).
     spec : EnvSpec, optional
-        The worlds' definition, in place of ``num_envs``, ``scenario`` and ``**kwargs``.
-    **kwargs
+        The worlds' definition, in place of ``num_envs``, ``scenario`` and ``**overrides``.
+    **overrides
         The parallel env's options (``reward``, ``team_reward``, ``failures``,
         ``centralized_reference``) and Scenario fields.
     """
@@ -118,11 +118,11 @@ class CentralizedVectorEnv(gymnasium.vector.VectorEnv):
     def __init__(self, num_envs: int = NUM_ENVS, scenario: str | Scenario = SCENARIO,
                  max_cycles: int = MAX_CYCLES, render_mode: str | None = None, aggregate: str = "sum",
                  autoreset_mode: Any = _MODES["same_step"], *, spec: EnvSpec | None = None,
-                 **kwargs: Any):
+                 **overrides: Any):
         self.aggregate = faces.check_aggregate(aggregate)
         mode = check_autoreset_mode(autoreset_mode)
         self.env_spec = spec = faces.build_spec(spec, num_envs=num_envs, scenario=scenario,
-                                                 max_cycles=max_cycles, **kwargs)
+                                                 max_cycles=max_cycles, **overrides)
         self.vector_env = InfoGatherVectorEnv(spec=spec, render_mode=render_mode, autoreset_mode=mode)
         self.num_envs = spec.num_envs
         self.render_mode = render_mode

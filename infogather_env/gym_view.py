@@ -49,7 +49,7 @@ the parallel env's finite per-slice bounds (see ``infogather_env.env``), widened
 ### Arguments
 
 ``CentralizedGymEnv(scenario="indoor", max_cycles=200, render_mode=None, aggregate="sum", *,
-spec=None, **kwargs)``: ``kwargs`` are the parallel env's options (``reward``, ``team_reward``,
+spec=None, **overrides)``: ``overrides`` are the parallel env's options (``reward``, ``team_reward``,
 ``failures``, ``centralized_reference``) and Scenario fields; they make the view's
 :class:`~infogather_env.spec.EnvSpec`, or ``spec=`` (one world) gives it. ``env.env_spec`` is
 it (Gymnasium's ``env.spec`` is the registry's, set by ``gymnasium.make``).
@@ -106,10 +106,10 @@ class CentralizedGymEnv(gymnasium.Env):
         aggregate: str = "sum",
         *,
         spec: EnvSpec | None = None,
-        **kwargs: Any,
+        **overrides: Any,
     ):
         faces.check_aggregate(aggregate)
-        self.env_spec = faces.build_spec(spec, scenario=scenario, max_cycles=max_cycles, **kwargs)
+        self.env_spec = faces.build_spec(spec, scenario=scenario, max_cycles=max_cycles, **overrides)
         if self.env_spec.num_envs != 1:
             raise ValueError(f"num_envs: the Gymnasium view has one world, got {self.env_spec.num_envs}; "
                              "use gymnasium.make_vec, or spec.replace(num_envs=1)")

@@ -1,6 +1,6 @@
 """PettingZoo module convention: ``env()``, ``parallel_env()``, ``raw_env``.
 
-``parallel_env(**kwargs)`` is the native ``InfoGatherEnv``; ``raw_env`` its AEC form through
+``parallel_env(**overrides)`` is the native ``InfoGatherEnv``; ``raw_env`` its AEC form through
 ``parallel_to_aec``; ``env()`` adds :class:`ActionCheckWrapper` and PettingZoo's
 ``OrderEnforcingWrapper``. Each takes ``spec=`` (an ``EnvSpec``) in place of the keywords;
 ``env(spec=spec).unwrapped.spec`` is it.
@@ -23,14 +23,14 @@ __all__ = [
 ]
 
 
-def parallel_env(**kwargs) -> InfoGatherEnv:
+def parallel_env(**overrides) -> InfoGatherEnv:
     """The native parallel environment (keywords, ``spec=``: see ``InfoGatherEnv``)."""
-    return InfoGatherEnv(**kwargs)
+    return InfoGatherEnv(**overrides)
 
 
-def raw_env(**kwargs):
+def raw_env(**overrides):
     """AEC environment made from the parallel one."""
-    return parallel_to_aec(InfoGatherEnv(**kwargs))
+    return parallel_to_aec(InfoGatherEnv(**overrides))
 
 
 class ActionCheckWrapper(wrappers.BaseWrapper):
@@ -64,17 +64,17 @@ class ActionCheckWrapper(wrappers.BaseWrapper):
         return super().observe(agent)
 
 
-def env(**kwargs):
+def env(**overrides):
     """AEC environment with the action check and PettingZoo's order enforcement."""
-    aec = raw_env(**kwargs)
+    aec = raw_env(**overrides)
     aec = ActionCheckWrapper(aec)
     aec = wrappers.OrderEnforcingWrapper(aec)
     return aec
 
 
 def vector_env(num_envs: int = NUM_ENVS, scenario=SCENARIO, max_cycles: int = MAX_CYCLES,
-               threads: int | None = None, *, spec: EnvSpec | None = None, **options):
-    """``num_envs`` worlds stepped together (``InfoGatherVectorEnv``; options as ``parallel_env``).
+               threads: int | None = None, *, spec: EnvSpec | None = None, **overrides):
+    """``num_envs`` worlds stepped together (``InfoGatherVectorEnv``; overrides as ``parallel_env``).
 
     ``vector_env(spec=spec)`` takes the number of worlds from the spec; ``vector_env(8, ...)``
     makes one. ``threads``: numba threads of the compiled kernels (default: every core).
@@ -82,4 +82,4 @@ def vector_env(num_envs: int = NUM_ENVS, scenario=SCENARIO, max_cycles: int = MA
     from .vector_env import InfoGatherVectorEnv
 
     return InfoGatherVectorEnv(num_envs, scenario=scenario, max_cycles=max_cycles, threads=threads,
-                               spec=spec, **options)
+                               spec=spec, **overrides)

@@ -13,6 +13,10 @@ by policy files and sweep records.
 Options that do not change a trajectory (``render_mode``, ``threads``, ``autoreset_mode``) are
 the faces' own and not part of the spec.
 
+One name for the bag of keywords every face forwards here: ``overrides`` are env options
+(:data:`ENV_OPTIONS`) and Scenario fields, as ``EnvSpec.make(scenario, **overrides)`` takes them;
+a bag that holds only env options is ``env_options``.
+
 Use::
 
     spec = EnvSpec.make("indoor", num_envs=8, max_cycles=100, n_state_samples=100)
@@ -324,11 +328,11 @@ class EnvSpec:
     @classmethod
     def make(cls, scenario: str | Scenario = "indoor", num_envs: int = 1, max_cycles: int = 200,
              reward: str = "utility", team_reward: bool = False, centralized_reference: bool = False,
-             failures: Mapping[str, int] | None = None, **scenario_overrides: Any) -> EnvSpec:
+             failures: Mapping[str, int] | None = None, **overrides: Any) -> EnvSpec:
         """The spec of a preset (or Scenario) with Scenario field overrides, as the faces take them."""
         if not isinstance(scenario, (str, Scenario)):
             raise ValueError("scenario: must be a preset's name or a Scenario")
-        return cls(get(scenario, **scenario_overrides), num_envs, max_cycles, reward, team_reward,
+        return cls(get(scenario, **overrides), num_envs, max_cycles, reward, team_reward,
                    centralized_reference, failures)
 
     def replace(self, **changes: Any) -> EnvSpec:

@@ -52,14 +52,14 @@ class InfoGatherTorchEnv(EnvBase):
         Where the tensors live (the simulation runs on the CPU in numpy).
     spec : EnvSpec, optional
         The worlds' definition (``num_envs`` is the spec's), in place of ``num_envs``,
-        ``scenario`` and ``**options``; ``env.spec`` is it either way.
-    **options
+        ``scenario`` and ``**overrides``; ``env.spec`` is it either way.
+    **overrides
         Env options and Scenario fields, as ``infogather_v0.vector_env``.
     """
 
     def __init__(self, num_envs: int = NUM_ENVS, scenario=SCENARIO, device="cpu", *,
-                 spec: EnvSpec | None = None, **options):
-        self._venv = vector_env(num_envs, scenario=scenario, spec=spec, **options)
+                 spec: EnvSpec | None = None, **overrides):
+        self._venv = vector_env(num_envs, scenario=scenario, spec=spec, **overrides)
         self.spec = self._venv.spec
         super().__init__(device=device, batch_size=torch.Size([self._venv.num_envs]))
         self.scenario = self._venv.scenario

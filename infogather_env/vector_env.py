@@ -98,8 +98,8 @@ class InfoGatherVectorEnv:
         thread numba has, ``NUMBA_NUM_THREADS`` honoured); the results do not depend on it.
     spec : EnvSpec, optional
         The worlds' definition, in place of ``num_envs``, ``scenario``, ``max_cycles`` and
-        ``**options``.
-    **options
+        ``**overrides``.
+    **overrides
         The single env's options (``reward``, ``team_reward``, ``centralized_reference``,
         ``failures``: robot_2 fails at step 5 in every world with ``{"robot_2": 5}``) and any
         Scenario field.
@@ -117,10 +117,10 @@ class InfoGatherVectorEnv:
         threads: int | None = None,
         *,
         spec: EnvSpec | None = None,
-        **options: Any,
+        **overrides: Any,
     ):
         self.spec = spec = faces.build_spec(spec, num_envs=num_envs, scenario=scenario,
-                                            max_cycles=max_cycles, **options)
+                                            max_cycles=max_cycles, **overrides)
         self.autoreset_mode = check_autoreset_mode(autoreset_mode)
         # per instance: the class's dict stays the default's
         self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
