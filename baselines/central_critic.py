@@ -86,19 +86,19 @@ class CentralCriticPolicy(ActorCriticPolicy):
     actor_dim : int
         The actor's part of each observation (``EngineVecEnv.actor_dim``); must lie in
         ``1 .. obs_size``.
-    **kwargs
+    **actor_critic_kwargs
         ``net_arch``, ``activation_fn`` and the rest of ``ActorCriticPolicy``'s arguments;
         the features extractor must stay the default flatten (``share_features_extractor``
         is irrelevant: it has no weights).
     """
 
     def __init__(self, observation_space, action_space, lr_schedule, *args, actor_dim: int,
-                 **kwargs):
+                 **actor_critic_kwargs):
         size = int(observation_space.shape[0])
         if isinstance(actor_dim, bool) or not 1 <= int(actor_dim) <= size:
             raise ValueError(f"actor_dim: must be an integer in 1..{size}, got {actor_dim!r}")
         self.actor_dim = int(actor_dim)
-        super().__init__(observation_space, action_space, lr_schedule, *args, **kwargs)
+        super().__init__(observation_space, action_space, lr_schedule, *args, **actor_critic_kwargs)
 
     def _build_mlp_extractor(self) -> None:
         self.mlp_extractor = SplitMlpExtractor(self.actor_dim, self.features_dim, self.net_arch,

@@ -168,8 +168,8 @@ def export_policy(model, path: str | Path, scenario: Scenario, env_options: dict
         arrays["obs_mean"] = np.asarray(vecnormalize.obs_rms.mean, dtype=np.float64)[:obs_size]
         arrays["obs_var"] = np.asarray(vecnormalize.obs_rms.var, dtype=np.float64)[:obs_size]
     # the EnvSpec's serialisation: every env option, checked with the Scenario
-    options = {k: v for k, v in (env_options or {}).items() if k in ENV_OPTIONS}
-    record = EnvSpec(scenario, **options).to_dict()
+    env_options = {k: v for k, v in (env_options or {}).items() if k in ENV_OPTIONS}
+    record = EnvSpec(scenario, **env_options).to_dict()
     meta = {
         "format": FORMAT,
         "version": FORMAT_VERSION,

@@ -77,7 +77,7 @@ def engine_vec_env_class():
 
 
 def make_engine_vec_env(scenario=SCENARIO, num_envs: int = NUM_ENVS, seed: int | None = None,
-                        max_cycles: int = MAX_CYCLES, monitor: bool = True, *, spec=None, **options):
+                        max_cycles: int = MAX_CYCLES, monitor: bool = True, *, spec=None, **overrides):
     """An :func:`engine_vec_env_class` VecEnv, optionally in SB3's ``VecMonitor``.
 
     ``PPO("MlpPolicy", make_engine_vec_env("indoor", num_envs=16), seed=0)`` trains one policy
@@ -96,8 +96,9 @@ def make_engine_vec_env(scenario=SCENARIO, num_envs: int = NUM_ENVS, seed: int |
         Wrap in ``VecMonitor`` (episode returns and ``final_entropy_bits`` in the infos).
     spec : EnvSpec, optional
         In place of ``scenario``, ``num_envs``, ``max_cycles`` and the env options.
-    **options
-        ``bootstrap_truncation``, ``render_mode``, env options and Scenario fields.
+    **overrides
+        Env options and Scenario fields, and the adapter's ``bootstrap_truncation``,
+        ``render_mode``.
 
     Returns
     -------
@@ -109,7 +110,7 @@ def make_engine_vec_env(scenario=SCENARIO, num_envs: int = NUM_ENVS, seed: int |
 
     monitor = check_bool("monitor", monitor)
     vec = engine_vec_env_class()(scenario, num_envs=num_envs, max_cycles=max_cycles, seed=seed,
-                                 spec=spec, **options)
+                                 spec=spec, **overrides)
     if monitor:
         sc, spec = vec.scenario, vec.env_spec
         vec = VecMonitor(vec, info_keywords=("final_entropy_bits",))

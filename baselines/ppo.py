@@ -434,6 +434,6 @@ def evaluate(
                                 name=name, max_cycles=max_cycles, **overrides)
 
 
-def compare(policies: dict, **kwargs) -> dict[str, dict]:
+def compare(policies: dict, **evaluate_kwargs) -> dict[str, dict]:
     """:func:`evaluate` every ``{label: policy}`` with the same arguments (and so seeds)."""
-    return {label: evaluate(p, **kwargs) for label, p in policies.items()}
+    return {label: evaluate(p, **evaluate_kwargs) for label, p in policies.items()}

@@ -44,9 +44,9 @@ class EngineVecEnv(VecEnv):
         Append the world's ``state()`` to every slot's observation (module docstring).
     spec : EnvSpec, optional
         The worlds' definition (its ``num_envs`` worlds), in place of ``scenario``,
-        ``num_envs``, ``max_cycles`` and ``**options``; ``.env_spec`` is it either way (SB3's
+        ``num_envs``, ``max_cycles`` and ``**overrides``; ``.env_spec`` is it either way (SB3's
         ``VecMonitor`` reads ``.spec`` as Gymnasium's registry spec).
-    **options
+    **overrides
         Env options (``reward``, ``team_reward``, ``failures``, ``centralized_reference``)
         and Scenario fields, as ``infogather_v0.vector_env`` takes them.
     """
@@ -54,9 +54,9 @@ class EngineVecEnv(VecEnv):
     def __init__(self, scenario=SCENARIO, num_envs: int = NUM_ENVS, max_cycles: int = MAX_CYCLES,
                  seed: int | None = None, bootstrap_truncation: bool = True,
                  render_mode: str | None = None, critic_state: bool = False, *,
-                 spec: EnvSpec | None = None, **options):
+                 spec: EnvSpec | None = None, **overrides):
         self.env_spec = build_spec(spec, scenario=scenario, num_envs=num_envs, max_cycles=max_cycles,
-                               **options)
+                               **overrides)
         seed = check_seed("seed", seed, n=self.env_spec.num_envs)  # world k is reset with seed + k
         bootstrap_truncation = check_bool("bootstrap_truncation", bootstrap_truncation)
         critic_state = check_bool("critic_state", critic_state)

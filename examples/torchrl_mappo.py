@@ -64,11 +64,12 @@ def build(env: InfoGatherTorchEnv, width: int = 64):
 
 
 def train(iterations: int = 2, num_envs: int = 8, frames: int = 320, epochs: int = 2, minibatch: int = 160,
-          lr: float = 3e-4, seed: int = 0, **options) -> list[dict]:
+          lr: float = 3e-4, seed: int = 0, **overrides) -> list[dict]:
     """Train for ``iterations`` collections of ``frames`` world-steps; returns one record each."""
     torch.manual_seed(seed)
-    options = {"max_cycles": 50, "n_state_samples": 64, "n_obs_samples": 64, "team_reward": True, **options}
-    env = InfoGatherTorchEnv(num_envs, **options)
+    overrides = {"max_cycles": 50, "n_state_samples": 64, "n_obs_samples": 64, "team_reward": True,
+                 **overrides}
+    env = InfoGatherTorchEnv(num_envs, **overrides)
     env.set_seed(seed)
     actor, critic = build(env)
     collector = Collector(env, actor, frames_per_batch=frames, total_frames=frames * iterations,

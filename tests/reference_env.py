@@ -60,13 +60,13 @@ class ReferenceEnv(ParallelEnv):
         team_reward: bool = False,
         centralized_reference: bool = False,
         failures: dict[str, int] | None = None,
-        **scenario_overrides: Any,
+        **overrides: Any,
     ):
         # InfoGatherEnv checks the options and builds the spaces; the oracle takes them over
         checked = InfoGatherEnv(
             scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
             team_reward=team_reward, centralized_reference=centralized_reference,
-            failures=failures, **scenario_overrides,
+            failures=failures, **overrides,
         )
         for name in ("scenario", "max_cycles", "render_mode", "reward_mode", "team_reward",
                      "centralized_reference", "possible_agents", "_index", "failures", "layout",

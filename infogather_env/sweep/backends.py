@@ -177,15 +177,15 @@ def _execute_ray(batches, jobs: int, address: str | None, on_done) -> None:
     started, reaper = False, None
     if not ray.is_initialized():
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        kwargs = {"include_dashboard": False, "logging_level": logging.ERROR,
-                  "log_to_driver": False}
+        init_kwargs = {"include_dashboard": False, "logging_level": logging.ERROR,
+                       "log_to_driver": False}
         main = threading.current_thread() is threading.main_thread()
         on_term = signal.getsignal(signal.SIGTERM) if main else None
         reaper = _Reaper() if address is None else None
         if address is None:  # "local": a new instance even if RAY_ADDRESS or `ray start` names one
-            ray.init(address="local", num_cpus=jobs, **kwargs)
+            ray.init(address="local", num_cpus=jobs, **init_kwargs)
         else:
-            ray.init(address=address, **kwargs)
+            ray.init(address=address, **init_kwargs)
         started = True
         if callable(on_term):  # Ray's driver aborts on SIGTERM; keep the caller's clean shutdown
             signal.signal(signal.SIGTERM, on_term)
