@@ -299,8 +299,9 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     reward_mode = _spec_view(lambda spec: spec.reward, "``\"utility\"`` or ``\"entropy_drop\"``")
     team_reward = _spec_view(lambda spec: spec.team_reward, "every robot gets the mean reward")
     centralized_reference = _spec_view(lambda spec: spec.centralized_reference, "the exact posterior is kept")
-    failures = _spec_view(lambda spec: {spec.agent_index[a]: k for a, k in spec.failures},
-                          "``{robot index: failure step}``")
+    failures = _spec_view(lambda spec: dict(spec.failures), "``{agent: failure step}``")
+    fail_step = _spec_view(lambda spec: spec.fail_step,
+                           "``(n_robots,)`` int64, each robot's failure step by index, 0 for never")
 
     # ------------------------------------------------------------------ spaces
     def _agent_index(self, agent, name: str = "agent") -> int:

@@ -69,7 +69,7 @@ class ReferenceEnv(ParallelEnv):
             failures=failures, **overrides,
         )
         for name in ("scenario", "max_cycles", "render_mode", "reward_mode", "team_reward",
-                     "centralized_reference", "possible_agents", "_index", "failures", "layout",
+                     "centralized_reference", "possible_agents", "_index", "fail_step", "layout",
                      "observation_spaces", "action_spaces", "state_space", "_utility_max"):
             setattr(self, name, getattr(checked, name))
         sc = self.scenario
@@ -199,7 +199,7 @@ class ReferenceEnv(ParallelEnv):
         rewards = {a: float(r[self._index[a]]) for a in live}
 
         # failures: the robot is terminated and leaves the network
-        failed = [i for i, k in self.failures.items() if k == self.num_steps and self.active[i]]
+        failed = [i for i, k in enumerate(self.fail_step) if k == self.num_steps and self.active[i]]
         for i in failed:
             self.active[i] = False
             self.physics.remove(i)

@@ -281,7 +281,8 @@ def test_any_option_is_kept_or_refused_alike_by_every_face(name, data):
         assert value is None or isinstance(value, str) and env.render_mode == value
     elif value is not None:  # failures
         assert all(isinstance(k, str) and is_int(s) for k, s in value.items())
-        assert env.failures == {env.possible_agents.index(a): int(s) for a, s in value.items()}
+        assert env.failures == {a: int(s) for a, s in value.items()}
+        assert {env.possible_agents[i]: int(s) for i, s in enumerate(env.fail_step) if s} == env.failures
 
 
 @settings(PROPERTY, max_examples=20)
