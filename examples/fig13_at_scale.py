@@ -44,7 +44,7 @@ def main(argv=None) -> None:
     for preset in args.presets.split(","):
         rows = run_sweep(preset, rounds, args.runs, args.steps, Path(args.out) / preset,
                          jobs=args.jobs, backend=args.backend, overrides=overrides,
-                         policy=POLICIES["gradient"])
+                         policy_factory=POLICIES["gradient"])
         print(f"\n{preset}: mean entropy [bits] (95 % interval) over {args.runs} runs")
         print("n_pi  " + "  ".join(f"k={k:<18}" for k in SNAPSHOTS if k <= args.steps))
         for nr in rounds:

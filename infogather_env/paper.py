@@ -46,7 +46,7 @@ def _episode_figure(scenario, name, snapshot_file, title, out, runs, steps, jobs
     wdir = _work_dir(work, name)
     summary = run_sweep(scenario, [nr], runs, steps, wdir, jobs=jobs, backend=backend, seed=seed,
                         overrides=overrides, progress=progress, centralized=True,
-                        policy=BaselinePolicy("gradient"))
+                        policy_factory=BaselinePolicy("gradient"))
     logs = load_runs(wdir)[nr]
     out = Path(out)
     paths = [out / f"{name}.png", out / snapshot_file]
@@ -148,7 +148,7 @@ def fig13(scenario: str = "swarm100", out="docs/figures", rounds: Sequence[int] 
     t0 = time.perf_counter()
     summary = run_sweep(scenario, list(rounds), runs, steps, wdir, jobs=jobs, backend=backend,
                         seed=seed, overrides=overrides, progress=progress,
-                        policy=BaselinePolicy("gradient"))
+                        policy_factory=BaselinePolicy("gradient"))
     wall = time.perf_counter() - t0
     out = Path(out)
     paths = [out / f"fig13_{scenario}.png"]

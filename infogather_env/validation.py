@@ -14,6 +14,8 @@ allowed range before anything is allocated or any state changes:
 - :func:`check_actions`: a command array of a given shape, finite, clipped to ``[-1, 1]``.
 - :func:`check_seed`: what ``gymnasium.utils.seeding.np_random`` accepts (``None`` or an
   integer ``>= 0`` of any size), numpy integers included.
+- :func:`renamed_keyword`: the value of a keyword given under its new name or, with a
+  ``DeprecationWarning``, its old one.
 - :class:`UnknownAgentError`: an agent id that is not one of the env's (``ValueError`` and,
   for dictionary-style callers, ``KeyError``).
 """
@@ -21,6 +23,7 @@ allowed range before anything is allocated or any state changes:
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -35,6 +38,7 @@ __all__ = [
     "check_real",
     "check_real_array",
     "check_seed",
+    "renamed_keyword",
 ]
 
 #: largest integer stored in the env's int64 step counters
@@ -211,3 +215,29 @@ def check_seed(seed, name: str = "seed") -> int | None:
     if not _is_int(seed) or seed < 0:
         raise ValueError(f"{name}: must be None or an integer >= 0, got {_describe(seed)}")
     return int(seed)
+
+
+def renamed_keyword(new_name: str, new, old_name: str, old, where: str):
+    """The value of a renamed keyword: ``new``, or ``old`` (not ``None``) with a ``DeprecationWarning``.
+
+    Parameters
+    ----------
+    new_name, old_name : str
+        The keyword's name now and before.
+    new, old
+        What the caller passed under each (``None``: not given).
+    where : str
+        The function taking it, for the messages.
+
+    Raises
+    ------
+    ValueError
+        Both names given (before anything else happens).
+    """
+    if old is None:
+        return new
+    if new is not None:
+        raise ValueError(f"{old_name}: the old name of {new_name}; give {new_name} alone")
+    warnings.warn(f"{where}: {old_name}= is deprecated, use {new_name}=", DeprecationWarning,
+                  stacklevel=3)
+    return old

@@ -31,7 +31,7 @@ def _format_table(rows: list[dict], steps: int) -> str:
     return "\n".join(lines)
 
 
-def sweep_command(args, policy: Callable) -> int:
+def sweep_command(args, policy_factory: Callable) -> int:
     """``infogather sweep SCENARIO --grid F=v1,v2 [--grid ...] --runs R --steps N --out DIR``.
 
     Parameters
@@ -40,7 +40,7 @@ def sweep_command(args, policy: Callable) -> int:
         ``scenario``, ``overrides`` (``FIELD=VALUE`` strings), ``grid`` (``FIELD=v1,v2``
         strings), ``rounds`` (comma-separated, or None), ``runs``, ``steps``, ``jobs``,
         ``backend``, ``address``, ``seed``, ``out``, ``centralized``.
-    policy : callable
+    policy_factory : callable
         The policy factory (the command line builds it from ``--policy``).
 
     Returns
@@ -62,8 +62,8 @@ def sweep_command(args, policy: Callable) -> int:
     t0 = time.perf_counter()
     rows = run_sweep(
         args.scenario, runs=args.runs, steps=args.steps, out=args.out, jobs=args.jobs,
-        backend=args.backend, address=args.address, policy=policy, seed=args.seed,
-        overrides=parse_overrides(args.overrides), progress=True,
+        backend=args.backend, address=args.address, policy_factory=policy_factory,
+        seed=args.seed, overrides=parse_overrides(args.overrides), progress=True,
         centralized=bool(args.centralized), grid=grid,
     )
     print(_format_table(rows, args.steps))

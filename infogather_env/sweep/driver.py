@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..runner import prepare_out
+from ..validation import renamed_keyword
 from . import backends
 from .claims import _claim_owner, _fs_now, _Heartbeat, _owns, _write_claim
 from .grid import _plan
@@ -41,7 +42,7 @@ def run_sweep(
     jobs: int = 1,
     backend: str = "local",
     address: str | None = None,
-    policy: Callable | None = None,
+    policy_factory: Callable | None = None,
     seed: int = 0,
     overrides: dict | None = None,
     progress: bool = True,
@@ -49,6 +50,7 @@ def run_sweep(
     *,
     grid: Mapping[str, Sequence] | None = None,
     env_options: dict | None = None,
+    policy: Callable | None = None,
 ) -> list[dict]:
     """Run (or finish) a Monte Carlo sweep over a grid of Scenario fields and summarize it.
 
@@ -69,7 +71,7 @@ def run_sweep(
     backend : {"local", "ray"}
     address : str, optional
         A Ray cluster's address (``backend="ray"``); default: start a local instance.
-    policy : callable
+    policy_factory : callable
         A policy factory ``(env, seed=None) -> policy`` that :func:`policy_identity` can
         identify (e.g. ``baselines.POLICIES["random"]``); picklable when ``jobs > 1`` or on Ray.
     seed : int
@@ -88,6 +90,8 @@ def run_sweep(
         Env options for every run (:data:`ENV_OPTIONS`): ``reward``, ``team_reward``,
         ``failures`` (``steps`` and ``centralized`` set ``max_cycles`` and
         ``centralized_reference``).
+    policy : callable, optional
+        Deprecated name of ``policy_factory`` (a ``DeprecationWarning``).
 
     Returns
     -------
@@ -106,9 +110,10 @@ def run_sweep(
         Invalid arguments (before anything runs), an ``out`` that is a file or cannot be
         created, or a read-only ``out`` in which runs are missing.
     """
+    policy_factory = renamed_keyword("policy_factory", policy_factory, "policy", policy, "run_sweep")
     grid = _grid_of(rounds, grid, overrides)
     overrides = dict(overrides or {})
-    axes, points, cells = _plan(scenario, grid, runs, steps, jobs, backend, address, policy, seed,
+    axes, points, cells = _plan(scenario, grid, runs, steps, jobs, backend, address, policy_factory, seed,
                                 overrides, centralized, env_options)
     out = check_path("out", out)
     writable = prepare_out(out, subdirs=("runs",), missing_ok_readonly=True)
@@ -121,7 +126,7 @@ def run_sweep(
     if writable:
         record = {"scenario": scenario, "runs": runs, "steps": steps, "seed": seed,
                   "overrides": overrides, "centralized": centralized,
-                  "env_options": env_options, "policy": policy}
+                  "env_options": env_options, "policy": policy_factory}
         _write_results(out, lock, rows, axes, points, cells, record)
     return rows
 

@@ -104,7 +104,7 @@ def _check_counts(runs, steps, jobs, seed) -> tuple[int, int, int, int]:
 def _check_policy(policy, workers: bool) -> None:
     if policy is None or isinstance(policy, str):
         raise ValueError(
-            f"policy: must be a policy factory (env, seed=None) -> policy (e.g. "
+            f"policy_factory: must be a policy factory (env, seed=None) -> policy (e.g. "
             f"baselines.POLICIES['gradient']; the command line takes names), got {policy!r}"
         )
     policy_identity(policy)  # raises for a factory that cannot be identified
@@ -112,7 +112,7 @@ def _check_policy(policy, workers: bool) -> None:
         try:
             pickle.dumps(policy)
         except Exception as err:  # noqa: BLE001 - any pickling failure
-            raise ValueError(f"policy: must be picklable to run in workers ({err})") from None
+            raise ValueError(f"policy_factory: must be picklable to run in workers ({err})") from None
 
 
 def _cells(scenario, axes, values, overrides) -> tuple[list[tuple], list]:

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..batch_rollout import run_episodes
 from ..serialize import canonical
+from ..validation import renamed_keyword
 from .claims import _HOST
 from .keys import RunSpec, _spec, policy_identity
 
@@ -120,9 +121,11 @@ def simulate_run(
     rounds: int | None = None,
     seed: int = 0,
     steps: int = 100,
-    policy: Callable | None = None,
+    policy_factory: Callable | None = None,
     centralized: bool = False,
     env_options: dict | None = None,
+    *,
+    policy: Callable | None = None,
 ) -> dict[str, np.ndarray]:
     """One run of a sweep, as arrays; a pure function of its arguments.
 
@@ -135,15 +138,17 @@ def simulate_run(
     rounds : int, optional
         ``n_consensus_rounds`` (shorthand for an override).
     seed : int
-        ``env.reset(seed)``, and ``policy(env, seed=seed)``.
+        ``env.reset(seed)``, and ``policy_factory(env, seed=seed)``.
     steps : int
         Episode length (``max_cycles``).
-    policy : callable
+    policy_factory : callable
         A policy factory ``(env, seed=None) -> policy`` (e.g. ``baselines.POLICIES[name]``).
     centralized : bool
         Track the exact centralized reference.
     env_options : dict, optional
         ``reward``, ``team_reward``, ``failures``.
+    policy : callable, optional
+        Deprecated name of ``policy_factory`` (a ``DeprecationWarning``).
 
     Returns
     -------
@@ -156,12 +161,14 @@ def simulate_run(
     """
     from ..scenarios import get
 
-    if policy is None or isinstance(policy, str):
-        raise ValueError(f"policy: must be a policy factory (env, seed=None) -> policy, got {policy!r}")
+    policy_factory = renamed_keyword("policy_factory", policy_factory, "policy", policy, "simulate_run")
+    if policy_factory is None or isinstance(policy_factory, str):
+        raise ValueError("policy_factory: must be a policy factory (env, seed=None) -> policy, "
+                         f"got {policy_factory!r}")
     overrides = dict(overrides or {})
     if rounds is not None:
         overrides["n_consensus_rounds"] = int(rounds)
     sc = get(scenario, **overrides)
     name = scenario if isinstance(scenario, str) else "custom"
-    return simulate_batch([_spec(sc, name, seed, steps, centralized, env_options or {}, policy,
+    return simulate_batch([_spec(sc, name, seed, steps, centralized, env_options or {}, policy_factory,
                                  sorted(overrides.items()))])[0]
