@@ -24,20 +24,21 @@ from .vector import engine_beside
 __all__ = ["contact_actions", "contact_bench"]
 
 
-def contact_actions(positions, bounds) -> np.ndarray:
+def contact_actions(positions, arena) -> np.ndarray:
     """Constant actions towards the middle of the arena's bottom wall, largest component 1.
 
     Parameters
     ----------
     positions : (..., n_robots, 2) float64
-    bounds : ((x_min, y_min), (x_max, y_max))
+    arena : ((x_min, y_min), (x_max, y_max))
+        The arena in use (``Scenario.bounds``).
 
     Returns
     -------
     actions : (..., n_robots, 2) float64
         In ``[-1, 1]``: fractions of ``max_speed``.
     """
-    (x_min, y_min), (x_max, _) = bounds
+    (x_min, y_min), (x_max, _) = arena
     towards = np.array([0.5 * (x_min + x_max), y_min]) - positions
     return towards / np.maximum(np.abs(towards).max(axis=-1, keepdims=True), 1e-12)
 
