@@ -112,7 +112,7 @@ observation, reward and infos (``alive = False``) on its failing step, then leav
 
 ``InfoGatherEnv(scenario="indoor", max_cycles=200, render_mode=None, reward="utility",
 team_reward=False, centralized_reference=False, failures=None, threads=None, *, spec=None,
-**scenario_overrides)``: ``scenario`` is a preset's name or a ``Scenario``; keyword overrides
+**overrides)``: ``scenario`` is a preset's name or a ``Scenario``; keyword overrides
 replace its fields. The keywords make the env's :class:`~infogather_env.spec.EnvSpec`
 (``EnvSpec.make``, which checks them all); ``spec=`` gives one instead (``num_envs = 1``), and
 then the keywords that it holds (scenario, env options, Scenario fields) are a ``ValueError``
@@ -269,11 +269,11 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
         threads: int | None = None,
         *,
         spec: EnvSpec | None = None,
-        **scenario_overrides: Any,
+        **overrides: Any,
     ):
         self.spec = faces.build_spec(
             spec, scenario=scenario, max_cycles=max_cycles, reward=reward, team_reward=team_reward,
-            centralized_reference=centralized_reference, failures=failures, **scenario_overrides,
+            centralized_reference=centralized_reference, failures=failures, **overrides,
         )
         if self.spec.num_envs != 1:
             raise ValueError(f"num_envs: the single env has one world, got {self.spec.num_envs}; "
@@ -299,8 +299,9 @@ class InfoGatherEnv(ParallelEnv, EzPickle):
     reward_mode = _spec_view(lambda spec: spec.reward, "``\"utility\"`` or ``\"entropy_drop\"``")
     team_reward = _spec_view(lambda spec: spec.team_reward, "every robot gets the mean reward")
     centralized_reference = _spec_view(lambda spec: spec.centralized_reference, "the exact posterior is kept")
-    failures = _spec_view(lambda spec: {spec.agent_index[a]: k for a, k in spec.failures},
-                          "``{robot index: failure step}``")
+    failures = _spec_view(lambda spec: dict(spec.failures), "``{agent: failure step}``")
+    fail_step = _spec_view(lambda spec: spec.fail_step,
+                           "``(n_robots,)`` int64, each robot's failure step by index, 0 for never")
 
     # ------------------------------------------------------------------ spaces
     def _agent_index(self, agent, name: str = "agent") -> int:

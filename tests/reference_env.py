@@ -60,16 +60,16 @@ class ReferenceEnv(ParallelEnv):
         team_reward: bool = False,
         centralized_reference: bool = False,
         failures: dict[str, int] | None = None,
-        **scenario_overrides: Any,
+        **overrides: Any,
     ):
         # InfoGatherEnv checks the options and builds the spaces; the oracle takes them over
         checked = InfoGatherEnv(
             scenario=scenario, max_cycles=max_cycles, render_mode=render_mode, reward=reward,
             team_reward=team_reward, centralized_reference=centralized_reference,
-            failures=failures, **scenario_overrides,
+            failures=failures, **overrides,
         )
         for name in ("scenario", "max_cycles", "render_mode", "reward_mode", "team_reward",
-                     "centralized_reference", "possible_agents", "_index", "failures", "layout",
+                     "centralized_reference", "possible_agents", "_index", "fail_step", "layout",
                      "observation_spaces", "action_spaces", "state_space", "_utility_max"):
             setattr(self, name, getattr(checked, name))
         sc = self.scenario
@@ -206,7 +206,7 @@ class ReferenceEnv(ParallelEnv):
         rewards = {a: float(r[self._index[a]]) for a in live}
 
         # failures: the robot is terminated and leaves the network
-        failed = [i for i, k in self.failures.items() if k == self.num_steps and self.active[i]]
+        failed = [i for i, k in enumerate(self.fail_step) if k == self.num_steps and self.active[i]]
         for i in failed:
             self.active[i] = False
             self.physics.remove(i)
