@@ -12,7 +12,7 @@ from infogather_env.cli import main
 
 TINY = ["--set", "n_state_samples=40", "--set", "n_obs_samples=40"]
 ENV = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg",
-           PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+           PYTHONPATH=str(Path(__file__).resolve().parents[2]))
 
 
 def _refused(capsys, argv, *words):

@@ -9,7 +9,7 @@ nbclient = pytest.importorskip("nbclient")
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("supersuit")
 
-NOTEBOOK = Path(__file__).resolve().parent.parent / "notebooks" / "03_train_ppo.ipynb"
+NOTEBOOK = Path(__file__).resolve().parents[2] / "notebooks" / "03_train_ppo.ipynb"
 
 TINY_PARAMETERS = """\
 TIMESTEPS = 320

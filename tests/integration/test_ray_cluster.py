@@ -33,7 +33,7 @@ pytestmark = [
 RAY = Path(sys.executable).with_name("ray")
 ENV = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg", RAY_USAGE_STATS_ENABLED="0",
            PYTHONUNBUFFERED="1",  # a SIGKILLed sweep has printed what it printed
-           PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+           PYTHONPATH=str(Path(__file__).resolve().parents[2]))
 CLI = [sys.executable, "-m", "infogather_env.cli"]
 SWEEP = ["sweep", "indoor", "--grid", "n_robots=1,2", "--steps", "3",
          "--set", "n_state_samples=16", "--set", "n_obs_samples=16"]

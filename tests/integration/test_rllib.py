@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("ray.rllib")
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "rllib_ppo.py"
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "rllib_ppo.py"
 TINY = dict(n_state_samples=50, n_obs_samples=50)
 
 

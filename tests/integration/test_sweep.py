@@ -23,7 +23,7 @@ TINY_ARGS = ["--set", "n_state_samples=60", "--set", "n_obs_samples=60"]
 GRADIENT = BaselinePolicy("gradient")
 RANDOM = BaselinePolicy("random")
 ENV = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg",
-           PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+           PYTHONPATH=str(Path(__file__).resolve().parents[2]))
 CLI = [sys.executable, "-m", "infogather_env.cli"]
 
 

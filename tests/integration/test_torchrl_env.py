@@ -95,7 +95,7 @@ def test_bad_seeds_are_refused():
 
 
 def test_the_mappo_example_trains():
-    path = Path(__file__).resolve().parents[1] / "examples" / "torchrl_mappo.py"
+    path = Path(__file__).resolve().parents[2] / "examples" / "torchrl_mappo.py"
     spec = importlib.util.spec_from_file_location("torchrl_mappo", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

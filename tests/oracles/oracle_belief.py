@@ -2,9 +2,9 @@
 
 The plain array forms of ``sensors.sample_observations`` / ``observation_log_likelihood`` and
 of ``belief``'s index draws, eq. (21), SIR (Algorithm 2), marginals and entropy, drawing from
-the generator in the same order and shapes as the package. ``tests/test_obs_kernels.py``
+the generator in the same order and shapes as the package. ``tests/unit/test_obs_kernels.py``
 compares the kernels with them (float64 within 1e-12 relative, integers exactly) and
-``tests/reference_env.py`` runs the single environment's timeline on them.
+``tests/oracles/reference_env.py`` runs the single environment's timeline on them.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Plain numpy forms of the compiled consensus kernels: the oracles of tests/test_consensus_kernels.py.
+"""Plain numpy forms of the compiled consensus kernels: the oracles of tests/unit/test_consensus_kernels.py.
 
 ``disk_graphs`` is the engine's per-world disk graph and ``world_consensus`` the batched dense
 consensus as the package computed them before the kernels (``infogather_env._consensus_kernels``).

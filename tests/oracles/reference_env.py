@@ -4,8 +4,8 @@
 This module keeps the plain form the package had before that: one world, the kernels called on
 the participating robots' rows, every step of Algorithm 1 spelled out in order, a
 ``RobotPhysics`` pymunk space; the observations, eq. (21), SIR, marginals and entropy are the
-numpy oracles of ``tests/oracle_belief.py``, not the package's compiled kernels.
-``tests/test_reference.py`` and ``tests/test_vector_env.py`` check the engine against it step
+numpy oracles of ``tests/oracles/oracle_belief.py``, not the package's compiled kernels.
+``tests/unit/test_vector_env.py`` and ``tests/unit/test_physics.py`` check the engine against it step
 by step (observations, rewards, infos, ``state()``), so the engine's batching, world streams,
 masks and kernels have an independent reference. Not shipped with the package.
 """
@@ -16,7 +16,6 @@ from typing import Any
 
 import gymnasium
 import numpy as np
-import oracle_belief as oracle
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
@@ -27,6 +26,7 @@ from infogather_env.exact import FactoredFilter
 from infogather_env.physics import RobotPhysics
 from infogather_env.scenarios import Scenario, start_positions
 from infogather_env.world import evolve_truth, sample_truth
+from tests.oracles import oracle_belief as oracle
 
 __all__ = ["ReferenceEnv"]
 

@@ -9,7 +9,8 @@ Coverage checks itself: ``WIRING`` maps every field and option to the tests that
 ``@wires(...)`` decorator), and ``test_every_field_and_option_has_a_wiring_test`` fails as soon
 as a Scenario field or an ``InfoGatherEnv`` keyword has no entry. A new field gets its entry with
 one line: ``@wires("new_field")`` above the test here that exercises it, or, for a test in another
-module, ``"new_field": "test_module.py::test_name",`` in ``WIRED_ELSEWHERE``.
+module, ``"new_field": "tier/test_module.py::test_name",`` (its path under ``tests/``) in
+``WIRED_ELSEWHERE``.
 """
 
 import dataclasses
@@ -27,13 +28,13 @@ from infogather_env.scenarios import Scenario
 from infogather_env.world import Partition
 
 WIRING: dict[str, list] = {}
-#: fields guarded by a test in another module: field -> "test_module.py::test_name"
+#: fields guarded by a test in another module: field -> "tier/test_module.py::test_name" under tests/
 WIRED_ELSEWHERE: dict[str, str] = {
-    "dtype": "test_information.py::test_float32_env_over_100_indoor_steps",
-    "release_interval": "test_release.py::test_unreleased_robots_neither_move_sense_nor_communicate",
-    "resample_sensors": "test_release.py::test_resample_sensors_draws_pairs_from_the_set_at_every_reset",
-    "sampled_estimator": "test_fusion.py::test_shared_draws_and_tempering_restore_the_sign_in_part",
-    "threads": "test_consensus_kernels.py::test_results_are_bit_identical_on_one_and_two_threads",
+    "dtype": "theory/test_information.py::test_float32_env_over_100_indoor_steps",
+    "release_interval": "unit/test_release.py::test_unreleased_robots_neither_move_sense_nor_communicate",
+    "resample_sensors": "unit/test_release.py::test_resample_sensors_draws_pairs_from_the_set_at_every_reset",
+    "sampled_estimator": "theory/test_fusion.py::test_shared_draws_and_tempering_restore_the_sign_in_part",
+    "threads": "unit/test_consensus_kernels.py::test_results_are_bit_identical_on_one_and_two_threads",
 }
 
 
@@ -207,7 +208,7 @@ def test_every_field_and_option_has_a_wiring_test():
             assert test.__name__.startswith("test_") and module.get(test.__name__) is test, name
     for name, node in WIRED_ELSEWHERE.items():  # the named test exists
         path, test = node.split("::")
-        source = (Path(__file__).parent / path).read_text()
+        source = (Path(__file__).parents[1] / path).read_text()
         assert test.startswith("test_") and re.search(rf"^def {test}\(", source, re.M), (name, node)
 
 

@@ -1,11 +1,11 @@
 import itertools
 
 import numpy as np
-import oracle_information as oracle
 import pytest
 
 from infogather_env import belief, consensus, information, scenarios, sensors
 from infogather_env.world import Partition
+from tests.oracles import oracle_information as oracle
 
 LOG2E = information.LOG2E
 
@@ -535,10 +535,9 @@ def test_chain_groups_cover_the_cells_with_small_tables():
 
 
 THREADS_SCRIPT = """
-import hashlib, sys
-sys.path.insert(0, {tests!r})
+import hashlib
 import numpy as np
-from test_information import footprint_case
+from tests.theory.test_information import footprint_case
 from infogather_env import information
 digest = hashlib.sha256()
 for V, big, scale in [(2, True, 1.0), (3, False, 1.0), (2, False, 2000.0)]:
@@ -557,14 +556,12 @@ def test_kernels_are_bit_for_bit_independent_of_the_thread_count():
     import subprocess
     import sys
 
-    tests = str(pathlib.Path(__file__).parent)
-    code = THREADS_SCRIPT.format(tests=tests)
-    root = str(pathlib.Path(__file__).parent.parent)
+    root = str(pathlib.Path(__file__).resolve().parents[2])
     out = []
     for threads in ("1", "2"):
         env = dict(os.environ, NUMBA_NUM_THREADS=threads,
                    PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
-        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+        run = subprocess.run([sys.executable, "-c", THREADS_SCRIPT], env=env, capture_output=True, text=True,
                              check=True)
         out.append(run.stdout.strip())
     assert len(out[0]) == 64 and out[0] == out[1]

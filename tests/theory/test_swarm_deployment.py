@@ -8,7 +8,7 @@ paper's transition model (stay 0.99, Table II) each prediction step gives the vi
 ~H(0.01) = 0.08 bits, so re-observing it stays worth something. The saturated controller (gain
 10, U = [-0.1, 0.1]^2) keeps the robots that are still in reach of the cell moving, new cells
 enter their footprints and the swarm spreads. That the fused start's first gradients point
-away from the cell for many robots (the stalls at 100 robots) is tests/test_fusion.py.
+away from the cell for many robots (the stalls at 100 robots) is tests/theory/test_fusion.py.
 """
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""The compiled consensus of many small networks against its numpy oracles (tests/oracle_consensus.py).
+"""The compiled consensus of many small networks against its numpy oracles (``oracle_consensus``).
 
 Disk graphs, weights ``psi`` (eq. 15, 17) and ``log pi`` (eq. 18 in log form) per world, the
 reuse of ``psi`` between a step's observed and next sampled consensus, and the independence of
@@ -11,14 +11,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import oracle_consensus as oracle
 import pytest
 import scipy.sparse as sp
 
 from infogather_env import consensus, engine, infogather_v0
+from tests.oracles import oracle_consensus as oracle
 
 ROUNDS = (0, 1, 3, 10)
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def random_worlds(seed, n_worlds=6, n=9, radius=2.0, present=0.8, features=(4, 3)):
@@ -283,7 +283,7 @@ _THREADS_SCRIPT = r"""
 import sys
 import numba
 import numpy as np
-import oracle_consensus as oracle
+from tests.oracles import oracle_consensus as oracle
 from infogather_env import _consensus_kernels as kernels, consensus, engine, infogather_v0
 
 assert numba.config.NUMBA_NUM_THREADS == 2, numba.config.NUMBA_NUM_THREADS
@@ -347,7 +347,7 @@ print("same")
 def test_results_are_bit_identical_on_one_and_two_threads():
     """NUMBA_NUM_THREADS=2 in a fresh process: kernels at 1 and 2 threads, envs at threads=1, 2."""
     env = {**os.environ, "NUMBA_NUM_THREADS": "2",
-           "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "tests"), os.environ.get("PYTHONPATH", "")])}
+           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     done = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], env=env, capture_output=True, text=True,
                           timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]

@@ -123,7 +123,7 @@ def test_pickle_after_reset_is_a_fresh_env(make_env):
 
     A pickled copy made mid-episode is therefore a fresh environment; a later reset(seed) on it
     reproduces the original's reset(seed) exactly. (``copy.deepcopy`` copies the episode itself:
-    tests/test_bad_input.py checks that both copies then continue identically.)
+    tests/properties/test_bad_input.py checks that both copies then continue identically.)
     """
     env = make_env(max_cycles=20)
     env.reset(seed=2)

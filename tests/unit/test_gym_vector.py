@@ -9,7 +9,7 @@ from infogather_env.gym_vector import CentralizedVectorEnv
 
 TINY = dict(max_cycles=6, n_state_samples=30, n_obs_samples=30)
 # the vector env equals the parallel env to float32 rounding in the consensus products
-# (tests/test_vector_env.py); a reward sums five robots' rewards
+# (tests/unit/test_vector_env.py); a reward sums five robots' rewards
 RTOL, ATOL = 2e-6, 1e-6
 
 

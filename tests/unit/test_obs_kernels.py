@@ -1,6 +1,6 @@
 """The compiled observation, likelihood, SIR and marginal kernels against their numpy oracles.
 
-``tests/oracle_belief.py`` holds the plain numpy forms; each test feeds both the same generator
+``tests/oracles/oracle_belief.py`` holds the plain numpy forms; each test feeds both the same generator
 seed (or the same drawn numbers) and compares: integers exactly, float64 within 1e-12 relative,
 and the generators' states afterwards (the same draws in the same order and shapes).
 """
@@ -12,10 +12,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import oracle_belief as oracle
 import pytest
 
 from infogather_env import belief, scenarios, sensors
+from tests.oracles import oracle_belief as oracle
 
 RTOL = 1e-12
 CENTERS = scenarios.get("indoor").partition.centers  # 10 cells, neighbours 2 m apart
@@ -278,7 +278,7 @@ print(numba.get_num_threads(), h.hexdigest())
 
 def test_results_do_not_depend_on_the_thread_count():
     """The same episodes with NUMBA_NUM_THREADS = 1 and 2: every array bit for bit."""
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     digests = []
     for threads in ("1", "2"):
         env = {**os.environ, "NUMBA_NUM_THREADS": threads, "PYTHONPATH": str(root)}

@@ -7,14 +7,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import oracle_physics as oracle
 import pytest
 
 from infogather_env import _physics_kernels as kernels
 from infogather_env import scenarios
 from infogather_env.physics import BatchedPhysics, RobotPhysics
+from tests.oracles import oracle_physics as oracle
 
-TESTS = Path(__file__).resolve().parent
+REPO = Path(__file__).resolve().parents[2]
 
 ARENA = ((0.0, 0.0), (10.0, 10.0))
 TOL = 1e-9
@@ -576,8 +576,8 @@ def test_deepcopy_mid_contact_continues_identically():
 _THREADS_SCRIPT = r"""
 import numba
 import numpy as np
-import oracle_physics as oracle
-from test_physics import ARENA, jammed_crowds, one_point_release, project, wall_crowds
+from tests.oracles import oracle_physics as oracle
+from tests.unit.test_physics import ARENA, jammed_crowds, one_point_release, project, wall_crowds
 from infogather_env import _physics_kernels as kernels
 from infogather_env.physics import BatchedPhysics
 
@@ -608,7 +608,7 @@ print("same")
 def test_kernels_are_bit_identical_on_one_and_two_threads():
     """NUMBA_NUM_THREADS=2 in a fresh process: projection, contact test and steps at 1 and 2 threads."""
     env = {**os.environ, "NUMBA_NUM_THREADS": "2",
-           "PYTHONPATH": os.pathsep.join([str(TESTS.parent), str(TESTS), os.environ.get("PYTHONPATH", "")])}
+           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     done = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], env=env, capture_output=True, text=True,
                           timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -626,8 +626,8 @@ def test_physics_substeps_is_bounded():
 def test_vector_env_worlds_in_contact_follow_the_reference_env(start):
     # robots packed at the radius (center) or released at one point: contacts from the first step,
     # each world of vector_env against ReferenceEnv (a RobotPhysics) with its seed
-    from reference_env import ReferenceEnv
-    from test_vector_env import SMALL, check_against_singles
+    from tests.oracles.reference_env import ReferenceEnv
+    from tests.unit.test_vector_env import SMALL, check_against_singles
 
     venv, singles = check_against_singles(3, 15, single=ReferenceEnv, scenario="indoor", start=start,
                                           failures={"robot_2": 6}, **SMALL)

@@ -2,14 +2,14 @@
 
 ``parallel_env`` is itself the engine's one-world case, so the main oracle test also runs each
 world against ``reference_env.ReferenceEnv``, the single environment's timeline written out
-without the engine (tests/reference_env.py).
+without the engine (tests/oracles/reference_env.py).
 """
 
 import numpy as np
 import pytest
-from reference_env import ReferenceEnv
 
 from infogather_env import InfoGatherVectorEnv, infogather_v0
+from tests.oracles.reference_env import ReferenceEnv
 
 SMALL = {"n_state_samples": 60, "n_obs_samples": 60}
 # float32 observations of the same float64 numbers, up to rounding in the consensus products

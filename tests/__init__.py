@@ -1,0 +1,1 @@
+"""The test suite of infogather_env (tiers: tests/TIERS.md)."""

@@ -1,0 +1,1 @@
+"""Plain numpy forms of the compiled kernels and the single environment written out without the engine."""

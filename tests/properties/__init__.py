@@ -1,0 +1,1 @@
+"""Property tests: claims over every input, every Scenario field, every option and every face."""

@@ -1,0 +1,1 @@
+"""The paper's mathematics: lemmas and theorems, closed forms, finite differences, exact Bayes filters."""

@@ -1,0 +1,1 @@
+"""Unit tests: one module or face of the package at a time, compiled kernels against their oracles."""
