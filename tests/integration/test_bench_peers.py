@@ -8,7 +8,7 @@ import pytest
 from infogather_env import bench_peers
 
 # Tiny budgets: a few timed steps after a short warm-up; the wall budget is only a safety net.
-TINY = dict(seconds=30.0, max_steps=5, warmup_steps=2)
+BUDGET = dict(seconds=30.0, max_steps=5, warmup_steps=2)
 
 
 def _check_ok_row(row, peer, n_agents, num_envs):
@@ -16,7 +16,7 @@ def _check_ok_row(row, peer, n_agents, num_envs):
     assert row["peer"] == peer
     assert row["n_agents"] == n_agents
     assert row["num_envs"] == num_envs
-    assert row["steps"] == TINY["max_steps"]
+    assert row["steps"] == BUDGET["max_steps"]
     # the accounting: one step is every agent of every world acting once
     assert row["agent_steps"] == row["steps"] * n_agents * num_envs
     for key in ("agent_steps_per_s", "us_per_agent_step", "wall_agent_steps_per_s"):
@@ -36,14 +36,14 @@ def _require(distribution):
 
 
 def test_pursuit_rate():  # PettingZoo is a core dependency: never skipped
-    row = bench_peers.bench_pursuit(**TINY)
+    row = bench_peers.bench_pursuit(**BUDGET)
     _check_ok_row(row, "pursuit", n_agents=8, num_envs=1)
     assert row["env"] == bench_peers.newest_module("pettingzoo.sisl", "pursuit")
 
 
 def test_simple_spread_rate():
     _require("mpe2")
-    row = bench_peers.bench_simple_spread(**TINY)
+    row = bench_peers.bench_simple_spread(**BUDGET)
     _check_ok_row(row, "simple_spread", n_agents=3, num_envs=1)
     assert row["env"] == bench_peers.newest_module("mpe2", "simple_spread")
 
@@ -60,7 +60,7 @@ def test_transport_rate_and_torch_threads_restored():
     _require("vmas")
     import torch
     before = torch.get_num_threads()
-    _check_ok_row(bench_peers.bench_transport(**TINY, num_envs=32), "transport", n_agents=4, num_envs=32)
+    _check_ok_row(bench_peers.bench_transport(**BUDGET, num_envs=32), "transport", n_agents=4, num_envs=32)
     assert torch.get_num_threads() == before
 
 
@@ -72,7 +72,7 @@ def test_transport_rate_and_torch_threads_restored():
 def test_missing_peer_gives_a_row(monkeypatch, bench, modules):
     for name in modules:  # None in sys.modules makes `import name` raise ImportError
         monkeypatch.setitem(sys.modules, name, None)
-    row = bench(**TINY)
+    row = bench(**BUDGET)
     assert row["status"].startswith("not installed")
     assert row["agent_steps_per_s"] is None and row["steps"] == 0
 

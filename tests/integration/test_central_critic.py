@@ -12,25 +12,25 @@ from baselines import ppo  # noqa: E402
 from baselines.engine_vec_env import engine_vec_env_class  # noqa: E402
 from infogather_env import infogather_v0  # noqa: E402
 from infogather_env.cli import main  # noqa: E402
+from tests.configs import SHORT  # noqa: E402
 
-TINY = dict(max_cycles=6, n_state_samples=30, n_obs_samples=30)
 TRAIN_PPO = dict(n_steps=32, batch_size=80, n_epochs=2)
 
 
 def test_vector_env_final_state_is_the_single_envs_last_state():
     """The oracle: world k's ended-episode state() equals parallel_env(seed s + k)'s last."""
-    vec = infogather_v0.vector_env(2, **TINY)
+    vec = infogather_v0.vector_env(2, **SHORT)
     vec.reset(seed=5)
-    singles = [infogather_v0.parallel_env(**TINY) for _ in range(2)]
+    singles = [infogather_v0.parallel_env(**SHORT) for _ in range(2)]
     for k, env in enumerate(singles):
         env.reset(seed=5 + k)
     rng = np.random.default_rng(1)
-    for step in range(TINY["max_cycles"]):
+    for step in range(SHORT["max_cycles"]):
         a = rng.uniform(-1, 1, (2, 5, 2))
         _, _, _, _, infos = vec.step(a)
         for k, env in enumerate(singles):
             env.step({ag: a[k, i] for i, ag in enumerate(env.possible_agents)})
-        if step < TINY["max_cycles"] - 1:
+        if step < SHORT["max_cycles"] - 1:
             assert "final_state" not in infos
     assert infos["_final"].all()
     for k, env in enumerate(singles):
@@ -42,7 +42,7 @@ def test_vector_env_final_state_is_the_single_envs_last_state():
 @pytest.mark.parametrize("failures", [None, {"robot_2": 3}])
 def test_critic_slots_are_obs_then_their_worlds_state(failures):
     """Every slot row is [the plain adapter's row, its world's state()], across two episodes."""
-    kw = dict(TINY, failures=failures)
+    kw = dict(SHORT, failures=failures)
     vec = engine_vec_env_class()("indoor", num_envs=3, seed=11, critic_state=True, **kw)
     plain = engine_vec_env_class()("indoor", num_envs=3, seed=11, **kw)
     ref = infogather_v0.vector_env(3, **kw)
@@ -81,12 +81,12 @@ def test_critic_slots_are_obs_then_their_worlds_state(failures):
 
 def test_critic_state_and_centralized_critic_refuse_bad_values():
     with pytest.raises(ValueError, match="critic_state"):
-        engine_vec_env_class()("indoor", num_envs=1, critic_state="yes", **TINY)
+        engine_vec_env_class()("indoor", num_envs=1, critic_state="yes", **SHORT)
     with pytest.raises(ValueError, match="centralized_critic"):
         ppo.train("indoor", total_timesteps=10, backend="supersuit", centralized_critic=True,
-                  **TINY)
+                  **SHORT)
     with pytest.raises(ValueError, match="centralized_critic"):
-        ppo.train("indoor", total_timesteps=10, centralized_critic=1, **TINY)
+        ppo.train("indoor", total_timesteps=10, centralized_critic=1, **SHORT)
 
 
 def test_the_actor_reads_only_obs_and_the_critic_reads_the_state():
@@ -95,7 +95,7 @@ def test_the_actor_reads_only_obs_and_the_critic_reads_the_state():
 
     from baselines.central_critic import CentralCriticPolicy
 
-    venv = engine_vec_env_class()("indoor", num_envs=2, seed=0, critic_state=True, **TINY)
+    venv = engine_vec_env_class()("indoor", num_envs=2, seed=0, critic_state=True, **SHORT)
     d = venv.actor_dim
     model = PPO(CentralCriticPolicy, venv, seed=0, n_steps=8, batch_size=40, device="cpu",
                 policy_kwargs={"actor_dim": d, "net_arch": [16, 16]})

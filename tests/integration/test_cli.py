@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 from infogather_env.cli import main
+from tests.configs import TINY, cli_args
 
-TINY = ["--set", "n_state_samples=40", "--set", "n_obs_samples=40"]
+TINY_ARGS = cli_args(TINY)
 ENV = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg",
            PYTHONPATH=str(Path(__file__).resolve().parents[2]))
 
@@ -75,15 +76,15 @@ def test_sweep_refuses_bad_runs_grids_and_outs(capsys, tmp_path, a_file):
     _refused(capsys, [*base, "--seed", "-1"], "seed")
     _refused(capsys, [*base, "--policy", "greedy"], "greedy")
     assert not out.exists()
-    _refused(capsys, ["sweep", "indoor", "--out", str(a_file), *TINY], "is a file")
-    _refused(capsys, ["sweep", "indoor", "--out", str(a_file / "sub"), *TINY], "cannot create")
+    _refused(capsys, ["sweep", "indoor", "--out", str(a_file), *TINY_ARGS], "is a file")
+    _refused(capsys, ["sweep", "indoor", "--out", str(a_file / "sub"), *TINY_ARGS], "cannot create")
 
 
 def test_run_refuses_a_read_only_out(tmp_path):
     out = tmp_path / "ro"
     out.mkdir()
     argv = [sys.executable, "-m", "infogather_env.cli", "run", "indoor", "--steps", "2", "--no-gif",
-            "--out", str(out), *TINY]
+            "--out", str(out), *TINY_ARGS]
     if os.geteuid() != 0:
         os.chmod(out, 0o555)
         cmd = argv
@@ -175,9 +176,9 @@ def test_a_poisoned_pickle_never_runs_without_the_opt_in(capsys, tmp_path, poiso
     for argv in (["eval", str(run), "--against", "static", "--out", out],
                  ["eval", str(run / "model.zip"), "--against", "static", "--out", out],
                  ["run", "indoor", "--policy", str(run), "--steps", "2", "--no-gif", "--out", out,
-                  *TINY],
+                  *TINY_ARGS],
                  ["sweep", "indoor", "--policy", str(run), "--runs", "1", "--steps", "2",
-                  "--rounds", "0", "--out", out, *TINY]):
+                  "--rounds", "0", "--out", out, *TINY_ARGS]):
         _refused(capsys, argv, "--trust-pickle", "trust_pickle=True", str(run))
         assert not marker.exists(), argv
     assert not (tmp_path / "out").exists()  # refused before anything was made
@@ -190,7 +191,7 @@ def test_the_poison_is_live_with_the_opt_in(tmp_path):
     run.mkdir()
     _poisoned_model_zip(run / "model.zip", marker)
     rc = main(["run", "indoor", "--policy", str(run), "--trust-pickle", "--steps", "2", "--no-gif",
-               "--out", str(tmp_path / "out"), *TINY])
+               "--out", str(tmp_path / "out"), *TINY_ARGS])
     assert rc == 2 and marker.read_text() == "ran"  # ran, then SB3 found no model in it
 
 
@@ -244,17 +245,17 @@ def test_run_and_sweep_refuse_a_policy_of_another_layout_of_the_same_width(capsy
     foreign = _data_policy_file(tmp_path / "six_cells.npz", other)
     out = tmp_path / "out"
     for argv in (["run", "indoor", "--policy", str(foreign), "--steps", "2", "--no-gif",
-                  "--out", str(out), *TINY],
+                  "--out", str(out), *TINY_ARGS],
                  ["sweep", "indoor", "--policy", str(foreign), "--runs", "1", "--steps", "2",
-                  "--rounds", "0", "--out", str(out), *TINY]):
+                  "--rounds", "0", "--out", str(out), *TINY_ARGS]):
         _refused(capsys, argv, "observation layout does not match", "marginals: policy")
     assert not list(out.glob("*.png")) and not list(out.glob("runs/*.npz"))  # nothing ran
     # the same kind of file with the env's own layout runs on both paths
     own = _data_policy_file(tmp_path / "indoor.npz", indoor)
     assert main(["run", "indoor", "--policy", str(own), "--steps", "2", "--no-gif",
-                 "--out", str(out), *TINY]) == 0
+                 "--out", str(out), *TINY_ARGS]) == 0
     assert main(["sweep", "indoor", "--policy", str(own), "--runs", "1", "--steps", "2",
-                 "--rounds", "0", "--out", str(out / "sweep"), *TINY]) == 0
+                 "--rounds", "0", "--out", str(out / "sweep"), *TINY_ARGS]) == 0
 
 
 def test_train_and_eval_refuse_an_out_that_is_a_file(capsys, a_file):
@@ -288,7 +289,7 @@ def test_the_console_script_refuses_a_poisoned_folder_too(tmp_path, poisoned):
     run, marker = poisoned
     for argv in (["eval", str(run), "--against", "static"],
                  ["sweep", "indoor", "--policy", str(run), "--runs", "1", "--steps", "2",
-                  "--out", str(tmp_path / "out"), *TINY]):
+                  "--out", str(tmp_path / "out"), *TINY_ARGS]):
         r = subprocess.run([sys.executable, "-m", "infogather_env.cli", *argv], env=ENV,
                            capture_output=True, text=True, timeout=300)
         assert r.returncode == 2 and "--trust-pickle" in r.stderr, r.stderr
@@ -356,9 +357,9 @@ def test_integer_flags_out_of_range_are_refused_naming_the_flag(capsys, tmp_path
 
 def test_the_largest_seeds_still_run(capsys, tmp_path):
     assert main(["run", "indoor", "--seed", str(2**63 - 1), "--steps", "1", "--no-gif",
-                 "--no-centralized", "--out", str(tmp_path / "run"), *TINY]) == 0
+                 "--no-centralized", "--out", str(tmp_path / "run"), *TINY_ARGS]) == 0
     assert main(["sweep", "indoor", "--seed", str(2**63 - 2), "--runs", "2", "--steps", "1",
-                 "--rounds", "0", "--out", str(tmp_path / "sweep"), *TINY]) == 0
+                 "--rounds", "0", "--out", str(tmp_path / "sweep"), *TINY_ARGS]) == 0
     capsys.readouterr()
 
 
@@ -392,7 +393,7 @@ def test_run_refuses_a_directory_where_it_writes_a_file(capsys, tmp_path):
     out = tmp_path / "out"
     (out / "episode.csv").mkdir(parents=True)
     _refused_before_work(capsys, ["run", "indoor", "--steps", "2", "--no-gif", "--out", str(out),
-                                  *TINY], "--out", "episode.csv", "not a file")
+                                  *TINY_ARGS], "--out", "episode.csv", "not a file")
     assert sorted(p.name for p in out.iterdir()) == ["episode.csv"]  # nothing was written
 
 

@@ -7,8 +7,7 @@ pytest.importorskip("stable_baselines3")
 
 from baselines.engine_vec_env import engine_vec_env_class, make_engine_vec_env  # noqa: E402
 from infogather_env import infogather_v0  # noqa: E402
-
-TINY = dict(max_cycles=6, n_state_samples=30, n_obs_samples=30)
+from tests.configs import SHORT, TINY  # noqa: E402
 
 
 def _actions(rng, n):
@@ -18,7 +17,7 @@ def _actions(rng, n):
 @pytest.mark.parametrize("failures", [None, {"robot_2": 3}, {f"robot_{i}": 4 for i in range(5)}])
 def test_slots_are_the_vector_envs_arrays_with_sb3s_episode_ends(failures):
     """The vector env is the oracle: every slot, every step, across two episode boundaries."""
-    kw = dict(TINY, failures=failures)
+    kw = dict(SHORT, failures=failures)
     vec = engine_vec_env_class()("indoor", num_envs=3, seed=11, **kw)
     ref = infogather_v0.vector_env(3, **kw)
     assert vec.num_envs == 15 and vec.observation_space == ref.single_observation_space
@@ -59,13 +58,13 @@ def test_slots_are_the_vector_envs_arrays_with_sb3s_episode_ends(failures):
 
 
 def test_seed_reaches_the_worlds_and_truncation_bootstrap_can_be_off():
-    vec = engine_vec_env_class()("indoor", num_envs=2, bootstrap_truncation=False, **TINY)
+    vec = engine_vec_env_class()("indoor", num_envs=2, bootstrap_truncation=False, **SHORT)
     assert vec.seed(7) == [7] * 5 + [8] * 5
     obs = vec.reset()
     for k in range(2):
-        single, _ = infogather_v0.parallel_env(scenario="indoor", **TINY).reset(seed=7 + k)
+        single, _ = infogather_v0.parallel_env(scenario="indoor", **SHORT).reset(seed=7 + k)
         np.testing.assert_array_equal(obs[5 * k:5 * (k + 1)], np.stack(list(single.values())))
-    for _ in range(TINY["max_cycles"]):
+    for _ in range(SHORT["max_cycles"]):
         _, _, done, infos = vec.step(np.zeros((10, 2), np.float32))
     assert done.all() and not any("TimeLimit.truncated" in info for info in infos)
     with pytest.raises(ValueError, match="actions"):
@@ -73,16 +72,16 @@ def test_seed_reaches_the_worlds_and_truncation_bootstrap_can_be_off():
     with pytest.raises(ValueError, match="actions"):
         vec.step(np.full((10, 2), np.nan, np.float32))  # the vector env refuses NaN
     with pytest.raises(ValueError, match="seed"):
-        engine_vec_env_class()("indoor", num_envs=1, seed=-1, **TINY)
+        engine_vec_env_class()("indoor", num_envs=1, seed=-1, **SHORT)
     with pytest.raises(ValueError, match="num_envs"):
-        engine_vec_env_class()("indoor", num_envs=0, **TINY)
+        engine_vec_env_class()("indoor", num_envs=0, **SHORT)
 
 
 def test_sb3_wrappers_run_on_it_and_attributes_render_close():
     from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor, VecNormalize
 
     base = engine_vec_env_class()("indoor", num_envs=2, seed=0, render_mode="rgb_array",
-                                  failures={"robot_1": 2}, **TINY)
+                                  failures={"robot_1": 2}, **SHORT)
     vec = VecNormalize(VecMonitor(VecCheckNan(base, raise_exception=True),
                                   info_keywords=("final_entropy_bits",)))
     vec.seed(0)
@@ -109,7 +108,7 @@ def test_sb3_wrappers_run_on_it_and_attributes_render_close():
 def _first_rollout(seed):
     from stable_baselines3 import PPO
 
-    venv = make_engine_vec_env("indoor", num_envs=2, **TINY)
+    venv = make_engine_vec_env("indoor", num_envs=2, **SHORT)
     model = PPO("MlpPolicy", venv, seed=seed, n_steps=8, batch_size=40, n_epochs=1, device="cpu")
     model.learn(8 * venv.num_envs)
     buf = model.rollout_buffer
@@ -127,7 +126,7 @@ def test_ppo_same_seed_same_first_rollout():
 def test_ppo_runs_a_few_hundred_steps_through_the_adapter():
     from stable_baselines3 import PPO
 
-    venv = make_engine_vec_env("indoor", num_envs=2, seed=0, **TINY)
+    venv = make_engine_vec_env("indoor", num_envs=2, seed=0, **SHORT)
     model = PPO("MlpPolicy", venv, seed=0, n_steps=16, batch_size=80, n_epochs=2, device="cpu")
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(480)
@@ -141,7 +140,7 @@ def test_ppo_runs_a_few_hundred_steps_through_the_adapter():
 
 
 # ---------------------------------------------------------------- baselines.ppo.train through it
-TRAIN_TINY = dict(max_cycles=10, n_state_samples=30, n_obs_samples=30)
+TRAIN_TINY = {**TINY, "max_cycles": 10}
 TRAIN_PPO = dict(n_steps=32, batch_size=80, n_epochs=2)
 
 
@@ -238,12 +237,12 @@ def test_a_robot_failing_on_the_truncation_step_is_terminated_not_truncated():
     """SB3 bootstraps a slot marked ``TimeLimit.truncated``: a real failure must not be one."""
     from baselines.vec_env import make_vec_env
 
-    kw = dict(TINY, failures={"robot_1": TINY["max_cycles"]})
+    kw = dict(SHORT, failures={"robot_1": SHORT["max_cycles"]})
     vec = engine_vec_env_class()("indoor", num_envs=2, seed=3, **kw)
     vec.reset()
-    for step in range(1, TINY["max_cycles"] + 1):
+    for step in range(1, SHORT["max_cycles"] + 1):
         _, _, done, infos = vec.step(np.zeros((10, 2), np.float32))
-        assert done.all() == (step == TINY["max_cycles"])
+        assert done.all() == (step == SHORT["max_cycles"])
     for j, info in enumerate(infos):
         failed = j % 5 == 1  # robot_1 of each world
         assert info.get("TimeLimit.truncated", False) is not failed, (j, info)
@@ -251,7 +250,7 @@ def test_a_robot_failing_on_the_truncation_step_is_terminated_not_truncated():
     # SuperSuit's route never bootstraps: truncation counts as terminal (baselines.ppo)
     ss = make_vec_env("indoor", n_envs=1, seed=3, **kw)
     ss.reset()
-    for _ in range(TINY["max_cycles"] + 1):  # black death adds a step of zeros at the end
+    for _ in range(SHORT["max_cycles"] + 1):  # black death adds a step of zeros at the end
         _, _, done, infos = ss.step(np.zeros((5, 2), np.float32))
         assert not any("TimeLimit.truncated" in info for info in infos)
     assert done.all()

@@ -25,8 +25,9 @@ from infogather_env import infogather_v0, scenarios  # noqa: E402
 from infogather_env.cli import CheckpointPolicy, main  # noqa: E402
 from infogather_env.sweep import policy_identity  # noqa: E402
 from infogather_env.world import Partition  # noqa: E402
+from tests.configs import TINY  # noqa: E402
 
-TINY = dict(max_cycles=8, n_state_samples=30, n_obs_samples=30, n_robots=3)
+THREE_ROBOTS = {**TINY, "max_cycles": 8, "n_robots": 3}
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +35,7 @@ def trained(tmp_path_factory):
     """A tiny PPO: 3 robots, 2 copies, 2 rollouts of 16 steps (192 agent-steps)."""
     out = tmp_path_factory.mktemp("policy_io")
     model = ppo.train("indoor", total_timesteps=192, seed=0, out=out, n_envs=2,
-                      ppo_kwargs=dict(n_steps=16, batch_size=48, n_epochs=2), **TINY)
+                      ppo_kwargs=dict(n_steps=16, batch_size=48, n_epochs=2), **THREE_ROBOTS)
     model.get_env().close()
     return out, model
 
@@ -50,7 +51,7 @@ def _no_pickle(monkeypatch):
 
 def _observations(n_steps=8, seed=4):
     """Raw observations of a short episode under random actions, (steps * robots, obs)."""
-    env = infogather_v0.parallel_env(scenario="indoor", **TINY)
+    env = infogather_v0.parallel_env(scenario="indoor", **THREE_ROBOTS)
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     rows = []
@@ -95,7 +96,7 @@ def test_data_only_policy_acts_and_evaluates_as_the_sb3_model(trained, monkeypat
     got = data.predict(obs)
     # float32 forward passes in two libraries: a 64-wide dot product rounds to ~1e-7 relative
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
-    kw = dict(scenario="indoor", episodes=2, seed=30, **TINY)
+    kw = dict(scenario="indoor", episodes=2, seed=30, **THREE_ROBOTS)
     res_data = ppo.evaluate(out / "policy.npz", **kw)
     monkeypatch.undo()
     res_sb3 = ppo.evaluate(out / "model.zip", trust_pickle=True, **kw)
@@ -150,7 +151,7 @@ def test_a_foreign_or_tampered_layout_is_refused(trained, tmp_path):
         ppo.evaluate(src, scenario="outdoor", episodes=1, max_cycles=2, n_state_samples=20,
                      n_obs_samples=20)
     # the same size, slices moved: refused though every array has the right shape
-    env = infogather_v0.parallel_env(scenario="indoor", **TINY)
+    env = infogather_v0.parallel_env(scenario="indoor", **THREE_ROBOTS)
     policy.check(env)  # the matching env is accepted
 
     def swap(meta):
@@ -222,8 +223,8 @@ def poisoned(request, trained, tmp_path):
 
 def test_a_poisoned_sb3_file_runs_on_no_path_without_the_opt_in(poisoned, tmp_path, capsys):
     run, marker = poisoned
-    env = infogather_v0.parallel_env(scenario="indoor", **TINY)
-    kw = dict(scenario="indoor", episodes=1, **TINY)
+    env = infogather_v0.parallel_env(scenario="indoor", **THREE_ROBOTS)
+    kw = dict(scenario="indoor", episodes=1, **THREE_ROBOTS)
     for load in (lambda: ppo.load_policy(run), lambda: ppo.load_policy(run / "model.zip"),
                  lambda: ppo.evaluate(run, **kw), lambda: ppo.evaluate(run / "model.zip", **kw),
                  lambda: CheckpointPolicy(run)(env)):
@@ -257,7 +258,7 @@ def test_with_the_opt_in_the_legitimate_sb3_files_load_on_every_path(trained, tm
     factory = CheckpointPolicy(run, trust_pickle=True)
     # the opt-in is not part of the sweep's run key: stored runs of the folder stay valid
     assert policy_identity(factory) == policy_identity(CheckpointPolicy(run))
-    assert isinstance(factory(infogather_v0.parallel_env(scenario="indoor", **TINY)),
+    assert isinstance(factory(infogather_v0.parallel_env(scenario="indoor", **THREE_ROBOTS)),
                       SharedPPOPolicy)
     sets = ["--set", "n_state_samples=30", "--set", "n_obs_samples=30", "--set", "n_robots=3",
             "--trust-pickle"]
@@ -271,7 +272,7 @@ def test_with_the_opt_in_the_legitimate_sb3_files_load_on_every_path(trained, tm
 
 def test_an_sb3_model_is_refused_by_an_env_of_another_layout_of_the_same_width(trained):
     out, model = trained
-    other = scenarios.get("indoor", **{k: v for k, v in TINY.items() if k != "max_cycles"})
+    other = scenarios.get("indoor", **{k: v for k, v in THREE_ROBOTS.items() if k != "max_cycles"})
     centers = other.partition.centers
     other = other.replace(partition=Partition.voronoi(6, (tuple(centers.min(0)),
                                                           tuple(centers.max(0))), seed=0),
@@ -282,7 +283,7 @@ def test_an_sb3_model_is_refused_by_an_env_of_another_layout_of_the_same_width(t
                    SharedPPOPolicy.from_model(model), load_data_policy(out / "policy.npz")):
         with pytest.raises(ValueError, match="observation layout does not match"):
             policy.check(env)
-        assert policy.check(infogather_v0.parallel_env(scenario="indoor", **TINY)) is policy
+        assert policy.check(infogather_v0.parallel_env(scenario="indoor", **THREE_ROBOTS)) is policy
     with pytest.raises(ValueError, match="observation layout does not match"):
         ppo.evaluate(out / "model.zip", scenario=other, episodes=1, max_cycles=2,
                      trust_pickle=True)

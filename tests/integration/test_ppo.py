@@ -12,9 +12,10 @@ pytest.importorskip("supersuit")
 from baselines import ppo  # noqa: E402
 from infogather_env import infogather_v0  # noqa: E402
 from infogather_env.cli import main  # noqa: E402
+from tests.configs import TINY  # noqa: E402
 
 # a tiny world: few samples, short episodes, one short rollout (2 envs x 5 robots x 32 steps)
-TINY = dict(max_cycles=10, n_state_samples=30, n_obs_samples=30)
+TRAIN_TINY = {**TINY, "max_cycles": 10}
 TINY_PPO = dict(n_steps=32, batch_size=80, n_epochs=2)
 
 
@@ -23,7 +24,7 @@ def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("ppo")
     model = ppo.train(
         "indoor", total_timesteps=640, seed=0, out=out, n_envs=2, checkpoint_every=320,
-        ppo_kwargs=TINY_PPO, **TINY,
+        ppo_kwargs=TINY_PPO, **TRAIN_TINY,
     )
     model.get_env().close()
     return out, model
@@ -51,7 +52,7 @@ def test_train_writes_model_curve_and_checkpoints(trained):
 
 def test_learning_curve_entropy_matches_the_env_infos():
     """final_entropy_bits (from the terminal observation's marginals) equals the env's info."""
-    env = infogather_v0.parallel_env(scenario="indoor", **TINY)
+    env = infogather_v0.parallel_env(scenario="indoor", **TRAIN_TINY)
     obs, _ = env.reset(seed=5)
     infos = {}
     while env.agents:
@@ -69,7 +70,7 @@ def test_saved_model_loads_and_acts_within_the_action_space(trained):
     out, _ = trained
     policy = ppo.load_policy(out / "model.zip", trust_pickle=True)
     assert policy.obs_rms is not None  # the VecNormalize statistics came along
-    env = infogather_v0.parallel_env(scenario="indoor", **TINY)
+    env = infogather_v0.parallel_env(scenario="indoor", **TRAIN_TINY)
     obs, _ = env.reset(seed=1)
     space = env.action_space("robot_0")
     for _ in range(3):
@@ -83,7 +84,7 @@ def test_saved_model_loads_and_acts_within_the_action_space(trained):
 
 
 def test_training_is_reproducible_with_a_seed():
-    kw = dict(total_timesteps=320, n_envs=2, ppo_kwargs=TINY_PPO, **TINY)
+    kw = dict(total_timesteps=320, n_envs=2, ppo_kwargs=TINY_PPO, **TRAIN_TINY)
     a = ppo.train("indoor", seed=3, **kw)
     b = ppo.train("indoor", seed=3, **kw)
     c = ppo.train("indoor", seed=4, **kw)
@@ -97,7 +98,7 @@ def test_training_is_reproducible_with_a_seed():
 
 def test_train_with_failures_keeps_every_robots_slot():
     model = ppo.train("indoor", total_timesteps=320, n_envs=1, ppo_kwargs=TINY_PPO,
-                      failures={"robot_2": 4}, backend="supersuit", **TINY)
+                      failures={"robot_2": 4}, backend="supersuit", **TRAIN_TINY)
     assert model.num_timesteps == 320
     rows = model.learning_curve
     # black_death_v3 ends an episode one step after max_cycles: 64 env steps hold five
@@ -119,7 +120,7 @@ def test_black_death_wraps_plain_and_failing_episodes(failures):
     import supersuit as ss
 
     kw = dict(scenario="indoor", max_cycles=6, failures=failures, **{
-        k: v for k, v in TINY.items() if k != "max_cycles"})
+        k: v for k, v in TRAIN_TINY.items() if k != "max_cycles"})
     plain = infogather_v0.parallel_env(**kw)
     wrapped = ss.black_death_v3(infogather_v0.parallel_env(**kw))
     agents = wrapped.unwrapped.possible_agents
@@ -152,7 +153,7 @@ def test_make_vec_env_seeds_sb3_ppo_and_the_same_seed_gives_the_same_rollout():
     from stable_baselines3 import PPO
 
     def first_rollout(seed):
-        venv = ppo.make_vec_env("indoor", n_envs=2, **TINY)
+        venv = ppo.make_vec_env("indoor", n_envs=2, **TRAIN_TINY)
         model = PPO("MlpPolicy", venv, seed=seed, n_steps=8, batch_size=40, n_epochs=1,
                     device="cpu")
         model.learn(8 * venv.num_envs)
@@ -165,11 +166,11 @@ def test_make_vec_env_seeds_sb3_ppo_and_the_same_seed_gives_the_same_rollout():
         np.testing.assert_array_equal(x, y)
     assert not np.array_equal(a[0], c[0])
     # the seed reaches the env copies: copy j resets as the parallel env with seed s + j
-    venv = ppo.make_vec_env("indoor", n_envs=2, seed=7, **TINY)
+    venv = ppo.make_vec_env("indoor", n_envs=2, seed=7, **TRAIN_TINY)
     assert venv.seed(7) == list(range(7, 7 + venv.num_envs))
     obs = venv.reset()
     for j in range(2):
-        ref, _ = infogather_v0.parallel_env(scenario="indoor", **TINY).reset(seed=7 + j)
+        ref, _ = infogather_v0.parallel_env(scenario="indoor", **TRAIN_TINY).reset(seed=7 + j)
         np.testing.assert_array_equal(obs[5 * j: 5 * (j + 1)], np.stack(list(ref.values())))
     venv.close()
 
@@ -179,7 +180,7 @@ def test_train_rejects_bad_arguments(tmp_path):
         ppo.train("indoor", total_timesteps=0)
     with pytest.raises(ValueError, match="checkpoint_every"):
         ppo.train("indoor", total_timesteps=320, checkpoint_every=10, ppo_kwargs=TINY_PPO,
-                  **TINY)
+                  **TRAIN_TINY)
     with pytest.raises(ValueError, match="scenario"):
         ppo.train("nowhere", total_timesteps=320)
     for bad in (0, -5, 2.5, True):
@@ -201,7 +202,7 @@ def test_cli_train_refuses_a_non_positive_checkpoint_interval(tmp_path, capsys, 
 
 def test_evaluate_reports_and_uses_the_same_seeds_for_every_policy(trained):
     out, model = trained
-    kw = dict(scenario="indoor", episodes=2, seed=50, **TINY)
+    kw = dict(scenario="indoor", episodes=2, seed=50, **TRAIN_TINY)
     res = {p: ppo.evaluate(p, trust_pickle=True, **kw)
            for p in (str(out / "model.zip"), "random", "static")}
     for r in res.values():
@@ -252,7 +253,7 @@ def test_cli_train_and_eval(tmp_path, capsys):
 def test_tensorboard_logs(tmp_path):
     pytest.importorskip("tensorboard")
     model = ppo.train("indoor", total_timesteps=320, out=tmp_path, n_envs=1, tensorboard=True,
-                      ppo_kwargs=TINY_PPO, **TINY)
+                      ppo_kwargs=TINY_PPO, **TRAIN_TINY)
     model.get_env().close()
     assert list(tmp_path.glob("ppo_*/events.out.tfevents.*"))
 
@@ -355,7 +356,7 @@ def test_train_refuses_coerced_arguments_before_building_anything(monkeypatch, t
 def test_the_helpers_take_numpy_integers_and_booleans_and_the_largest_seeds():
     vec = ppo.make_engine_vec_env("indoor", num_envs=np.int64(2), seed=np.int64(2**63 - 2),
                                   max_cycles=np.int32(5), bootstrap_truncation=np.bool_(False),
-                                  **{k: v for k, v in TINY.items() if k != "max_cycles"})
+                                  **{k: v for k, v in TRAIN_TINY.items() if k != "max_cycles"})
     try:
         assert vec.seed(np.int64(7)) == [7] * 5 + [8] * 5
         with pytest.raises(ValueError, match="^seed: "):
@@ -365,7 +366,7 @@ def test_the_helpers_take_numpy_integers_and_booleans_and_the_largest_seeds():
     finally:
         vec.close()
     vec = ppo.make_vec_env("indoor", n_envs=np.int64(2), seed=np.int64(3), monitor=np.bool_(False),
-                           **TINY)
+                           **TRAIN_TINY)
     try:
         assert vec.seed(np.int64(4))[:2] == [4, 5]
         with pytest.raises(ValueError, match="^seed: "):

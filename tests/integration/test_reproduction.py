@@ -11,7 +11,8 @@ import pytest
 from infogather_env.paper import BaselinePolicy
 from infogather_env.sweep import simulate_run
 
-SMALL = {"n_state_samples": 200, "n_obs_samples": 200}
+#: the size at which the claims are stated (module docstring): not a shared test size
+CLAIM_SIZE = {"n_state_samples": 200, "n_obs_samples": 200}
 STEPS = 100
 SEEDS = (0, 1, 2)
 
@@ -19,7 +20,7 @@ SEEDS = (0, 1, 2)
 def _final_mean_entropy(rounds, policy="gradient", centralized=False):
     out = []
     for s in SEEDS:
-        run = simulate_run("indoor", SMALL, rounds, s, STEPS, BaselinePolicy(policy), centralized)
+        run = simulate_run("indoor", CLAIM_SIZE, rounds, s, STEPS, BaselinePolicy(policy), centralized)
         out.append(run)
     return out
 

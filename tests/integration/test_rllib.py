@@ -6,10 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.configs import TINY
+
 pytest.importorskip("ray.rllib")
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "rllib_ppo.py"
-TINY = dict(n_state_samples=50, n_obs_samples=50)
 
 
 def _example():

@@ -7,17 +7,18 @@ import pytest
 
 from infogather_env.cli import main
 from infogather_env.rollout import EpisodeLog
+from tests.configs import SMALL, cli_args
 
 PIL = pytest.importorskip("PIL.Image")
 
-TINY = ["--set", "n_state_samples=100", "--set", "n_obs_samples=100"]
+SMALL_ARGS = cli_args(SMALL)
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     rc = main(["run", "indoor", "--policy", "gradient", "--steps", "5", "--seed", "3",
-               "--out", str(out), *TINY])
+               "--out", str(out), *SMALL_ARGS])
     assert rc == 0
     return out
 
@@ -65,7 +66,7 @@ def test_gif_is_subsampled(tmp_path):
 
 def test_no_gif_and_no_centralized(tmp_path, capsys):
     rc = main(["run", "indoor", "--steps", "3", "--no-gif", "--no-centralized",
-               "--policy", "random", "--out", str(tmp_path), *TINY])
+               "--policy", "random", "--out", str(tmp_path), *SMALL_ARGS])
     assert rc == 0
     assert not (tmp_path / "episode.gif").exists()
     assert "final mean entropy" in capsys.readouterr().out

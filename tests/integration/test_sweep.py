@@ -17,9 +17,9 @@ from infogather_env import scenarios, sweep
 from infogather_env.cli import main
 from infogather_env.paper import BaselinePolicy
 from infogather_env.sweep import METRIC_COLUMNS, SUMMARY_COLUMNS, run_sweep, summarize
+from tests.configs import SMALL, cli_args
 
-TINY = {"n_state_samples": 60, "n_obs_samples": 60}
-TINY_ARGS = ["--set", "n_state_samples=60", "--set", "n_obs_samples=60"]
+SMALL_ARGS = cli_args(SMALL)
 GRADIENT = BaselinePolicy("gradient")
 RANDOM = BaselinePolicy("random")
 ENV = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg",
@@ -69,7 +69,7 @@ def _dead_pid():
 def local_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("local")
     rc = main(["sweep", "indoor", "--rounds", "0,3", "--runs", "2", "--steps", "6", "--jobs", "2",
-               "--backend", "local", "--out", str(out), *TINY_ARGS])
+               "--backend", "local", "--out", str(out), *SMALL_ARGS])
     assert rc == 0
     return out
 
@@ -127,7 +127,7 @@ def test_summary_is_the_mean_and_ci_over_runs_and_metrics_match_the_logs(local_s
 
 def test_two_field_grid_gives_every_combination(tmp_path, capsys):
     rc = main(["sweep", "indoor", "--grid", "comm_radius=1.5,4", "--grid", "n_robots=3,5",
-               "--runs", "1", "--steps", "3", "--centralized", "--out", str(tmp_path), *TINY_ARGS])
+               "--runs", "1", "--steps", "3", "--centralized", "--out", str(tmp_path), *SMALL_ARGS])
     assert rc == 0
     rows = _csv_rows(tmp_path / "summary.csv")
     assert tuple(rows[0]) == ("comm_radius", "n_robots", *SUMMARY_COLUMNS, *METRIC_COLUMNS,
@@ -147,7 +147,7 @@ def test_two_field_grid_gives_every_combination(tmp_path, capsys):
 
 def test_any_field_can_be_swept_from_python(tmp_path):
     rows = run_sweep("indoor", grid={"consensus_rule": ["floodmax", "metropolis"]}, runs=1, steps=2,
-                     out=tmp_path, policy=RANDOM, overrides=TINY, progress=False)
+                     out=tmp_path, policy=RANDOM, overrides=SMALL, progress=False)
     assert [r["consensus_rule"] for r in rows if r["step"] == 0] == ["floodmax", "metropolis"]
     assert list(rows[0])[:2] == ["consensus_rule", "step"]
 
@@ -159,7 +159,7 @@ def test_ray_backend_gives_identical_summary_on_two_workers(local_sweep, tmp_pat
     # cluster (RAY_ADDRESS, or `ray start` on this machine); nothing listens on port 1
     monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
     rc = main(["sweep", "indoor", "--rounds", "0,3", "--runs", "2", "--steps", "6", "--jobs", "2",
-               "--backend", "ray", "--out", str(tmp_path), *TINY_ARGS])
+               "--backend", "ray", "--out", str(tmp_path), *SMALL_ARGS])
     assert rc == 0
     assert (tmp_path / "summary.csv").read_bytes() == (local_sweep / "summary.csv").read_bytes()
     pids = {lg.meta["pid"] for logs in sweep.load_runs(tmp_path).values() for lg in logs}
@@ -167,7 +167,7 @@ def test_ray_backend_gives_identical_summary_on_two_workers(local_sweep, tmp_pat
 
 
 def test_serial_gives_identical_summary(local_sweep, tmp_path):
-    run_sweep("indoor", [3, 0], 2, 6, tmp_path, jobs=1, overrides=TINY, progress=False,
+    run_sweep("indoor", [3, 0], 2, 6, tmp_path, jobs=1, overrides=SMALL, progress=False,
               policy=GRADIENT)
     assert (tmp_path / "summary.csv").read_bytes() == (local_sweep / "summary.csv").read_bytes()
 
@@ -176,7 +176,7 @@ def test_serial_gives_identical_summary(local_sweep, tmp_path):
 def test_second_identical_command_does_no_work(local_sweep, capsys):
     before = _mtimes(local_sweep)
     rc = main(["sweep", "indoor", "--rounds", "0,3", "--runs", "2", "--steps", "6", "--jobs", "1",
-               "--out", str(local_sweep), *TINY_ARGS])
+               "--out", str(local_sweep), *SMALL_ARGS])
     assert rc == 0
     assert "all 4 runs already done" in capsys.readouterr().out
     assert _mtimes(local_sweep) == before
@@ -185,7 +185,7 @@ def test_second_identical_command_does_no_work(local_sweep, capsys):
 def test_a_sweep_with_more_runs_reuses_the_shared_ones(local_sweep, tmp_path, capsys):
     out = _copy(local_sweep, tmp_path / "more")
     before = _mtimes(out)
-    run_sweep("indoor", [0, 3], 3, 6, out, overrides=TINY, policy=GRADIENT)
+    run_sweep("indoor", [0, 3], 3, 6, out, overrides=SMALL, policy=GRADIENT)
     assert "4 of 6 runs already done" in capsys.readouterr().out
     after = _mtimes(out)
     assert len(after) == 6 and all(after[n] == t for n, t in before.items())
@@ -203,8 +203,8 @@ def test_deleted_config_never_reuses_another_sweeps_runs(local_sweep, tmp_path):
     after = _mtimes(out)
     assert len(after) == 8 and all(after[n] == t for n, t in before.items())
     # and the original sweep, its config gone, still finds its own runs
-    again = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
-    assert again == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
+    again = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+    assert again == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy=GRADIENT,
                               progress=False)
     assert _mtimes(out) == after
 
@@ -223,11 +223,11 @@ def test_foreign_and_corrupt_run_files_are_redone(local_sweep, tmp_path):
     seed0, seed1 = _spec_path(out, 3, 0), _spec_path(out, 3, 1)
     shutil.copyfile(seed0, seed1)  # another seed's run under this seed's name
     with pytest.warns(UserWarning, match="another run"):
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     assert (out / "summary.csv").read_bytes() == expected
     shutil.copyfile(_spec_path(out, 0, 1), seed1)  # same seed and shapes, another cell's run
     with pytest.warns(UserWarning, match="another run"):
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     assert (out / "summary.csv").read_bytes() == expected
     # all-NaN entropies behind a valid key and seed
     with np.load(seed1) as data:
@@ -236,7 +236,7 @@ def test_foreign_and_corrupt_run_files_are_redone(local_sweep, tmp_path):
     arrays["mean_entropy_bits"] = np.full_like(arrays["mean_entropy_bits"], np.nan)
     np.savez_compressed(seed1, **arrays)
     with pytest.warns(UserWarning, match="not finite"):
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     assert (out / "summary.csv").read_bytes() == expected
     # entropies edited so that they no longer match their mean, and a file that is not a zip
     with np.load(seed1) as data:
@@ -245,16 +245,16 @@ def test_foreign_and_corrupt_run_files_are_redone(local_sweep, tmp_path):
     np.savez_compressed(seed1, **arrays)
     seed0.write_bytes(b"not a zip")
     with pytest.warns(UserWarning) as record:
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     messages = " ".join(str(w.message) for w in record)
     assert "does not match" in messages and "unreadable" in messages
     assert (out / "summary.csv").read_bytes() == expected
 
 
 def test_run_keys_cover_what_determines_a_run():
-    sc = scenarios.get("indoor", **TINY)
+    sc = scenarios.get("indoor", **SMALL)
     base = sweep.run_key(sc, 0, 6, False, (), GRADIENT)
-    assert base == sweep.run_key(scenarios.get("indoor", **TINY), 0, 6, False, (), GRADIENT)
+    assert base == sweep.run_key(scenarios.get("indoor", **SMALL), 0, 6, False, (), GRADIENT)
     moved = [p.copy() for p in sc.partition.polygons]
     moved[3][0] += 1e-9  # the geometry, not only the field values
     variants = [
@@ -332,7 +332,7 @@ def test_parse_grid():
 def test_two_sweeps_differing_only_in_policy_never_mix(tmp_path):
     out = tmp_path / "shared"
     args = ["sweep", "indoor", "--rounds", "0", "--runs", "2", "--steps", "6", "--out", str(out),
-            *TINY_ARGS]
+            *SMALL_ARGS]
     procs = [subprocess.Popen([*CLI, *args, "--policy", p], env=ENV, stdout=subprocess.DEVNULL,
                               stderr=subprocess.PIPE) for p in ("random", "gradient")]
     for p in procs:
@@ -341,15 +341,15 @@ def test_two_sweeps_differing_only_in_policy_never_mix(tmp_path):
     assert len(_mtimes(out)) == 4  # each policy's own two runs
     assert not list((out / "runs").glob("*.claim"))
     for name, policy in (("random", RANDOM), ("gradient", GRADIENT)):
-        fresh = run_sweep("indoor", [0], 2, 6, tmp_path / f"fresh_{name}", overrides=TINY,
+        fresh = run_sweep("indoor", [0], 2, 6, tmp_path / f"fresh_{name}", overrides=SMALL,
                           policy=policy, progress=False)
         before = _mtimes(out)
-        again = run_sweep("indoor", [0], 2, 6, out, overrides=TINY, policy=policy, progress=False)
+        again = run_sweep("indoor", [0], 2, 6, out, overrides=SMALL, policy=policy, progress=False)
         assert again == fresh, name
         assert _mtimes(out) == before  # found, not redone
         assert json.loads((out / "config.json").read_text())["policy"]["key"]["baseline"] == name
     assert fresh[-1]["mean_entropy_bits"] != run_sweep(
-        "indoor", [0], 2, 6, out, overrides=TINY, policy=RANDOM, progress=False)[-1]["mean_entropy_bits"]
+        "indoor", [0], 2, 6, out, overrides=SMALL, policy=RANDOM, progress=False)[-1]["mean_entropy_bits"]
 
 
 def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_path):
@@ -359,12 +359,12 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
     path.unlink()
     claim = path.with_suffix(".claim")
     claim.write_text(json.dumps({"pid": _dead_pid(), "host": sweep._HOST, "time": 0}))
-    run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     assert path.exists() and not claim.exists()
     # a live pid that started after the claim was written: the claimant died, its pid was reused
     path.unlink()
     claim.write_text(json.dumps({"pid": os.getppid(), "host": sweep._HOST, "time": 0, "start": "1"}))
-    run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     assert path.exists() and not claim.exists()
     # a claim held by a live process: the sweep waits until that process writes the file
     path.unlink()
@@ -389,14 +389,14 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
         t.start()
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(sweep, "_simulate", counting)
-            rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT,
+            rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT,
                              progress=False)
         t.join()
     finally:
         holder.kill()
         holder.wait()
     assert ran == [] and path.read_bytes() == data  # taken from the holder, not redone
-    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy=GRADIENT,
                              progress=False)
 
 
@@ -415,7 +415,7 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     out = tmp_path / "sweep"
     # 16 runs: enough that the signal lands mid-sweep even when the machine is busy
     cmd = [*CLI, "sweep", "indoor", "--rounds", "0,2", "--runs", "8", "--steps", "15", "--jobs", "2",
-           "--backend", backend, "--out", str(out), *TINY_ARGS]
+           "--backend", backend, "--out", str(out), *SMALL_ARGS]
     log = open(tmp_path / "stderr.txt", "wb")  # noqa: SIM115 - closed below
     # a process started in the background inherits SIGINT ignored, and Python then keeps it
     # ignored: give the sweep the default disposition, as a terminal's foreground job has
@@ -446,7 +446,7 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     # a run killed while writing leaves a temporary file of a dead process: removed at start
     stray = out / "runs" / f".seed3_0123456789abcdef.npz.{_dead_pid()}.abcd1234.tmp"
     stray.write_bytes(b"half a zip")
-    rows = run_sweep("indoor", [0, 2], 8, 15, out, jobs=1, overrides=TINY, policy=GRADIENT,
+    rows = run_sweep("indoor", [0, 2], 8, 15, out, jobs=1, overrides=SMALL, policy=GRADIENT,
                      progress=False)
     after = _mtimes(out)
     assert len(after) == 16
@@ -503,7 +503,7 @@ def test_read_only_finished_sweep_still_prints_its_summary(local_sweep, tmp_path
     before = sorted((p.name, p.stat().st_mtime_ns) for p in out.rglob("*"))
     def argv(runs):
         return [*CLI, "sweep", "indoor", "--rounds", "0,3", "--runs", str(runs), "--steps", "6",
-                "--out", str(out), *TINY_ARGS]
+                "--out", str(out), *SMALL_ARGS]
 
     cmd, make_read_only = _read_only_cmd(out, argv(2))
     make_read_only()
@@ -527,7 +527,7 @@ def test_read_only_finished_sweep_still_prints_its_summary(local_sweep, tmp_path
 def test_grid_values_equal_after_validation_are_one_cell_in_summary_and_config(tmp_path, capsys):
     out = tmp_path / "dup"
     assert main(["sweep", "indoor", "--grid", "comm_radius=2,2.0,3,3.00", "--runs", "1", "--steps",
-                 "2", "--out", str(out), *TINY_ARGS]) == 0
+                 "2", "--out", str(out), *SMALL_ARGS]) == 0
     capsys.readouterr()
     config = json.loads((out / "config.json").read_text())
     assert [c["point"] for c in config["cells"]] == [{"comm_radius": 2}, {"comm_radius": 3}]
@@ -537,11 +537,11 @@ def test_grid_values_equal_after_validation_are_one_cell_in_summary_and_config(t
     assert len(list((out / "runs").glob("*.npz"))) == 2
     # the same runs as the grid written once: the stored names do not depend on the spelling
     again = run_sweep("indoor", grid={"comm_radius": [2.0, 3.0]}, runs=1, steps=2, out=out,
-                      overrides=TINY, policy=GRADIENT, progress=False)
+                      overrides=SMALL, policy=GRADIENT, progress=False)
     assert len(list((out / "runs").glob("*.npz"))) == 2 and len(again) == 2 * 3
     # a two-field grid: the duplicate spelling drops out of the product
     rows = run_sweep("indoor", grid={"comm_radius": [2, 2.0], "n_consensus_rounds": [0, 1]}, runs=1,
-                     steps=2, out=out, overrides=TINY, policy=GRADIENT, progress=False)
+                     steps=2, out=out, overrides=SMALL, policy=GRADIENT, progress=False)
     cells = json.loads((out / "config.json").read_text())["cells"]
     assert len(cells) == 2 == len({(r["comm_radius"], r["n_consensus_rounds"]) for r in rows})
 
@@ -584,7 +584,7 @@ def test_a_directory_or_fifo_where_a_file_belongs_is_refused_before_any_run(loca
     ran = []
     monkeypatch.setattr(sweep, "_simulate", lambda spec: ran.append(spec) or {})
     with pytest.raises(ValueError, match=f"out: .*{target.name}.* (a directory|not a regular file)"):
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     assert ran == []
     assert where == "run-fifo" or (target / "inside").read_text() == "kept"
 
@@ -608,9 +608,9 @@ def test_a_dead_hosts_claim_expires_and_the_sweep_takes_the_run_over(local_sweep
     ran = []
     simulate = sweep._simulate
     monkeypatch.setattr(sweep, "_simulate", lambda spec: ran.append(spec.stem) or simulate(spec))
-    rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     assert ran == [path.stem] and not claim.exists()
-    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy=GRADIENT,
                              progress=False)
     import io
 
@@ -637,12 +637,12 @@ def test_a_fresh_claim_of_another_host_is_waited_for(local_sweep, tmp_path, monk
     t = threading.Thread(target=finish)
     t.start()
     try:
-        rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT,
+        rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT,
                          progress=False)
     finally:
         t.join()
     assert ran == [] and path.read_bytes() == data
-    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=TINY, policy=GRADIENT,
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy=GRADIENT,
                              progress=False)
 
 
@@ -684,7 +684,7 @@ def test_a_running_sweep_heartbeats_its_claims_and_removes_only_its_own(local_sw
         return simulate(spec)
 
     monkeypatch.setattr(sweep, "_simulate", slow)
-    run_sweep("indoor", [0, 3], 2, 6, out, overrides=TINY, policy=GRADIENT, progress=False)
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
     assert sorted(seen) == sorted(p.stem for p in paths)
     assert all(t > 1.0 for t in seen.values()), "the heartbeat touched the claims"
     assert not paths[0].with_suffix(".claim").exists()  # its own claim: removed when done
@@ -713,7 +713,7 @@ def test_a_ray_address_where_nothing_listens_is_refused_before_ray_init(tmp_path
     for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}", "127.0.0.1",
                     "127.0.0.1:0", "127.0.0.1:65536", "http://127.0.0.1:80", ""):
         rc = main(["sweep", "indoor", "--runs", "1", "--steps", "2", "--backend", "ray",
-                   "--address", address, "--out", str(tmp_path / "never"), *TINY_ARGS])
+                   "--address", address, "--out", str(tmp_path / "never"), *SMALL_ARGS])
         err = capsys.readouterr().err.strip()
         assert rc == 2 and len(err.splitlines()) == 1, err
         assert err.startswith("infogather sweep: error: --address: "), err

@@ -14,8 +14,9 @@ from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 from infogather_env import infogather_v0  # noqa: E402
 from infogather_env.torchrl_env import GROUP, InfoGatherTorchEnv  # noqa: E402
+from tests.configs import MINIMAL  # noqa: E402
 
-OPTIONS = {"max_cycles": 4, "n_state_samples": 16, "n_obs_samples": 16, "failures": {"robot_1": 2}}
+OPTIONS = {"max_cycles": 4, **MINIMAL, "failures": {"robot_1": 2}}
 
 
 @pytest.mark.parametrize("options", [OPTIONS, {**OPTIONS, "failures": None, "team_reward": True}])

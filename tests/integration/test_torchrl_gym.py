@@ -11,12 +11,12 @@ pytest.importorskip("torchrl")
 from torchrl.envs import GymEnv  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
-TINY = dict(max_cycles=6, n_state_samples=30, n_obs_samples=30)
+from tests.configs import SHORT  # noqa: E402
 
 
 def test_gymenv_builds_and_passes_check_env_specs():
-    env = GymEnv("infogather/Indoor-v0", **TINY)
-    single = gymnasium.make("infogather/Indoor-v0", **TINY)
+    env = GymEnv("infogather/Indoor-v0", **SHORT)
+    single = gymnasium.make("infogather/Indoor-v0", **SHORT)
     assert tuple(env.batch_size) == ()
     assert tuple(env.observation_spec["observation"].shape) == single.observation_space.shape
     assert tuple(env.action_spec.shape) == single.action_space.shape
@@ -28,10 +28,10 @@ def test_gymenv_builds_and_passes_check_env_specs():
 def test_gymenv_rollout_is_gymnasium_make_with_the_same_seed(frame_skip):
     """``gymnasium.make`` reset with the same seed and driven by the rollout's actions (each held
     for ``frame_skip`` steps, rewards summed, as TorchRL's own frame skip does) is the oracle."""
-    env = GymEnv("infogather/Indoor-v0", frame_skip=frame_skip, **TINY)
-    n = TINY["max_cycles"] // frame_skip
+    env = GymEnv("infogather/Indoor-v0", frame_skip=frame_skip, **SHORT)
+    n = SHORT["max_cycles"] // frame_skip
     td = env.rollout(n, tensordict=env.reset(seed=3), auto_reset=False, break_when_any_done=False)
-    ref = gymnasium.make("infogather/Indoor-v0", **TINY)
+    ref = gymnasium.make("infogather/Indoor-v0", **SHORT)
     obs, _ = ref.reset(seed=3)
     np.testing.assert_array_equal(td["observation"][0].numpy(), obs)
     for t in range(n):
@@ -49,7 +49,7 @@ def test_gymenv_rollout_is_gymnasium_make_with_the_same_seed(frame_skip):
 
 def test_an_unknown_keyword_still_fails_through_gymenv():
     with pytest.raises(TypeError, match="unexpected keyword argument 'no_such_option'"):
-        GymEnv("infogather/Indoor-v0", no_such_option=1, **TINY)
+        GymEnv("infogather/Indoor-v0", no_such_option=1, **SHORT)
 
 
 @pytest.mark.parametrize("done_on_any, length", [(None, 3), (False, 6)])
@@ -60,7 +60,7 @@ def test_pettingzoo_wrapper_recipe_for_robot_failures(done_on_any, length):
 
     from infogather_env import infogather_v0
 
-    penv = infogather_v0.parallel_env(failures={"robot_2": 3}, **TINY)
+    penv = infogather_v0.parallel_env(failures={"robot_2": 3}, **SHORT)
     env = PettingZooWrapper(penv, use_mask=True, done_on_any=done_on_any,
                             group_map={"robots": penv.possible_agents})
     td = env.rollout(10, break_when_any_done=True)

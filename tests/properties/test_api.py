@@ -23,9 +23,7 @@ from pettingzoo.test import (
 
 from infogather_env import env as env_module
 from infogather_env import infogather_v0
-
-SMALL = {"n_state_samples": 64, "n_obs_samples": 64}
-TINY = {"n_state_samples": 32, "n_obs_samples": 32}
+from tests.configs import SMALL, TINY
 
 # (id, keyword arguments); every preset, other robot counts and every env option
 COMBINATIONS = [

@@ -13,12 +13,11 @@ from pettingzoo.test.seed_test import data_equivalence
 
 from infogather_env import env as env_module
 from infogather_env import infogather_v0, scenarios
-
-SMALL = {"n_state_samples": 32, "n_obs_samples": 32}
+from tests.configs import TINY
 
 
 def make(**kw):
-    return infogather_v0.parallel_env(**{**SMALL, "max_cycles": 30, **kw})
+    return infogather_v0.parallel_env(**{**TINY, "max_cycles": 30, **kw})
 
 
 def snapshot(env):
@@ -323,7 +322,7 @@ def _faces(**kw):
     """The five faces, reset: name -> (env, a good action, the name its errors use)."""
     import gymnasium
 
-    kw = {**SMALL, "max_cycles": 30, **kw}
+    kw = {**TINY, "max_cycles": 30, **kw}
     par = infogather_v0.parallel_env(**kw)
     aec = infogather_v0.env(**kw)
     vec = infogather_v0.vector_env(2, **kw)
@@ -375,9 +374,9 @@ def test_every_face_refuses_actions_the_single_env_refuses(bad, words):
 def test_bounds_beyond_float32_are_refused_naming_the_fields(overrides, fields):
     import gymnasium
 
-    for make in (lambda: infogather_v0.parallel_env(**SMALL, **overrides),
-                 lambda: infogather_v0.vector_env(2, **SMALL, **overrides),
-                 lambda: gymnasium.make("infogather/Indoor-v0", **SMALL, **overrides)):
+    for make in (lambda: infogather_v0.parallel_env(**TINY, **overrides),
+                 lambda: infogather_v0.vector_env(2, **TINY, **overrides),
+                 lambda: gymnasium.make("infogather/Indoor-v0", **TINY, **overrides)):
         with pytest.raises(ValueError, match=fields) as err:
             make()
         assert "float32" in str(err.value)
@@ -405,7 +404,7 @@ def test_unknown_agents_raise_an_error_that_is_both_value_and_key_error():
 
     env = make()
     env.reset(seed=0)
-    aec = infogather_v0.env(**SMALL)
+    aec = infogather_v0.env(**TINY)
     aec.reset(seed=0)
     for call in (lambda: env.observation_space("robot_9"), lambda: env.action_space("robot_9"),
                  lambda: env.utility("robot_9"), lambda: aec.observe("robot_9"),
@@ -428,7 +427,7 @@ def test_a_hundred_thousand_robot_env_is_refused_by_its_pairwise_arrays(monkeypa
 def test_gym_vector_seed_lists_hold_consecutive_integers(seeds):
     import gymnasium
 
-    env = gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **SMALL)
+    env = gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **TINY)
     with pytest.raises(ValueError, match="seed"):
         env.reset(seed=seeds)
     obs, _ = env.reset(seed=[4, 5])
@@ -440,7 +439,7 @@ def test_gym_vector_seed_lists_hold_consecutive_integers(seeds):
 def test_actions_float64_would_round_are_refused_alike_by_the_dict_and_the_array_faces(bad):
     env = make()
     env.reset(seed=0)
-    venv = infogather_v0.vector_env(1, **SMALL)
+    venv = infogather_v0.vector_env(1, **TINY)
     venv.reset(seed=0)
     with pytest.raises(ValueError, match="not exactly representable"):
         env.step({a: bad for a in env.agents})  # every action a plain ndarray: the fast path

@@ -9,17 +9,16 @@ import pytest
 from infogather_env import env as env_module
 from infogather_env import infogather_v0, information
 from infogather_env.gym_view import CentralizedGymEnv
-
-SMALL = {"n_state_samples": 48, "n_obs_samples": 48}
+from tests.configs import TINY
 
 # rollouts over which observations and states must stay inside their spaces
 SCENARIOS = [
-    ("indoor", {"scenario": "indoor", **SMALL}),
-    ("outdoor", {"scenario": "outdoor", **SMALL}),
-    ("three_values", {"scenario": "indoor", "n_values": 3, "min_accuracy": 1 / 3, **SMALL}),
+    ("indoor", {"scenario": "indoor", **TINY}),
+    ("outdoor", {"scenario": "outdoor", **TINY}),
+    ("three_values", {"scenario": "indoor", "n_values": 3, "min_accuracy": 1 / 3, **TINY}),
     ("four_obs_samples", {"scenario": "indoor", "n_state_samples": 64, "n_obs_samples": 4}),
     ("swarm_20", {"scenario": "swarm100", "n_robots": 20, "n_state_samples": 24, "n_obs_samples": 24}),
-    ("failure_center", {"scenario": "indoor", "start": "center", "failures": {"robot_2": 3}, **SMALL}),
+    ("failure_center", {"scenario": "indoor", "start": "center", "failures": {"robot_2": 3}, **TINY}),
 ]
 IDS = [s[0] for s in SCENARIOS]
 KWARGS = [s[1] for s in SCENARIOS]
@@ -129,7 +128,7 @@ def test_gradient_bound_derivation_steps(kwargs, profile):
 def test_gym_view_check_env_without_warnings():
     from gymnasium.utils.env_checker import check_env
 
-    env = CentralizedGymEnv("indoor", max_cycles=6, **SMALL)
+    env = CentralizedGymEnv("indoor", max_cycles=6, **TINY)
     assert np.all(np.isfinite(env.observation_space.low))
     assert np.all(np.isfinite(env.observation_space.high))
     with warnings.catch_warnings():
@@ -165,7 +164,7 @@ AEC_BAD = [
 
 @pytest.mark.parametrize("bad", [b[1] for b in AEC_BAD], ids=[b[0] for b in AEC_BAD])
 def test_aec_bad_action_raises_value_error_and_keeps_the_turn(bad):
-    aec = infogather_v0.env(max_cycles=3, **SMALL)
+    aec = infogather_v0.env(max_cycles=3, **TINY)
     aec.reset(seed=0)
     before = aec.state().copy()
     with pytest.raises(ValueError, match="robot_0"):
@@ -177,7 +176,7 @@ def test_aec_bad_action_raises_value_error_and_keeps_the_turn(bad):
 
 
 def test_aec_float64_and_out_of_range_actions_are_silent(caplog):
-    aec = infogather_v0.env(max_cycles=3, **SMALL)
+    aec = infogather_v0.env(max_cycles=3, **TINY)
     aec.reset(seed=0)
     n_live = 0
     with warnings.catch_warnings(), caplog.at_level(logging.DEBUG):
@@ -191,8 +190,8 @@ def test_aec_float64_and_out_of_range_actions_are_silent(caplog):
 
 
 def test_aec_clips_like_the_parallel_env():
-    aec = infogather_v0.env(max_cycles=3, **SMALL)
-    par = infogather_v0.parallel_env(max_cycles=3, **SMALL)
+    aec = infogather_v0.env(max_cycles=3, **TINY)
+    par = infogather_v0.parallel_env(max_cycles=3, **TINY)
     aec.reset(seed=5)
     par.reset(seed=5)
     act = np.array([3.0, -0.5])
@@ -208,7 +207,7 @@ def test_torchrl_pettingzoo_wrapper_rolls_out():
     pytest.importorskip("torchrl")
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
-    par = infogather_v0.parallel_env(max_cycles=5, **SMALL)
+    par = infogather_v0.parallel_env(max_cycles=5, **TINY)
     env = PettingZooWrapper(env=par, return_state=True, use_mask=False, seed=0)
     td = env.rollout(4)
     assert td.batch_size[0] == 4

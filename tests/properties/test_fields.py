@@ -71,7 +71,7 @@ def squares(n_cells, width=2.0):
 # 2-3 and 2-4 (0.99 m); every other pair is more than 1.4 m apart. Degrees (1, 2, 3, 1, 1).
 GRAPH_START = ((0.0, 0.0), (1.0, 0.0), (2.0, 0.0), (2.7, 0.7), (2.7, -0.7))
 GRAPH_EDGES = ((0, 1), (1, 2), (2, 3), (2, 4))
-TINY = dict(
+HAND_WORLD = dict(
     partition=squares(2),  # centres (1, 0) and (3, 0)
     n_robots=5,
     sensor_radii=(2.5, 2.6, 2.7, 2.8, 2.9),
@@ -89,7 +89,7 @@ TINY = dict(
 
 def tiny_env(env_options=None, **fields):
     """An InfoGatherEnv on the tiny world, with field overrides."""
-    sc = Scenario(**{**TINY, **fields})
+    sc = Scenario(**{**HAND_WORLD, **fields})
     return InfoGatherEnv(sc, **(env_options or {}))
 
 

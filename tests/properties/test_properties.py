@@ -24,9 +24,9 @@ from hypothesis import strategies as st
 from infogather_env import env as env_module
 from infogather_env import infogather_v0, information, scenarios, sensors
 from infogather_env.validation import UnknownAgentError
+from tests.configs import MINIMAL
 
-SMALL = {"n_state_samples": 16, "n_obs_samples": 16}
-BASE = scenarios.get("indoor", **SMALL)
+BASE = scenarios.get("indoor", **MINIMAL)
 FIELDS = {f.name: f.type for f in dataclasses.fields(scenarios.Scenario)}
 INT_FIELDS = sorted(k for k, t in FIELDS.items() if t in ("int", int))
 FLOAT_FIELDS = sorted(k for k, t in FIELDS.items() if t in ("float", float, "float | None"))
@@ -252,7 +252,7 @@ def outcome(make):
 @given(name=st.sampled_from(OPTIONS), data=st.data())
 def test_any_option_is_kept_or_refused_alike_by_every_face(name, data):
     value = data.draw(option_values(name), label="value")
-    kw = {**SMALL, name: value}
+    kw = {**MINIMAL, name: value}
     faces = {
         "parallel": lambda: infogather_v0.parallel_env(**kw),
         "aec": lambda: infogather_v0.env(**kw),
@@ -287,8 +287,8 @@ def test_any_option_is_kept_or_refused_alike_by_every_face(name, data):
 @settings(PROPERTY, max_examples=20)
 @given(n=scalars)
 def test_any_num_envs_is_used_exactly_or_refused_by_name(n):
-    for make in (lambda: infogather_v0.vector_env(n, **SMALL),
-                 lambda: gymnasium.make_vec("infogather/Indoor-v0", num_envs=n, **SMALL)):
+    for make in (lambda: infogather_v0.vector_env(n, **MINIMAL),
+                 lambda: gymnasium.make_vec("infogather/Indoor-v0", num_envs=n, **MINIMAL)):
         kind, got = outcome(make)
         if kind == "error":
             assert "num_envs" in got, got
@@ -298,12 +298,12 @@ def test_any_num_envs_is_used_exactly_or_refused_by_name(n):
 
 # ------------------------------------------------------------------ seeds, every face
 _FACES = {
-    "parallel": infogather_v0.parallel_env(max_cycles=50, **SMALL),
-    "gym": gymnasium.make("infogather/Indoor-v0", max_cycles=50, **SMALL),
-    "vector": infogather_v0.vector_env(2, max_cycles=50, **SMALL),
-    "gym_vector": gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, max_cycles=50, **SMALL),
+    "parallel": infogather_v0.parallel_env(max_cycles=50, **MINIMAL),
+    "gym": gymnasium.make("infogather/Indoor-v0", max_cycles=50, **MINIMAL),
+    "vector": infogather_v0.vector_env(2, max_cycles=50, **MINIMAL),
+    "gym_vector": gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, max_cycles=50, **MINIMAL),
 }
-_AEC = infogather_v0.env(max_cycles=50, **SMALL)
+_AEC = infogather_v0.env(max_cycles=50, **MINIMAL)
 for _face in (*_FACES.values(), _AEC):
     _face.reset(seed=0)
 _SEEDS = st.one_of(scalars, st.integers(0, 2**80), st.integers(2**63 - 3, 2**64 + 3))

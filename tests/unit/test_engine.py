@@ -7,8 +7,7 @@ from gymnasium.utils import seeding
 from infogather_env import belief, engine, infogather_v0
 from infogather_env.env import observation_layout
 from infogather_env.scenarios import get
-
-SMALL = {"n_state_samples": 60, "n_obs_samples": 60}
+from tests.configs import SMALL
 
 
 # ------------------------------------------------------------------ WorldStreams

@@ -6,8 +6,8 @@ import pytest
 
 import infogather_env  # noqa: F401  (registers the ids)
 from infogather_env.gym_vector import CentralizedVectorEnv
+from tests.configs import SHORT
 
-TINY = dict(max_cycles=6, n_state_samples=30, n_obs_samples=30)
 # the vector env equals the parallel env to float32 rounding in the consensus products
 # (tests/unit/test_vector_env.py); a reward sums five robots' rewards
 RTOL, ATOL = 2e-6, 1e-6
@@ -30,7 +30,7 @@ def _compare_info(vec_info, single_info, k):
 ])
 def test_world_k_is_gymnasium_make_reset_with_seed_s_plus_k(kw):
     n, seed = 3, 20
-    kw = dict(TINY, **kw)
+    kw = dict(SHORT, **kw)
     vec = gymnasium.make_vec("infogather/Indoor-v0", num_envs=n, **kw)
     assert isinstance(vec, CentralizedVectorEnv)
     singles = [gymnasium.make("infogather/Indoor-v0", **kw) for _ in range(n)]
@@ -68,8 +68,8 @@ def test_world_k_is_gymnasium_make_reset_with_seed_s_plus_k(kw):
 
 
 def test_spaces_metadata_and_gymnasiums_vector_wrappers():
-    vec = gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **TINY)
-    single = gymnasium.make("infogather/Indoor-v0", **TINY)
+    vec = gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, **SHORT)
+    single = gymnasium.make("infogather/Indoor-v0", **SHORT)
     assert vec.single_observation_space == single.observation_space
     assert vec.single_action_space == single.action_space
     assert vec.action_space.shape == (2, 10) and vec.observation_space.shape == (2, 200)
@@ -89,16 +89,16 @@ def test_spaces_metadata_and_gymnasiums_vector_wrappers():
 
 
 def test_bad_input_and_render():
-    vec = CentralizedVectorEnv(2, render_mode="rgb_array", **TINY)
+    vec = CentralizedVectorEnv(2, render_mode="rgb_array", **SHORT)
     with pytest.raises(ValueError, match="seed"):
         vec.reset(seed=[3, 5])
     obs, _ = vec.reset(seed=[3, 4])
-    ref, _ = CentralizedVectorEnv(2, **TINY).reset(seed=3)
+    ref, _ = CentralizedVectorEnv(2, **SHORT).reset(seed=3)
     np.testing.assert_array_equal(obs, ref)
     with pytest.raises(ValueError, match="actions"):
         vec.step(np.zeros((2, 8)))
     with pytest.raises(ValueError, match="aggregate"):
-        CentralizedVectorEnv(2, aggregate="max", **TINY)
+        CentralizedVectorEnv(2, aggregate="max", **SHORT)
     frames = vec.render()
     assert len(frames) == 2 and frames[0].dtype == np.uint8 and frames[0].ndim == 3
     vec.close()
@@ -112,12 +112,12 @@ def test_torchrl_wraps_it_as_a_batched_env():
     from torchrl.envs import GymWrapper
     from torchrl.envs.utils import check_env_specs
 
-    env = GymWrapper(gymnasium.make_vec("infogather/Indoor-v0", num_envs=3, **TINY))
+    env = GymWrapper(gymnasium.make_vec("infogather/Indoor-v0", num_envs=3, **SHORT))
     assert tuple(env.batch_size) == (3,)
     check_env_specs(env)
     td = env.rollout(10, break_when_any_done=False, auto_reset=False,
                      tensordict=env.reset(seed=5))
-    ref = CentralizedVectorEnv(3, **TINY)
+    ref = CentralizedVectorEnv(3, **SHORT)
     obs, _ = ref.reset(seed=5)
     np.testing.assert_array_equal(td["observation"][:, 0].numpy(), obs)
     for t in range(10):
@@ -146,7 +146,7 @@ def test_next_step_world_k_is_gymnasium_make_reset_with_seed_s_plus_k(kw):
     """Next-step: the ending step returns the single env's last step; the next one ignores the
     action and returns the single env reset with the vector env's next seed, reward 0."""
     n, seed = 3, 40
-    kw = dict(TINY, **kw)
+    kw = dict(SHORT, **kw)
     vec = gymnasium.make_vec("infogather/Indoor-v0", num_envs=n, autoreset_mode="next_step", **kw)
     assert vec.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.NEXT_STEP
     assert CentralizedVectorEnv.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
@@ -193,7 +193,7 @@ def _stream(vec, actions):
 def test_next_step_equals_gymnasiums_sync_vector_env_of_single_views(kw):
     """Gymnasium's own next-step vectorizer over ``gymnasium.make`` is the oracle, across
     unseeded automatic resets (the ended worlds' generators sit out their discarded step)."""
-    n, kw = 2, dict(TINY, **kw)
+    n, kw = 2, dict(SHORT, **kw)
     actions = np.random.default_rng(3).uniform(-1, 1, (15, n, 10)).astype(np.float32)
     ours = _stream(gymnasium.make_vec("infogather/Indoor-v0", num_envs=n,
                                       autoreset_mode=gymnasium.vector.AutoresetMode.NEXT_STEP, **kw),
@@ -208,7 +208,7 @@ def test_next_step_equals_gymnasiums_sync_vector_env_of_single_views(kw):
 
 
 def test_next_step_takes_gymnasiums_vector_observation_wrappers():
-    vec = gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, autoreset_mode="next_step", **TINY)
+    vec = gymnasium.make_vec("infogather/Indoor-v0", num_envs=2, autoreset_mode="next_step", **SHORT)
     raw = []
     record = gymnasium.wrappers.vector.TransformObservation(
         vec, lambda o: raw.append(o.copy()) or o)  # a VectorObservationWrapper: sees every observation
@@ -239,9 +239,9 @@ def test_next_step_takes_gymnasiums_vector_observation_wrappers():
 @pytest.mark.parametrize("mode", ["Disabled", "never", 1, None])
 def test_bad_autoreset_mode_is_refused(mode):
     with pytest.raises(ValueError, match="autoreset_mode"):
-        CentralizedVectorEnv(2, autoreset_mode=mode, **TINY)
+        CentralizedVectorEnv(2, autoreset_mode=mode, **SHORT)
     with pytest.raises(ValueError, match="autoreset_mode"):
-        infogather_env.infogather_v0.vector_env(2, autoreset_mode=mode, **TINY)
+        infogather_env.infogather_v0.vector_env(2, autoreset_mode=mode, **SHORT)
 
 
 @pytest.mark.parametrize("kw", [{}, {"failures": FAIL_ALL, "centralized_reference": True}])
@@ -250,7 +250,7 @@ def test_engine_vector_env_next_step_is_same_step_one_step_later(kw, seeded):
     """``infogather_v0.vector_env``: same-step is the oracle of next-step, bit for bit. The ending
     step returns same-step's final observation and infos; the next one, whatever its actions,
     returns the observation and infos same-step's reset gave."""
-    n, kw = 2, dict(TINY, **kw)
+    n, kw = 2, dict(SHORT, **kw)
     same = infogather_env.infogather_v0.vector_env(n, **kw)
     nxt = infogather_env.infogather_v0.vector_env(n, autoreset_mode="next_step", **kw)
     assert nxt.metadata["autoreset_mode"] == "next_step" and same.metadata["autoreset_mode"] == "same_step"

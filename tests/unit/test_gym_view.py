@@ -9,12 +9,11 @@ import pytest
 import infogather_env  # noqa: F401  (registers the ids)
 from infogather_env import infogather_v0
 from infogather_env.gym_view import GYM_IDS, CentralizedGymEnv, register_envs
-
-SMALL = dict(n_state_samples=40, n_obs_samples=40)
+from tests.configs import TINY
 
 
 def make(**kw):
-    return CentralizedGymEnv("indoor", **{"max_cycles": 6, **SMALL, **kw})
+    return CentralizedGymEnv("indoor", **{"max_cycles": 6, **TINY, **kw})
 
 
 def test_gymnasium_env_checker_passes():
@@ -38,10 +37,10 @@ def test_sb3_env_checker_passes():
 
 @pytest.mark.parametrize("env_id", sorted(GYM_IDS))
 def test_registered_ids_make_the_centralized_env(env_id):
-    env = gymnasium.make(env_id, max_cycles=2, **SMALL)
+    env = gymnasium.make(env_id, max_cycles=2, **TINY)
     base = env.unwrapped
     assert isinstance(base, CentralizedGymEnv)
-    assert base.scenario == infogather_v0.parallel_env(scenario=GYM_IDS[env_id], **SMALL).scenario
+    assert base.scenario == infogather_v0.parallel_env(scenario=GYM_IDS[env_id], **TINY).scenario
     nr = base.scenario.n_robots
     per_robot = base.par_env.observation_space("robot_0").shape[0]
     assert env.action_space == gymnasium.spaces.Box(-1, 1, (2 * nr,), np.float32)
@@ -62,7 +61,7 @@ def test_registration_is_idempotent():
 
 def test_reward_is_the_sum_of_the_robots_rewards_and_obs_the_concatenation():
     genv = make(max_cycles=4)
-    penv = infogather_v0.parallel_env(scenario="indoor", max_cycles=4, **SMALL)
+    penv = infogather_v0.parallel_env(scenario="indoor", max_cycles=4, **TINY)
     gobs, _ = genv.reset(seed=11)
     pobs, _ = penv.reset(seed=11)
     rng = np.random.default_rng(0)
@@ -118,7 +117,7 @@ def test_terminated_when_every_robot_fails():
 
 def test_a_single_agent_algorithm_trains_on_the_view():
     sb3 = pytest.importorskip("stable_baselines3")
-    env = gymnasium.make("infogather/Indoor-v0", max_cycles=8, **SMALL)
+    env = gymnasium.make("infogather/Indoor-v0", max_cycles=8, **TINY)
     model = sb3.PPO("MlpPolicy", env, n_steps=16, batch_size=16, n_epochs=1, seed=0,
                     device="cpu")
     model.learn(32)

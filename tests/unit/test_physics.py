@@ -626,8 +626,9 @@ def test_physics_substeps_is_bounded():
 def test_vector_env_worlds_in_contact_follow_the_reference_env(start):
     # robots packed at the radius (center) or released at one point: contacts from the first step,
     # each world of vector_env against ReferenceEnv (a RobotPhysics) with its seed
+    from tests.configs import SMALL
     from tests.oracles.reference_env import ReferenceEnv
-    from tests.unit.test_vector_env import SMALL, check_against_singles
+    from tests.unit.test_vector_env import check_against_singles
 
     venv, singles = check_against_singles(3, 15, single=ReferenceEnv, scenario="indoor", start=start,
                                           failures={"robot_2": 6}, **SMALL)

@@ -8,8 +8,10 @@ from baselines import GradientPolicy
 from infogather_env import consensus, scenarios
 from infogather_env.env import InfoGatherEnv
 from infogather_env.rollout import run_episode
+from tests.configs import TINY
 
-SMALL = dict(n_robots=6, n_state_samples=50, n_obs_samples=50, n_consensus_rounds=2)
+#: swarm100 cut to six robots, two consensus rounds: a release schedule that fits a short episode
+SIX_ROBOTS = {**TINY, "n_robots": 6, "n_consensus_rounds": 2}
 
 
 def trajectory(env, steps, seed=3):
@@ -25,7 +27,7 @@ def trajectory(env, steps, seed=3):
 
 
 def test_default_is_all_at_once_and_bit_identical_to_the_unmasked_code(monkeypatch):
-    sc = scenarios.get("swarm100", **SMALL)
+    sc = scenarios.get("swarm100", **SIX_ROBOTS)
     assert sc.release_interval == 0
     masked = trajectory(InfoGatherEnv(sc, max_cycles=12), 12)
     # the code path without a release mask: participating == alive
@@ -45,7 +47,7 @@ def test_single_robot_is_released_at_once_for_any_interval():
 
 @pytest.mark.parametrize("k", [1, 2])
 def test_unreleased_robots_neither_move_sense_nor_communicate(k):
-    env = InfoGatherEnv("swarm100", release_interval=k, max_cycles=14, **SMALL)
+    env = InfoGatherEnv("swarm100", release_interval=k, max_cycles=14, **SIX_ROBOTS)
     sc = env.scenario
     obs, infos = env.reset(seed=0)
     assert env.agents == env.possible_agents  # everyone is an agent from the reset on
@@ -115,7 +117,7 @@ def test_released_robots_keep_the_safety_radius():
 
 
 def test_episode_log_records_waiting_robots_with_beta_zero():
-    env = InfoGatherEnv("swarm100", release_interval=3, max_cycles=8, **SMALL)
+    env = InfoGatherEnv("swarm100", release_interval=3, max_cycles=8, **SIX_ROBOTS)
     log = run_episode(env, GradientPolicy(env), seed=0)
     waiting = np.arange(6)[None, :] * 3 > np.arange(9)[:, None]  # (T + 1, n_robots)
     np.testing.assert_array_equal(log.beta == 0, waiting)
@@ -124,7 +126,7 @@ def test_episode_log_records_waiting_robots_with_beta_zero():
 
 
 def test_pettingzoo_api_with_a_release_schedule():
-    parallel_api_test(InfoGatherEnv("swarm100", release_interval=2, max_cycles=10, **SMALL),
+    parallel_api_test(InfoGatherEnv("swarm100", release_interval=2, max_cycles=10, **SIX_ROBOTS),
                       num_cycles=10)
 
 

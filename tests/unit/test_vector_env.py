@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from infogather_env import InfoGatherVectorEnv, infogather_v0
+from tests.configs import SMALL
 from tests.oracles.reference_env import ReferenceEnv
 
-SMALL = {"n_state_samples": 60, "n_obs_samples": 60}
 # float32 observations of the same float64 numbers, up to rounding in the consensus products
 RTOL, ATOL = 2e-6, 1e-6
 
