@@ -44,7 +44,7 @@ test-latest: $(LATEST)/.installed
 		| grep -iE "^(gymnasium|pettingzoo|supersuit|stable.baselines3|torchrl|mpe2|vmas|pygame|pygame.ce|torch)=="
 	$(LPY) -m infogather_env.warmup
 	$(LPY) -m pytest -n 2 -q \
-		--ignore=tests/test_rllib.py --ignore=tests/test_ray_cluster.py
+		--ignore=tests/integration/test_rllib.py --ignore=tests/integration/test_ray_cluster.py
 
 demo: $(VENV)/.core
 	$(VENV)/bin/infogather run indoor --policy gradient --steps 100 --out demo_out
