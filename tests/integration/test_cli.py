@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from infogather_env.cli import main
+from infogather_env.scenarios import parse_overrides
 from tests.configs import TINY, cli_args
 
 TINY_ARGS = cli_args(TINY)
@@ -34,6 +35,12 @@ def a_file(tmp_path):
     f = tmp_path / "a_file"
     f.write_text("not a directory")
     return f
+
+
+def test_the_shared_sizes_reach_the_command_line_as_given():
+    # the commands below run with TINY_ARGS: its --set pairs parse back to exactly the shared sizes
+    assert TINY_ARGS[::2] == ["--set"] * len(TINY)
+    assert parse_overrides(TINY_ARGS[1::2]) == dict(TINY)
 
 
 def test_run_refuses_bad_seed_steps_and_fields(capsys, tmp_path):
