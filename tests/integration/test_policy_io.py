@@ -25,9 +25,9 @@ from infogather_env import infogather_v0, scenarios  # noqa: E402
 from infogather_env.cli import CheckpointPolicy, main  # noqa: E402
 from infogather_env.sweep import policy_identity  # noqa: E402
 from infogather_env.world import Partition  # noqa: E402
-from tests.configs import TINY  # noqa: E402
 
-THREE_ROBOTS = {**TINY, "max_cycles": 8, "n_robots": 3}
+#: the trained policy's env: its record and the --set arguments below repeat these values
+THREE_ROBOTS = dict(max_cycles=8, n_state_samples=30, n_obs_samples=30, n_robots=3)
 
 
 @pytest.fixture(scope="module")
