@@ -161,7 +161,7 @@ def test_two_field_grid_gives_every_combination(tmp_path, capsys):
 
 def test_any_field_can_be_swept_from_python(tmp_path):
     rows = run_sweep("indoor", grid={"consensus_rule": ["floodmax", "metropolis"]}, runs=1, steps=2,
-                     out=tmp_path, policy=RANDOM, overrides=SMALL, progress=False)
+                     out=tmp_path, policy_factory=RANDOM, overrides=SMALL, progress=False)
     assert [r["consensus_rule"] for r in rows if r["step"] == 0] == ["floodmax", "metropolis"]
     assert list(rows[0])[:2] == ["consensus_rule", "step"]
 
@@ -182,7 +182,7 @@ def test_ray_backend_gives_identical_summary_on_two_workers(local_sweep, tmp_pat
 
 def test_serial_gives_identical_summary(local_sweep, tmp_path):
     run_sweep("indoor", [3, 0], 2, 6, tmp_path, jobs=1, overrides=SMALL, progress=False,
-              policy=GRADIENT)
+              policy_factory=GRADIENT)
     assert (tmp_path / "summary.csv").read_bytes() == (local_sweep / "summary.csv").read_bytes()
 
 
@@ -199,7 +199,7 @@ def test_second_identical_command_does_no_work(local_sweep, capsys):
 def test_a_sweep_with_more_runs_reuses_the_shared_ones(local_sweep, tmp_path, capsys):
     out = _copy(local_sweep, tmp_path / "more")
     before = _mtimes(out)
-    run_sweep("indoor", [0, 3], 3, 6, out, overrides=SMALL, policy=GRADIENT)
+    run_sweep("indoor", [0, 3], 3, 6, out, overrides=SMALL, policy_factory=GRADIENT)
     assert "4 of 6 runs already done" in capsys.readouterr().out
     after = _mtimes(out)
     assert len(after) == 6 and all(after[n] == t for n, t in before.items())
@@ -210,15 +210,15 @@ def test_deleted_config_never_reuses_another_sweeps_runs(local_sweep, tmp_path):
     (out / "config.json").unlink()
     before = _mtimes(out)
     other = {"n_state_samples": 61, "n_obs_samples": 60}
-    rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=other, policy=GRADIENT, progress=False)
-    fresh = run_sweep("indoor", [0, 3], 2, 6, tmp_path / "fresh", overrides=other, policy=GRADIENT,
+    rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=other, policy_factory=GRADIENT, progress=False)
+    fresh = run_sweep("indoor", [0, 3], 2, 6, tmp_path / "fresh", overrides=other, policy_factory=GRADIENT,
                       progress=False)
     assert rows == fresh
     after = _mtimes(out)
     assert len(after) == 8 and all(after[n] == t for n, t in before.items())
     # and the original sweep, its config gone, still finds its own runs
-    again = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
-    assert again == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy=GRADIENT,
+    again = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
+    assert again == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy_factory=GRADIENT,
                               progress=False)
     assert _mtimes(out) == after
 
@@ -237,11 +237,11 @@ def test_foreign_and_corrupt_run_files_are_redone(local_sweep, tmp_path):
     seed0, seed1 = _spec_path(out, 3, 0), _spec_path(out, 3, 1)
     shutil.copyfile(seed0, seed1)  # another seed's run under this seed's name
     with pytest.warns(UserWarning, match="another run"):
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert (out / "summary.csv").read_bytes() == expected
     shutil.copyfile(_spec_path(out, 0, 1), seed1)  # same seed and shapes, another cell's run
     with pytest.warns(UserWarning, match="another run"):
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert (out / "summary.csv").read_bytes() == expected
     # all-NaN entropies behind a valid key and seed
     with np.load(seed1) as data:
@@ -250,7 +250,7 @@ def test_foreign_and_corrupt_run_files_are_redone(local_sweep, tmp_path):
     arrays["mean_entropy_bits"] = np.full_like(arrays["mean_entropy_bits"], np.nan)
     np.savez_compressed(seed1, **arrays)
     with pytest.warns(UserWarning, match="not finite"):
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert (out / "summary.csv").read_bytes() == expected
     # entropies edited so that they no longer match their mean, and a file that is not a zip
     with np.load(seed1) as data:
@@ -259,7 +259,7 @@ def test_foreign_and_corrupt_run_files_are_redone(local_sweep, tmp_path):
     np.savez_compressed(seed1, **arrays)
     seed0.write_bytes(b"not a zip")
     with pytest.warns(UserWarning) as record:
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     messages = " ".join(str(w.message) for w in record)
     assert "does not match" in messages and "unreadable" in messages
     assert (out / "summary.csv").read_bytes() == expected
@@ -308,7 +308,7 @@ def test_policy_identity_refuses_what_it_cannot_name():
 def test_bad_arguments(tmp_path):
     def sweep_(**kw):
         args = dict(scenario="indoor", rounds=[0], runs=1, steps=2, out=tmp_path / "x",
-                    policy=GRADIENT, progress=False)
+                    policy_factory=GRADIENT, progress=False)
         args.update(kw)
         return run_sweep(**args)
 
@@ -321,8 +321,8 @@ def test_bad_arguments(tmp_path):
         (dict(rounds=None, grid={"radius": [1]}), "unknown Scenario field"),
         (dict(rounds=None, grid={"comm_radius": []}), "comm_radius needs at least one value"),
         (dict(rounds=None, grid={"comm_radius": [1.0, -2.0]}), "comm_radius"),
-        (dict(policy="gradient"), "policy factory"),
-        (dict(policy=None), "policy"),
+        (dict(policy_factory="gradient"), "policy_factory"),
+        (dict(policy_factory=None), "policy"),
         (dict(env_options={"rewards": "utility"}), "env_options"),
     ]:
         with pytest.raises(ValueError, match=match):
@@ -356,14 +356,14 @@ def test_two_sweeps_differing_only_in_policy_never_mix(tmp_path):
     assert not list((out / "runs").glob("*.claim"))
     for name, policy in (("random", RANDOM), ("gradient", GRADIENT)):
         fresh = run_sweep("indoor", [0], 2, 6, tmp_path / f"fresh_{name}", overrides=SMALL,
-                          policy=policy, progress=False)
+                          policy_factory=policy, progress=False)
         before = _mtimes(out)
-        again = run_sweep("indoor", [0], 2, 6, out, overrides=SMALL, policy=policy, progress=False)
+        again = run_sweep("indoor", [0], 2, 6, out, overrides=SMALL, policy_factory=policy, progress=False)
         assert again == fresh, name
         assert _mtimes(out) == before  # found, not redone
         assert json.loads((out / "config.json").read_text())["policy"]["key"]["baseline"] == name
     assert fresh[-1]["mean_entropy_bits"] != run_sweep(
-        "indoor", [0], 2, 6, out, overrides=SMALL, policy=RANDOM, progress=False)[-1]["mean_entropy_bits"]
+        "indoor", [0], 2, 6, out, overrides=SMALL, policy_factory=RANDOM, progress=False)[-1]["mean_entropy_bits"]
 
 
 def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_path):
@@ -373,12 +373,12 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
     path.unlink()
     claim = path.with_suffix(".claim")
     claim.write_text(json.dumps({"pid": _dead_pid(), "host": sweep.claims._HOST, "time": 0}))
-    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert path.exists() and not claim.exists()
     # a live pid that started after the claim was written: the claimant died, its pid was reused
     path.unlink()
     claim.write_text(json.dumps({"pid": os.getppid(), "host": sweep.claims._HOST, "time": 0, "start": "1"}))
-    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert path.exists() and not claim.exists()
     # a claim held by a live process: the sweep waits until that process writes the file
     path.unlink()
@@ -402,14 +402,14 @@ def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_p
         t.start()
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(sweep.runs, "simulate_batch", _per_run(counting))
-            rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT,
+            rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT,
                              progress=False)
         t.join()
     finally:
         holder.kill()
         holder.wait()
     assert ran == [] and path.read_bytes() == data  # taken from the holder, not redone
-    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy=GRADIENT,
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy_factory=GRADIENT,
                              progress=False)
 
 
@@ -459,7 +459,7 @@ def test_killed_sweep_leaves_no_process_and_resumes(tmp_path, sig, backend):
     # a run killed while writing leaves a temporary file of a dead process: removed at start
     stray = out / "runs" / f".seed3_0123456789abcdef.npz.{_dead_pid()}.abcd1234.tmp"
     stray.write_bytes(b"half a zip")
-    rows = run_sweep("indoor", [0, 2], 8, 15, out, jobs=1, overrides=SMALL, policy=GRADIENT,
+    rows = run_sweep("indoor", [0, 2], 8, 15, out, jobs=1, overrides=SMALL, policy_factory=GRADIENT,
                      progress=False)
     after = _mtimes(out)
     assert len(after) == 16
@@ -550,11 +550,11 @@ def test_grid_values_equal_after_validation_are_one_cell_in_summary_and_config(t
     assert len(list((out / "runs").glob("*.npz"))) == 2
     # the same runs as the grid written once: the stored names do not depend on the spelling
     again = run_sweep("indoor", grid={"comm_radius": [2.0, 3.0]}, runs=1, steps=2, out=out,
-                      overrides=SMALL, policy=GRADIENT, progress=False)
+                      overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert len(list((out / "runs").glob("*.npz"))) == 2 and len(again) == 2 * 3
     # a two-field grid: the duplicate spelling drops out of the product
     rows = run_sweep("indoor", grid={"comm_radius": [2, 2.0], "n_consensus_rounds": [0, 1]}, runs=1,
-                     steps=2, out=out, overrides=SMALL, policy=GRADIENT, progress=False)
+                     steps=2, out=out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     cells = json.loads((out / "config.json").read_text())["cells"]
     assert len(cells) == 2 == len({(r["comm_radius"], r["n_consensus_rounds"]) for r in rows})
 
@@ -569,13 +569,13 @@ def test_sweep_limits_are_checked_before_anything_is_planned(tmp_path):
         (dict(runs=2.0), "runs"),
     ]:
         args = dict(scenario="indoor", rounds=[0], runs=1, steps=2, out=tmp_path / "x",
-                    policy=GRADIENT, progress=False)
+                    policy_factory=GRADIENT, progress=False)
         args.update(kw)
         with pytest.raises(ValueError, match=match):
             run_sweep(**args)
     assert not (tmp_path / "x").exists()
     with pytest.raises(ValueError, match="out: .* too long"):
-        run_sweep("indoor", [0], 1, 2, tmp_path / ("x" * 300), policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0], 1, 2, tmp_path / ("x" * 300), policy_factory=GRADIENT, progress=False)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -597,7 +597,7 @@ def test_a_directory_or_fifo_where_a_file_belongs_is_refused_before_any_run(loca
     ran = []
     monkeypatch.setattr(sweep.runs, "simulate_batch", _per_run(lambda spec: ran.append(spec) or {}))
     with pytest.raises(ValueError, match=f"out: .*{target.name}.* (a directory|not a regular file)"):
-        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+        run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert ran == []
     assert where == "run-fifo" or (target / "inside").read_text() == "kept"
 
@@ -621,9 +621,9 @@ def test_a_dead_hosts_claim_expires_and_the_sweep_takes_the_run_over(local_sweep
     ran = []
     monkeypatch.setattr(sweep.runs, "simulate_batch",
                         _per_run(lambda spec: ran.append(spec.stem) or _single(spec)))
-    rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+    rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert ran == [path.stem] and not claim.exists()
-    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy=GRADIENT,
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy_factory=GRADIENT,
                              progress=False)
     import io
 
@@ -650,12 +650,12 @@ def test_a_fresh_claim_of_another_host_is_waited_for(local_sweep, tmp_path, monk
     t = threading.Thread(target=finish)
     t.start()
     try:
-        rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT,
+        rows = run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT,
                          progress=False)
     finally:
         t.join()
     assert ran == [] and path.read_bytes() == data
-    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy=GRADIENT,
+    assert rows == run_sweep("indoor", [0, 3], 2, 6, local_sweep, overrides=SMALL, policy_factory=GRADIENT,
                              progress=False)
 
 
@@ -697,7 +697,7 @@ def test_a_running_sweep_heartbeats_its_claims_and_removes_only_its_own(local_sw
         return _single(spec)
 
     monkeypatch.setattr(sweep.runs, "simulate_batch", _per_run(slow))
-    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy=GRADIENT, progress=False)
+    run_sweep("indoor", [0, 3], 2, 6, out, overrides=SMALL, policy_factory=GRADIENT, progress=False)
     assert sorted(seen) == sorted(p.stem for p in paths)
     assert all(t > 1.0 for t in seen.values()), "the heartbeat touched the claims"
     assert not paths[0].with_suffix(".claim").exists()  # its own claim: removed when done
@@ -732,7 +732,7 @@ def test_a_ray_address_where_nothing_listens_is_refused_before_ray_init(tmp_path
         assert err.startswith("infogather sweep: error: --address: "), err
     with pytest.raises(ValueError, match=f"address: no Ray cluster answers at 127.0.0.1:{port}"):
         run_sweep("indoor", [0], 1, 2, tmp_path / "never", backend="ray",
-                  address=f"127.0.0.1:{port}", policy=GRADIENT, progress=False)
+                  address=f"127.0.0.1:{port}", policy_factory=GRADIENT, progress=False)
     monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")
     with pytest.raises(ValueError, match="address: no Ray cluster"):
         sweep.check_ray_address("auto")
@@ -844,7 +844,7 @@ def test_a_sweep_directory_of_single_runs_is_reused_and_summarised_alike(tmp_pat
     import dataclasses
 
     old, new = tmp_path / "single", tmp_path / "batched"
-    args = dict(scenario="indoor", rounds=[0, 2], runs=3, steps=4, overrides=SMALL, policy=GRADIENT,
+    args = dict(scenario="indoor", rounds=[0, 2], runs=3, steps=4, overrides=SMALL, policy_factory=GRADIENT,
                 progress=False)
     (old / "runs").mkdir(parents=True)
     for n_pi in (0, 2):  # the directory the single-run sweep wrote: its keys, names and arrays
@@ -879,9 +879,9 @@ def test_runs_are_batched_by_cell_and_consecutive_seeds():
 def test_a_sweep_where_every_robot_fails_is_refused_before_it_runs(tmp_path):
     fail_all = {f"robot_{i}": 2 for i in range(5)}
     with pytest.raises(ValueError, match="env_options: failures: every robot fails"):
-        run_sweep("indoor", [0], 1, 3, tmp_path / "x", policy=GRADIENT, progress=False,
+        run_sweep("indoor", [0], 1, 3, tmp_path / "x", policy_factory=GRADIENT, progress=False,
                   env_options={"failures": fail_all})
     with pytest.raises(ValueError, match="env_options: unknown option.*max_cycles"):
-        run_sweep("indoor", [0], 1, 3, tmp_path / "x", policy=GRADIENT, progress=False,
+        run_sweep("indoor", [0], 1, 3, tmp_path / "x", policy_factory=GRADIENT, progress=False,
                   env_options={"max_cycles": 4})
     assert not (tmp_path / "x").exists()
