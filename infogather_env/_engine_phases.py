@@ -78,6 +78,8 @@ def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):
         old, states=join(old.states, new.states), obs_samples=join(old.obs_samples, new.obs_samples),
         b_unscaled=join(old.b_unscaled, new.b_unscaled), row_scale=join(old.row_scale, new.row_scale),
         positions=join(old.positions, new.positions), sensors=sensors_,
+        accuracy_k=None if old.accuracy_k is None or new.accuracy_k is None
+        else join(old.accuracy_k, new.accuracy_k),
         _token=[0], _generation=0,  # a joined copy: it aliases no reused buffer
     )
     index_of = np.full(keep.size, -1, dtype=np.int64)

@@ -65,6 +65,8 @@ __all__ = [
     "make_state",
     "reset_worlds",
     "step",
+    "observed_update",
+    "sampled_consensus",
     "observations",
     "global_state",
     "centralized_entropy_bits",
@@ -339,7 +341,7 @@ def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -
     )
     state.marginals[worlds] = marg.reshape(len(ks), sc.n_robots, sc.n_cells, sc.n_values)
     state.entropy[worlds] = ent.reshape(len(ks), sc.n_robots)
-    _sampled_consensus(config, state, worlds)
+    sampled_consensus(config, state, worlds)
     state.utility_bits[worlds] = state.utility_k[worlds]  # before any move, U at c_0
     return state
 
@@ -371,12 +373,17 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
     pos = state.positions.reshape(-1, 2)
     # reward: U[i] (eq. 11) at the configuration where the observation is taken
     state.utility_bits = np.zeros((w, nr))
+    accuracy = None
     if len(flat):
+        # Sec. V-A: q and dq at the new positions, once for the reward, the observation and the
+        # next field (eq. 12 needs dq there)
+        accuracy = (flat, *state.sensors.accuracy_and_gradient(pos[flat], flat))
         utility_new, _ = information.evaluate(
-            state.field, pos[flat], state.field_index.ravel()[flat], gradient=False
+            state.field, pos[flat], state.field_index.ravel()[flat], gradient=False,
+            accuracy=accuracy[1],
         )
         state.utility_bits.ravel()[flat] = utility_new * information.LOG2E
-        _observed_update(config, state, flat)
+        _observed_update(config, state, flat, accuracy[1])
     truth_rng = WorldStreams(state.rngs, np.arange(w), pool=state.draw_pool)
     state.truth = evolve_truth(state.truth, sc.truth_flip_probability, sc.n_values, truth_rng)
     old_entropy = state.entropy
@@ -403,7 +410,7 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
         state.active = state.active & ~terminated
         state.physics.remove(terminated)
     truncated = state.num_steps >= config.max_cycles
-    _sampled_consensus(config, state, np.ones(w, dtype=bool))
+    _sampled_consensus(config, state, np.ones(w, dtype=bool), accuracy)
     return state, StepOutputs(live=live, rewards=rewards, terminated=terminated, truncated=truncated)
 
 
@@ -444,20 +451,65 @@ def _consensus(config: EngineConfig, adjacency: np.ndarray, degree: np.ndarray, 
     return (*consensus.apply_world_weights_unchecked(weights, l0, flat), weights)
 
 
-def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) -> None:
-    """Observe the ground truth, belief consensus (observed), SIR, centralized reference.
+def observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) -> None:
+    """Observe the ground truth, belief consensus (observed, eq. 21), SIR, centralized reference.
 
-    The observation and its log likelihood (``sensors.read``), then eq. (21) and SIR fused per
-    robot in place on the state arrays (``belief.observed_sir_update``), all compiled.
+    The part of :func:`step` after the move and the reward, in place on ``state``: the
+    observation and its log likelihood (``sensors.read``), then eq. (21) and SIR (Algorithm 2)
+    fused per robot on the state arrays (``belief.observed_sir_update``), all compiled. Draws
+    from the worlds' generators as :func:`step` does.
+
+    Parameters
+    ----------
+    flat : (n,) int
+        Flat (world-major) indices of the robots that observe, ascending, each active and
+        released (``numpy.flatnonzero((state.active & state.released).ravel())`` in a step).
     """
+    flat = _checked_rows(config, state, flat)
+    _observed_update(config, state, flat)
+
+
+def sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndarray) -> None:
+    """Observation samples, belief consensus (sampled, eq. 19-20) and the utility field (eq. 11-12).
+
+    The last part of :func:`step` (and of :func:`reset_worlds`), in place on ``state``, for the
+    active and released robots of ``worlds``; the other worlds keep their field rows,
+    consensus results and generators untouched.
+
+    Parameters
+    ----------
+    worlds : (n_worlds,) bool
+    """
+    worlds = np.asarray(worlds)
+    if worlds.shape != (config.n_worlds,) or worlds.dtype != bool:
+        raise ValueError(f"worlds: a ({config.n_worlds},) bool array expected, got {worlds.dtype} "
+                         f"{worlds.shape}")
+    _sampled_consensus(config, state, worlds)
+
+
+def _checked_rows(config: EngineConfig, state: EngineState, flat) -> np.ndarray:
+    """``flat`` as int64 flat indices of active, released robots, ascending; else ValueError."""
+    flat = np.asarray(flat)
+    if flat.ndim != 1 or (len(flat) and not np.issubdtype(flat.dtype, np.integer)):
+        raise ValueError(f"flat: a 1-d array of robot indices expected, got {flat.dtype} {flat.shape}")
+    flat = flat.astype(np.int64)
+    part = (state.active & state.released).ravel()
+    if len(flat) and (flat.min() < 0 or flat.max() >= part.size or np.any(np.diff(flat) <= 0)
+                      or not part[flat].all()):
+        raise ValueError("flat: ascending flat indices of active, released robots expected")
+    return flat
+
+
+def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray, q=None) -> None:
+    """:func:`observed_update` of checked rows; ``q (n, n_w)`` at the robots' positions if known."""
     sc = config.scenario
     w, nr = config.n_worlds, sc.n_robots
     if len(flat) == 0:
         return
     rows = flat // nr  # the world of each robot
     streams = WorldStreams(state.rngs, rows, pool=state.draw_pool)
-    pos = state.positions.reshape(-1, 2)[flat]
-    q = state.sensors.accuracy(pos, flat)
+    if q is None:
+        q = state.sensors.accuracy(state.positions.reshape(-1, 2)[flat], flat)
     truth = state.truth[rows]
     uniforms, shifts = sensors.draw_reading_numbers(truth.shape, sc.n_values, streams)
     y, l0 = sensors.read(truth, q, sc.n_values, uniforms, shifts)
@@ -480,10 +532,11 @@ def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray)
             state.reference[k].predict()
 
 
-def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndarray) -> None:
-    """Observation samples, belief consensus (sampled) and the utility field in ``worlds``.
+def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndarray,
+                       accuracy=None) -> None:
+    """:func:`sampled_consensus`; ``accuracy = (rows, q, dq)`` at the current positions if known.
 
-    The other worlds keep their field rows, consensus results and generators untouched.
+    ``accuracy`` is used when its rows are this call's robots (no failure or release since).
     """
     sc = config.scenario
     w, nr = config.n_worlds, sc.n_robots
@@ -507,7 +560,9 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
     rows = flat // nr  # the world of each robot
     streams = WorldStreams(state.rngs, rows, pool=state.draw_pool)
     pos = state.positions.reshape(-1, 2)[flat]
-    q = state.sensors.accuracy(pos, flat)
+    if accuracy is None or not np.array_equal(accuracy[0], flat):
+        accuracy = (flat, *state.sensors.accuracy_and_gradient(pos, flat))
+    q = accuracy[1]
     states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)[flat]
     log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)[flat]
     if sc.sampled_estimator == "shared_draws":
@@ -533,7 +588,7 @@ def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndar
         states, log_weights, y, lpi, estimators.sampled_beta(beta, sc.sampled_estimator), pos,
         state.sensors.subset(flat), sc.n_values,
         out=state.b_buffer if everything else None, dtype=sc.dtype,
-        workspace=None if state.field is None else state.field.workspace,
+        workspace=None if state.field is None else state.field.workspace, accuracy=accuracy[1:],
     )
     state.beta.ravel()[flat] = beta
     state.utility_k.ravel()[flat] = utility * information.LOG2E

@@ -174,6 +174,8 @@ class UtilityField:
     n_values : int
     workspace : UtilityWorkspace
         The workspace of the ``prepare`` call that built the field.
+    accuracy_k : (n_robots, n_w) float64 or None
+        ``q`` at ``c_k`` (Sec. V-A), kept for :func:`evaluate`'s ratio; ``None``: recomputed.
     """
 
     states: np.ndarray
@@ -184,6 +186,7 @@ class UtilityField:
     sensors: SensorArray
     n_values: int
     workspace: UtilityWorkspace | None = dc_field(default=None, repr=False, compare=False)
+    accuracy_k: np.ndarray | None = dc_field(default=None, repr=False, compare=False)
     _token: list = dc_field(default_factory=lambda: [0], repr=False, compare=False)
     _generation: int = dc_field(default=0, repr=False, compare=False)
 
@@ -208,6 +211,19 @@ def _compute_dtype(dtype) -> np.dtype:
     if dt not in _SPAN_LIMIT:
         raise ValueError(f"dtype: must be float64 or float32, got {dtype!r}")
     return dt
+
+
+def _given_accuracy(accuracy, shape: tuple, gradient: bool):
+    """A caller's ``q (n, n_w)`` (and ``dq (n, n_w, 2)`` with ``gradient``), checked, contiguous."""
+    q, dq = accuracy if gradient else (accuracy, None)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    if q.shape != shape:
+        raise ValueError(f"accuracy: q of shape {shape} expected, got {q.shape}")
+    if gradient:
+        dq = np.ascontiguousarray(dq, dtype=np.float64)
+        if dq.shape != (*shape, 2):
+            raise ValueError(f"accuracy: dq of shape {(*shape, 2)} expected, got {dq.shape}")
+    return q, dq
 
 
 def _chain_groups(n_cells: int, n_values: int, n_x: int) -> np.ndarray:
@@ -296,6 +312,7 @@ def prepare(
     out: np.ndarray | None = None,
     dtype=None,
     workspace: UtilityWorkspace | None = None,
+    accuracy: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[UtilityField, np.ndarray, np.ndarray]:
     """Build the step's utility field and evaluate ``U`` and ``dU/dc`` at ``c_k``.
 
@@ -320,6 +337,9 @@ def prepare(
         Dtype of ``B'`` (default: ``out``'s, else float64).
     workspace : UtilityWorkspace, optional
         Shared by the calls that reuse ``out`` (default: a fresh one).
+    accuracy : ((n_robots, n_w), (n_robots, n_w, 2)) float64, optional
+        ``sensors.accuracy_and_gradient(positions)`` when the caller has it already (the
+        engine's step computes it once for the step's positions); default: computed here.
 
     Returns
     -------
@@ -348,12 +368,13 @@ def prepare(
     row_scale = np.empty((nr, nx))
     utility = np.empty(nr)
     grad = np.empty((nr, 2))
-    q, dq = sensors.accuracy_and_gradient(positions)
+    q, dq = sensors.accuracy_and_gradient(positions) if accuracy is None else _given_accuracy(
+        accuracy, (nr, len(sensors.centers)), True)
     utility_kernels.prepare_kernel(st, lw, obs, lb, bt, q, dq, bounds, n_values, _SPAN_LIMIT[dt],
                                    b_all, row_scale, utility, grad)
     field = UtilityField(
         st, obs, b_all, row_scale, np.array(positions, dtype=np.float64), sensors, n_values,
-        workspace=workspace, _token=token, _generation=generation,
+        workspace=workspace, _token=token, _generation=generation, accuracy_k=q,
     )
     return field, utility, grad
 
@@ -363,6 +384,7 @@ def evaluate(
     positions: np.ndarray,
     robots: np.ndarray | None = None,
     gradient: bool = True,
+    accuracy: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``U[i](c)`` (eq. 11) and ``dU[i]/dc`` (eq. 12) at new configurations.
 
@@ -376,6 +398,9 @@ def evaluate(
         Which robots (rows of the field; default all). Only each robot's own data is used.
     gradient : bool
         Also return the gradient.
+    accuracy : (n, n_w) float64, optional
+        ``q`` of the selected robots at ``positions`` when the caller has it already (only
+        without ``gradient``; default: computed here).
 
     Returns
     -------
@@ -391,8 +416,20 @@ def evaluate(
     if positions.size != 2 * len(idx):
         raise ValueError(f"positions: expected {len(idx)} configurations (x, y), got shape {positions.shape}")
     positions = positions.reshape(len(idx), 2)
-    q, dq = field.sensors.accuracy_and_gradient(positions, idx)
-    q_k = field.sensors.accuracy(field.positions[idx], idx)
+    n_cells = len(field.sensors.centers)
+    if accuracy is not None and gradient:
+        raise ValueError("accuracy: only without gradient (the gradient needs dq)")
+    if accuracy is None:
+        q, dq = field.sensors.accuracy_and_gradient(positions, idx) if gradient else (
+            field.sensors.accuracy(positions, idx), None)
+    else:
+        q, dq = _given_accuracy(accuracy, (len(idx), n_cells), False)
+    if dq is None:  # eq. (12) skipped: the kernel never reads dq
+        dq = np.zeros((len(idx), 0, 2))
+    if field.accuracy_k is None:
+        q_k = field.sensors.accuracy(field.positions[idx], idx)
+    else:  # q at c_k, as prepare computed it
+        q_k = np.ascontiguousarray(field.accuracy_k[idx])
     utility = np.empty(len(idx))
     grad = np.zeros((len(idx), 2))
     b = field.b_unscaled
