@@ -317,3 +317,35 @@ def test_draws_in_a_forked_child_start_threads_of_their_own():
     plain.random(shape)
     assert got is not None, "the child's draw never finished"
     np.testing.assert_array_equal(got, plain.random(shape))
+
+
+def test_public_phases_check_their_arguments_and_are_the_steps_own():
+    """``observed_update`` and ``sampled_consensus`` refuse bad rows before any change, and a
+    step's parts run through them give the step's beliefs and field (bit for bit)."""
+    import copy
+
+    config, state = make_engine(2, **SMALL)
+    engine.reset_worlds(config, state, np.ones(2, dtype=bool), [3, 4])
+    flat = np.flatnonzero((state.active & state.released).ravel())
+    before = copy.deepcopy(state)
+    for bad in (flat[::-1], np.array([0.5]), np.array([-1]), np.array([[0]])):
+        with pytest.raises(ValueError, match="flat"):
+            engine.observed_update(config, state, bad)
+    with pytest.raises(ValueError, match="worlds"):
+        engine.sampled_consensus(config, state, np.ones(3, dtype=bool))
+    np.testing.assert_array_equal(state.states, before.states)
+    assert state.rngs[0].random() == before.rngs[0].random()
+    # a step with zero velocities: nothing moves, so its observed update is the public call's
+    by_step = copy.deepcopy(before)
+    engine.step(config, by_step, np.zeros((2, 5, 2)))
+    by_parts = copy.deepcopy(before)
+    engine.observed_update(config, by_parts, flat)
+    np.testing.assert_array_equal(by_parts.states, by_step.states)
+    np.testing.assert_array_equal(by_parts.log_weights, by_step.log_weights)
+    # the sampled consensus of world 0 only: world 1's generator, exponents and utility stay
+    generator_1 = by_parts.rngs[1].bit_generator.state
+    engine.sampled_consensus(config, by_parts, np.array([True, False]))
+    assert by_parts.rngs[1].bit_generator.state == generator_1
+    np.testing.assert_array_equal(by_parts.utility_k[1], before.utility_k[1])
+    np.testing.assert_array_equal(by_parts.beta[1], before.beta[1])
+    assert not np.array_equal(by_parts.utility_k[0], before.utility_k[0])

@@ -581,3 +581,36 @@ def test_evaluate_refuses_bad_rows_and_positions():
         information.evaluate(field, pos[:2], robots=[0])
     with pytest.raises(ValueError, match="log_belief"):
         information.prepare(states, lw, y, lb[:, :-1], beta, pos, sens, 2)
+
+
+def test_evaluate_takes_the_callers_q_and_the_fields_q_at_c_k():
+    """A caller's ``q`` and the field's ``q`` at ``c_k`` give bit for bit the recomputed result."""
+    import dataclasses
+
+    part = Partition.hexagonal(3, 2, 2.0)
+    rng = np.random.default_rng(3)
+    pos = rng.uniform([0, 0], [6, 4], size=(3, 2))
+    sens, states, lw, y, lb, beta = build(part, [2.0, 2.4, 1.8], [0.9, 0.85, 0.8], pos, 40, 30, V=3)
+    q, dq = sens.accuracy_and_gradient(pos)
+    field, u_k, g_k = information.prepare(states, lw, y, lb, beta, pos, sens, 3)
+    np.testing.assert_array_equal(field.accuracy_k, q)
+    given, u_given, g_given = information.prepare(states, lw, y, lb, beta, pos, sens, 3, accuracy=(q, dq))
+    np.testing.assert_array_equal(u_given, u_k)
+    np.testing.assert_array_equal(g_given, g_k)
+    new = pos + rng.normal(0, 0.5, size=pos.shape)
+    u_full, _ = information.evaluate(field, new)
+    u_plain, g_plain = information.evaluate(field, new, gradient=False)
+    assert g_plain is None
+    u_q, _ = information.evaluate(field, new[[2, 0]], robots=[2, 0], gradient=False,
+                                  accuracy=sens.accuracy(new[[2, 0]], np.array([2, 0])))
+    recomputed = dataclasses.replace(field, accuracy_k=None)  # q at c_k from the sensors
+    u_re, _ = information.evaluate(recomputed, new, gradient=False)
+    np.testing.assert_array_equal(u_plain, u_full)
+    np.testing.assert_array_equal(u_re, u_full)
+    np.testing.assert_array_equal(u_q, u_full[[2, 0]])
+    with pytest.raises(ValueError, match="accuracy"):
+        information.evaluate(field, new, accuracy=sens.accuracy(new))  # dq needed
+    with pytest.raises(ValueError, match="accuracy"):
+        information.evaluate(field, new, gradient=False, accuracy=q[:2])
+    with pytest.raises(ValueError, match="accuracy"):
+        information.prepare(states, lw, y, lb, beta, pos, sens, 3, accuracy=(q, dq[:, :1]))
