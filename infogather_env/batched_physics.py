@@ -4,8 +4,10 @@
 ``(n_worlds, n_robots, 2)``; worlds never interact. The contact test runs over all worlds in one
 compiled call; the contact-free worlds are integrated in one compiled pass; each world with
 possible contacts steps its own pymunk space (a :class:`RobotPhysics`, built, kept and rebuilt
-by the rule of :mod:`infogather_env.physics`), and per substep one compiled call projects all of
-them. World ``k`` of a batch therefore moves exactly (bit for bit) as a batch of one holding
+by the rule of :mod:`infogather_env.physics`) through all its substeps, each followed by one
+compiled projection; with a pool of worker threads the worlds with contacts are split over them
+(pymunk's C calls and the kernel release the GIL; each space is stepped by one thread).
+World ``k`` of a batch therefore moves exactly (bit for bit) as a batch of one holding
 world ``k`` and as a :class:`RobotPhysics` of world ``k`` (tests check both with contacts in many
 worlds at once).
 One shared space for all worlds (worlds kept apart by shape filters) does not give that:
@@ -39,15 +41,18 @@ class BatchedPhysics:
     safety_radius : float
     arena : ((float, float), (float, float))
     substeps : int
+    pool : streams.DrawPool, optional
+        Worker threads for the worlds with contacts (default: none, the calling thread).
 
     Attributes
     ----------
     n_worlds, n_robots, substeps : int
+    pool : streams.DrawPool or None
     safety_radius : float
     arena : (2, 2) float64
     """
 
-    def __init__(self, positions, safety_radius, arena, substeps=10):
+    def __init__(self, positions, safety_radius, arena, substeps=10, pool=None):
         positions = np.array(positions, dtype=np.float64)
         if positions.ndim != 3 or positions.shape[2] != 2 or not np.all(np.isfinite(positions)):
             raise ValueError(
@@ -57,6 +62,7 @@ class BatchedPhysics:
         probe = RobotPhysics(np.zeros((0, 2)), safety_radius, arena, substeps)
         self.safety_radius, self.arena, self.substeps = probe.safety_radius, probe.arena, probe.substeps
         self.n_worlds, self.n_robots = positions.shape[:2]
+        self.pool = pool
         self._positions = np.clip(positions, self.arena[0], self.arena[1])
         self._removed = np.zeros(positions.shape[:2], dtype=bool)
         self._spaces: list[RobotPhysics | None] = [None] * self.n_worlds
@@ -142,7 +148,7 @@ class BatchedPhysics:
         self._stale |= ~contact & act.any(axis=1)
         worlds = [self._world(k, act[k]) for k in np.flatnonzero(contact)]
         if worlds:
-            _substeps(worlds, velocities[contact], duration)  # one projection for all of them
+            _substeps(worlds, velocities[contact], duration, self.pool)
             self._positions[contact] = np.stack([w._positions for w in worlds])
         return self._positions.copy()
 

@@ -201,7 +201,8 @@ class EngineState:
         The weights ``psi`` of the last belief consensus, with the graph they belong to; the
         next consensus keeps them for every graph that has not changed.
     draw_pool : streams.DrawPool or None
-        Worker threads of the per-world draws (:class:`~infogather_env.streams.WorldStreams`).
+        Worker threads of the per-world draws (:class:`~infogather_env.streams.WorldStreams`)
+        and of the pymunk steps of worlds with contacts (``physics.pool``).
     """
 
     rngs: list
@@ -258,7 +259,8 @@ def make_state(config: EngineConfig) -> EngineState:
     sc = config.scenario
     w, nr, nx, nw, v = config.n_worlds, sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values
     start = np.broadcast_to(start_positions(sc), (w, nr, 2))
-    physics = BatchedPhysics(start, sc.safety_radius, sc.bounds, substeps=sc.physics_substeps)
+    pool = DrawPool() if w > 1 else None
+    physics = BatchedPhysics(start, sc.safety_radius, sc.bounds, substeps=sc.physics_substeps, pool=pool)
     return EngineState(
         rngs=[seeding.np_random(None)[0] for _ in range(w)],
         num_steps=np.zeros(w, dtype=np.int64),
@@ -281,7 +283,7 @@ def make_state(config: EngineConfig) -> EngineState:
         physics=physics,
         reference=[None] * w if config.centralized_reference else None,
         b_buffer=np.empty((w * nr, nx, sc.n_obs_samples), dtype=sc.dtype),
-        draw_pool=DrawPool() if w > 1 else None,
+        draw_pool=pool,
     )
 
 

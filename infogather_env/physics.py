@@ -29,7 +29,7 @@ Every substep:
    substep, which was feasible; the guarantee never depends on convergence.
 
 Steps 3 and 4 are one compiled kernel (numba, :mod:`infogather_env._physics_kernels`,
-compiled on first use), called once per substep for all the worlds with contacts; its plain
+compiled on first use), called once per substep of each world with contacts; its plain
 numpy form is the tests' oracle. A step in which no two active robots can come within the
 safety radius (each pair's closest approach on its straight relative path, or, for a robot
 stopped by a wall, the start distance less ``|u[i]| T + |u[j]| T``, stays above the radius)
@@ -345,13 +345,16 @@ def _kernels():
     return _physics_kernels
 
 
-def _substeps(worlds, velocities, duration) -> None:
-    """Integrate the pymunk worlds together, substep by substep (their spaces already synced).
+def _substeps(worlds, velocities, duration, pool=None) -> None:
+    """Integrate the pymunk worlds, each through all its substeps (their spaces already synced).
 
     Per substep each world's space takes one batched write (positions and commands, from the
-    records ``(n_worlds, n_robots, 4)`` that the kernel fills), one ``space.step`` and one
-    batched read; the clamp and the projection then run over all the worlds in one compiled
-    call (:func:`~infogather_env._physics_kernels.finish_substeps`).
+    records ``(n_robots, 4)`` that the kernel fills), one ``space.step`` and one batched read;
+    the clamp and the projection then run in one compiled call
+    (:func:`~infogather_env._physics_kernels.finish_substep`). The worlds never meet, so with a
+    ``pool`` of several threads they are split into contiguous runs, one per thread: pymunk's C
+    calls (cffi) and the kernel release the GIL, and each world's space is stepped by one
+    thread only, with the same calls in the same order as without threads.
 
     Parameters
     ----------
@@ -360,34 +363,42 @@ def _substeps(worlds, velocities, duration) -> None:
     velocities : (len(worlds), n_robots, 2) float64
     duration : float
         ``> 0``.
+    pool : streams.DrawPool, optional
+        Worker threads.
     """
     first = worlds[0]
     dt = duration / first.substeps
-    shape = (len(worlds), first.n_robots)
-    current = np.stack([w._positions for w in worlds])
-    member = np.stack([w._in_space for w in worlds])
-    order = np.full(shape, -1, dtype=np.int64)  # robot of each native body record, then -1
-    records = np.zeros((*shape, 4))  # native order: position, command (held for the step)
-    for k, world in enumerate(worlds):
-        m = len(world._order)
-        order[k, :m] = world._order
-        records[k, :m, :2] = current[k, world._order]
-        records[k, :m, 2:] = velocities[k, world._order]
-        world._set_buffer.set_float_buf(records[k, :m])
-    raw = np.zeros((*shape, 2))
     kernels = _kernels()
-    for _ in range(first.substeps):
-        moved = current.copy()
-        for world, out in zip(worlds, raw):
-            world._advance(dt, out)
-        args = (first.safety_radius, first.arena)
-        if len(worlds) == 1:  # one world: no thread pool
-            kernels.finish_substep(raw[0], order[0], moved[0], current[0], member[0], *args, records[0])
-        else:
-            kernels.finish_substeps(raw, order, moved, current, member, *args, records)
-        current = moved
-    for world, positions in zip(worlds, current):
-        world._positions = positions.copy()
+    executor = pool.executor() if pool is not None and len(worlds) > 1 else None
+    if executor is None:
+        _world_substeps(worlds, velocities, dt, kernels)
+        return
+    runs = np.array_split(np.arange(len(worlds)), min(pool.workers, len(worlds)))
+    done = [executor.submit(_world_substeps, [worlds[k] for k in r], velocities[r], dt, kernels)
+            for r in runs]
+    for future in done:
+        future.result()
+
+
+def _world_substeps(worlds, velocities, dt, kernels) -> None:
+    """The substeps of :func:`_substeps` for ``worlds``, one world after the other."""
+    args = (worlds[0].safety_radius, worlds[0].arena)
+    for world, command in zip(worlds, velocities):
+        m = len(world._order)
+        order = np.full(world.n_robots, -1, dtype=np.int64)  # robot of each native record, then -1
+        order[:m] = world._order
+        current = world._positions.copy()
+        records = np.zeros((world.n_robots, 4))  # native order: position, command (held for the step)
+        records[:m, :2] = current[world._order]
+        records[:m, 2:] = command[world._order]
+        world._set_buffer.set_float_buf(records[:m])
+        raw = np.zeros((world.n_robots, 2))
+        for _ in range(world.substeps):
+            moved = current.copy()
+            world._advance(dt, raw)
+            kernels.finish_substep(raw, order, moved, current, world._in_space, *args, records)
+            current = moved
+        world._positions = current
         pymunk.batch.set_space_bodies(world.space, _RECORD, world._set_buffer)  # the bodies too
 
 

@@ -11,7 +11,7 @@ import oracle_physics as oracle
 import pytest
 
 from infogather_env import _physics_kernels as kernels
-from infogather_env import scenarios
+from infogather_env import physics, scenarios
 from infogather_env.physics import BatchedPhysics, RobotPhysics
 
 TESTS = Path(__file__).resolve().parent
@@ -298,20 +298,29 @@ def crowd_worlds(n_worlds=3, n_robots=9, radius=0.7):
     return np.stack([grid + 0.3 * k for k in range(n_worlds)]), radius
 
 
-def test_batched_world_equals_its_own_single_world_run_with_contacts():
+@pytest.mark.parametrize("workers", [None, 2], ids=["calling-thread", "two-threads"])
+def test_batched_world_equals_its_own_single_world_run_with_contacts(workers):
+    from infogather_env.streams import DrawPool
+
     start, radius = crowd_worlds()
     commands = world_commands(3, 9, 15, seed=2, speed=2.0)
-    batch = BatchedPhysics(start, radius, ARENA)
+    pool = None if workers is None else DrawPool(workers)
+    batch = BatchedPhysics(start, radius, ARENA, pool=pool)
     alone = [BatchedPhysics(start[k : k + 1], radius, ARENA) for k in range(3)]
-    used_pymunk = 0
+    used_pymunk = together = 0
     for u in commands:
+        before = batch.positions
         out = batch.step(u, 0.5)
         used_pymunk += sum(space is not None for space in batch._spaces)
+        contact = physics._contact_worlds(before, u, 0.5, np.ones((3, 9), dtype=bool), radius, batch.arena)
+        together += contact.sum() >= 2  # several worlds' spaces stepped in one call
         for k, world in enumerate(alone):
             np.testing.assert_array_equal(out[k], world.step(u[k : k + 1], 0.5)[0])
             assert min_distance(out[k]) >= radius - TOL
             assert inside(out[k])
-    assert used_pymunk > 0  # the crowds did collide
+    assert used_pymunk > 0 and together > 0  # the crowds did collide, several worlds at once
+    if pool is not None:
+        assert pool.workers == 2  # the worker threads were used
 
 
 def test_batched_contacts_match_the_single_world_physics():
