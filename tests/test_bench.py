@@ -382,3 +382,24 @@ def test_the_engine_beside_the_vector_env_holds_its_worlds():
         single.step(dict(zip(single.possible_agents, bench.vector.random_actions(3, 3, rng)[2])))
     np.testing.assert_array_equal(state.states[2], single.states)
     np.testing.assert_array_equal(state.log_weights[2], single.log_weights)
+
+
+def test_single_inference_times_the_engines_public_phases(monkeypatch):
+    """The inference column calls ``engine.observed_update`` and ``engine.sampled_consensus``
+    directly, once each per repeat, on a state whose robots have moved (an engine beside the env)."""
+    from infogather_env import engine
+
+    calls = []
+    for name in ("observed_update", "sampled_consensus"):
+        real = getattr(engine, name)
+
+        def counted(config, state, rows, _real=real, _name=name):
+            calls.append((_name, int(state.num_steps[0])))
+            return _real(config, state, rows)
+
+        monkeypatch.setattr(engine, name, counted)
+    r = bench.bench_scenario("indoor", repeats=3, samples=12, env_steps=False, warmup=2,
+                             policy_factory=BaselinePolicy("gradient"))
+    timed = [call for call in calls if call[1] == 3]  # the resets' consensus at step 0 aside
+    assert timed == [("observed_update", 3), ("sampled_consensus", 3)] * 3
+    assert r["inference_s"] > 0

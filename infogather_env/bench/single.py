@@ -5,13 +5,11 @@ longer uniform); then, in the same process and with single-threaded BLAS, it tim
 
 * **inference**: the inference part of a step for every robot -- observation and its
   likelihood, observed consensus (eq. 21) and SIR (Algorithm 2), the next step's observation
-  samples, sampled consensus (eq. 19-20) and ``U`` with its gradient (eq. 11-12,
-  ``information.prepare``): :data:`~infogather_env.bench.timing.INFERENCE_PARTS` of a whole
-  ``env.step``, split off by the profiler hook of :mod:`infogather_env.bench.timing`. The
-  profiler's cost per Python call is inside it, so it is an upper estimate where the sizes are
-  small (indoor at ``n_x = n_y = 100``: about 1.9 ms against 1.3 ms for the same two phases
-  called directly), and close at the presets' ``n = 500``; the glue between those functions
-  (sensor accuracy, random draws, index bookkeeping) is outside it;
+  samples, sampled consensus (eq. 19-20) and ``U`` with its gradient (eq. 11-12): the engine's
+  :func:`~infogather_env.engine.observed_update` and
+  :func:`~infogather_env.engine.sampled_consensus` called directly, unprofiled, on a copy of an
+  engine state stepped beside the env (the same scenario, seed and actions), so their glue
+  (sensor accuracy, random draws, index bookkeeping) is inside it;
 * **env step**: ``env.step`` with the controller's actions (physics, reward, everything),
   unprofiled;
 * both floors (:mod:`infogather_env.bench.floors`) for the scenario's robots, the compiled one
@@ -20,21 +18,29 @@ longer uniform); then, in the same process and with single-threaded BLAS, it tim
 
 from __future__ import annotations
 
+import copy
+import time
+
 import numpy as np
 
+from .. import engine
 from . import floors
-from .timing import INFERENCE_PARTS, SPLIT_PARTS, median_thread_time, phase_seconds, profile_call
+from .timing import median_thread_time
 
 __all__ = ["bench_scenario"]
 
 
-def _inference_time(step, repeats: int) -> float:
-    """Median over ``repeats`` profiled calls of ``step()`` of the inference parts' CPU seconds."""
-    parts = {name: SPLIT_PARTS[name] for name in INFERENCE_PARTS}
+def _inference_time(config, state, repeats: int) -> float:
+    """Median CPU seconds of ``observed_update`` + ``sampled_consensus`` on fresh copies of ``state``."""
+    flat = np.flatnonzero((state.active & state.released).ravel())
+    worlds = np.ones(config.n_worlds, dtype=bool)
     times = []
     for _ in range(repeats):
-        split = phase_seconds(profile_call(step), parts)
-        times.append(sum(split[name] for name in INFERENCE_PARTS))
+        trial = copy.deepcopy(state)
+        start = time.thread_time()
+        engine.observed_update(config, trial, flat)
+        engine.sampled_consensus(config, trial, worlds)
+        times.append(time.thread_time() - start)
     return float(np.median(times))
 
 
@@ -83,13 +89,20 @@ def bench_scenario(name: str, repeats: int = 5, samples: int | None = None, env_
     sc = env.scenario
     policy = policy_factory(env, seed=seed)
     latest = {"obs": env.reset(seed=seed)[0]}
+    config = env.spec.engine_config()  # the engine beside the env: same worlds, seed and actions
+    state = engine.make_state(config)
+    engine.reset_worlds(config, state, np.ones(1, dtype=bool), seeds=[seed])
 
     def step():
-        latest["obs"] = env.step(policy.actions(latest["obs"]))[0]
+        actions = policy.actions(latest["obs"])
+        latest["obs"] = env.step(actions)[0]
+        return actions
 
     for _ in range(warmup + 1):  # the last one untimed too: first-touch allocations
-        step()
-    t_inf = _inference_time(step, repeats)
+        actions = step()
+        u = np.array([actions.get(a, (0.0, 0.0)) for a in env.possible_agents], dtype=np.float64)
+        engine.step(config, state, np.clip(u, -1.0, 1.0)[None])
+    t_inf = _inference_time(config, state, repeats)
     t_env = median_thread_time(step, repeats) if env_steps else float("nan")
     live = np.flatnonzero(env.active)
     width = floors.reduction_width(env.positions[live], live, env.sensors, sc.n_values)
