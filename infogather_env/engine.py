@@ -48,9 +48,15 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium.utils import seeding
 
-from . import belief, consensus, estimators, information, procedural, sensors
+from . import belief, information, procedural, sensors
 from ._engine_outputs import centralized_entropy_bits, global_state, observation_layout, observations
-from ._engine_phases import _merge_fields, _released, _shared_state_draws
+from ._engine_phases import (  # the step's phases, re-exported
+    _observed_update,
+    _released,
+    _sampled_consensus,
+    observed_update,
+    sampled_consensus,
+)
 from .batched_physics import BatchedPhysics
 from .exact import FactoredFilter
 from .scenarios import Scenario, start_positions
@@ -66,6 +72,8 @@ __all__ = [
     "make_state",
     "reset_worlds",
     "step",
+    "observed_update",
+    "sampled_consensus",
     "observations",
     "global_state",
     "centralized_entropy_bits",
@@ -200,7 +208,8 @@ class EngineState:
         The weights ``psi`` of the last belief consensus, with the graph they belong to; the
         next consensus keeps them for every graph that has not changed.
     draw_pool : streams.DrawPool or None
-        Worker threads of the per-world draws (:class:`~infogather_env.streams.WorldStreams`).
+        Worker threads of the per-world draws (:class:`~infogather_env.streams.WorldStreams`)
+        and of the pymunk steps of worlds with contacts (``physics.pool``).
     partitions : list of world.Partition
         Each world's cells: the scenario's, or drawn at each reset with ``random_partition``.
     cell_centers : (W, n_w, 2) float64
@@ -263,7 +272,8 @@ def make_state(config: EngineConfig) -> EngineState:
     sc = config.scenario
     w, nr, nx, nw, v = config.n_worlds, sc.n_robots, sc.n_state_samples, sc.n_cells, sc.n_values
     start = np.broadcast_to(start_positions(sc), (w, nr, 2))
-    physics = BatchedPhysics(start, sc.safety_radius, sc.bounds, substeps=sc.physics_substeps)
+    pool = DrawPool() if w > 1 else None
+    physics = BatchedPhysics(start, sc.safety_radius, sc.bounds, substeps=sc.physics_substeps, pool=pool)
     return EngineState(
         rngs=[seeding.np_random(None)[0] for _ in range(w)],
         num_steps=np.zeros(w, dtype=np.int64),
@@ -286,7 +296,7 @@ def make_state(config: EngineConfig) -> EngineState:
         physics=physics,
         reference=[None] * w if config.centralized_reference else None,
         b_buffer=np.empty((w * nr, nx, sc.n_obs_samples), dtype=sc.dtype),
-        draw_pool=DrawPool() if w > 1 else None,
+        draw_pool=pool,
         partitions=[sc.partition] * w,
         cell_centers=np.broadcast_to(sc.partition.centers, (w, nw, 2)).copy(),
     )
@@ -354,7 +364,7 @@ def reset_worlds(config: EngineConfig, state: EngineState, worlds, seeds=None) -
     )
     state.marginals[worlds] = marg.reshape(len(ks), sc.n_robots, sc.n_cells, sc.n_values)
     state.entropy[worlds] = ent.reshape(len(ks), sc.n_robots)
-    _sampled_consensus(config, state, worlds)
+    sampled_consensus(config, state, worlds)
     state.utility_bits[worlds] = state.utility_k[worlds]  # before any move, U at c_0
     return state
 
@@ -386,12 +396,17 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
     pos = state.positions.reshape(-1, 2)
     # reward: U[i] (eq. 11) at the configuration where the observation is taken
     state.utility_bits = np.zeros((w, nr))
+    accuracy = None
     if len(flat):
+        # Sec. V-A: q and dq at the new positions, once for the reward, the observation and the
+        # next field (eq. 12 needs dq there)
+        accuracy = (flat, *state.sensors.accuracy_and_gradient(pos[flat], flat))
         utility_new, _ = information.evaluate(
-            state.field, pos[flat], state.field_index.ravel()[flat], gradient=False
+            state.field, pos[flat], state.field_index.ravel()[flat], gradient=False,
+            accuracy=accuracy[1],
         )
         state.utility_bits.ravel()[flat] = utility_new * information.LOG2E
-        _observed_update(config, state, flat)
+        _observed_update(config, state, flat, accuracy[1])
     truth_rng = WorldStreams(state.rngs, np.arange(w), pool=state.draw_pool)
     state.truth = evolve_truth(state.truth, sc.truth_flip_probability, sc.n_values, truth_rng)
     old_entropy = state.entropy
@@ -418,146 +433,5 @@ def step(config: EngineConfig, state: EngineState, velocities: np.ndarray):
         state.active = state.active & ~terminated
         state.physics.remove(terminated)
     truncated = state.num_steps >= config.max_cycles
-    _sampled_consensus(config, state, np.ones(w, dtype=bool))
+    _sampled_consensus(config, state, np.ones(w, dtype=bool), accuracy)
     return state, StepOutputs(live=live, rewards=rewards, terminated=terminated, truncated=truncated)
-
-
-def _consensus(config: EngineConfig, adjacency: np.ndarray, degree: np.ndarray, l0: np.ndarray,
-               flat: np.ndarray, previous=None):
-    """Belief consensus of the robots ``flat`` in their own worlds: ``(log_pi, beta)`` per row.
-
-    Small networks run per world in the compiled kernels (``consensus.world_weights``, then
-    ``consensus.apply_world_weights`` on the rows ``flat``); from ``consensus.AUTO_SPARSE_MIN``
-    robots on, the worlds' block-diagonal adjacency goes to the sparse form. The weights ``psi``
-    of ``previous`` are kept for every graph that equals its own.
-
-    Parameters
-    ----------
-    adjacency : (W, n_r, n_r) int8, zero for robots not in ``flat``
-    degree : (W, n_r) int64
-        Its row sums.
-    l0 : (n, ...) float64
-        The log beliefs of the robots ``flat`` (flat world-major indices, ascending).
-    previous : consensus.WorldWeights or consensus.SparseWeights, optional
-        The weights of the last consensus.
-
-    Returns
-    -------
-    log_pi : (n, ...) float64
-    beta : (n,) float64
-    weights : consensus.WorldWeights or consensus.SparseWeights
-        For the next consensus.
-    """
-    sc = config.scenario
-    rounds, rule = sc.n_consensus_rounds, sc.consensus_rule
-    if sc.n_robots >= consensus.AUTO_SPARSE_MIN:
-        adj = consensus.block_adjacency(adjacency, degree, flat)
-        weights = consensus.sparse_weights(adj, rounds, rule, previous=previous)
-        return (*consensus.apply_sparse_weights(weights, l0), weights)
-    weights = consensus.world_weights(adjacency, rounds, rule, previous=previous)
-    # l0: the kernels' finite log likelihoods of the robots flat, the graphs' only members
-    return (*consensus.apply_world_weights_unchecked(weights, l0, flat), weights)
-
-
-def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) -> None:
-    """Observe the ground truth, belief consensus (observed), SIR, centralized reference.
-
-    The observation and its log likelihood (``sensors.read``), then eq. (21) and SIR fused per
-    robot in place on the state arrays (``belief.observed_sir_update``), all compiled.
-    """
-    sc = config.scenario
-    w, nr = config.n_worlds, sc.n_robots
-    if len(flat) == 0:
-        return
-    rows = flat // nr  # the world of each robot
-    streams = WorldStreams(state.rngs, rows, pool=state.draw_pool)
-    pos = state.positions.reshape(-1, 2)[flat]
-    q = state.sensors.accuracy(pos, flat)
-    truth = state.truth[rows]
-    uniforms, shifts = sensors.draw_reading_numbers(truth.shape, sc.n_values, streams)
-    y, l0 = sensors.read(truth, q, sc.n_values, uniforms, shifts)
-    # belief consensus (observed) on the belief vectors pi_0[j] = P(y[i] | x_j), eq. (21)
-    live = np.zeros(w * nr, dtype=bool)
-    live[flat] = True
-    adjacency, degree = consensus.disk_graphs(state.positions, live.reshape(w, nr), sc.comm_radius)
-    lpi, beta, state.consensus_weights = _consensus(
-        config, adjacency, degree, l0, flat, state.consensus_weights
-    )
-    # eq. (21) and sequential importance resampling (Algorithm 2), in place
-    belief.observed_sir_update(
-        state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells),
-        state.log_weights.reshape(w * nr, sc.n_state_samples), flat, lpi, beta,
-        sc.stay_probability, sc.n_values, streams, sc.resample_threshold,
-    )
-    if state.reference is not None:
-        for k in np.unique(rows):  # optional analysis: one small exact filter per world
-            state.reference[k].update(y[rows == k], q[rows == k])
-            state.reference[k].predict()
-
-
-def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndarray) -> None:
-    """Observation samples, belief consensus (sampled) and the utility field in ``worlds``.
-
-    The other worlds keep their field rows, consensus results and generators untouched.
-    """
-    sc = config.scenario
-    w, nr = config.n_worlds, sc.n_robots
-    chosen = state.active & state.released & worlds[:, None]
-    flat = np.flatnonzero(chosen.ravel())
-    adjacency, degree = consensus.disk_graphs(state.positions, chosen, sc.comm_radius)
-    state.adjacency = np.where(worlds[:, None, None], adjacency, state.adjacency)
-    for name in ("beta", "utility_k"):
-        arr = getattr(state, name).copy()
-        arr[worlds] = 0.0
-        setattr(state, name, arr)
-    state.gradient_k = state.gradient_k.copy()
-    state.gradient_k[worlds] = 0.0
-    keep = state.field_index.copy()
-    keep[worlds] = -1
-    if len(flat) == 0:
-        state.field_index = keep
-        if not (keep >= 0).any():
-            state.field = None
-        return
-    rows = flat // nr  # the world of each robot
-    streams = WorldStreams(state.rngs, rows, pool=state.draw_pool)
-    pos = state.positions.reshape(-1, 2)[flat]
-    q = state.sensors.accuracy(pos, flat)
-    states = state.states.reshape(w * nr, sc.n_state_samples, sc.n_cells)[flat]
-    log_weights = state.log_weights.reshape(w * nr, sc.n_state_samples)[flat]
-    if sc.sampled_estimator == "shared_draws":
-        source, u_row, u_index = _shared_state_draws(adjacency, flat, sc.n_obs_samples, streams)
-    elif sc.common_random_numbers:  # one row of index uniforms per world (Fig. 6)
-        worlds_drawn, u_row = np.unique(rows, return_inverse=True)
-        u_index = WorldStreams(state.rngs, worlds_drawn).random((len(worlds_drawn), sc.n_obs_samples))
-        source = None
-    else:
-        source, u_row, u_index = None, None, streams.random((len(flat), sc.n_obs_samples))
-    u_obs, shifts = sensors.draw_reading_numbers(
-        (len(flat), sc.n_obs_samples, sc.n_cells), sc.n_values, streams
-    )
-    # Fig. 6 and eq. (19): index draws, readings and l0 (n, n_w V, n_y) in one compiled pass
-    _, y, l0 = belief.observation_samples(
-        states, log_weights, q, sc.n_values, u_index, u_obs, shifts, source, u_row
-    )
-    lpi, beta, state.consensus_weights = _consensus(
-        config, adjacency, degree, l0, flat, state.consensus_weights
-    )
-    everything = bool(worlds.all())
-    field, utility, grad = information.prepare(
-        states, log_weights, y, lpi, estimators.sampled_beta(beta, sc.sampled_estimator), pos,
-        state.sensors.subset(flat), sc.n_values,
-        out=state.b_buffer if everything else None, dtype=sc.dtype,
-        workspace=None if state.field is None else state.field.workspace,
-    )
-    state.beta.ravel()[flat] = beta
-    state.utility_k.ravel()[flat] = utility * information.LOG2E
-    state.gradient_k.reshape(-1, 2)[flat] = grad * information.LOG2E
-    if everything or state.field is None:
-        index_of = np.full(w * nr, -1, dtype=np.int64)
-        index_of[flat] = np.arange(len(flat))
-        state.field, state.field_index = field, index_of.reshape(w, nr)
-        if not everything:  # first reset of a subset: rows of other worlds are never read
-            state.field_index[~worlds] = -1
-        return
-    state.field, state.field_index = _merge_fields(state.field, keep, field, flat)

@@ -362,8 +362,8 @@ def test_two_sweeps_differing_only_in_policy_never_mix(tmp_path):
         assert again == fresh, name
         assert _mtimes(out) == before  # found, not redone
         assert json.loads((out / "config.json").read_text())["policy"]["key"]["baseline"] == name
-    assert fresh[-1]["mean_entropy_bits"] != run_sweep(
-        "indoor", [0], 2, 6, out, overrides=SMALL, policy_factory=RANDOM, progress=False)[-1]["mean_entropy_bits"]
+    other = run_sweep("indoor", [0], 2, 6, out, overrides=SMALL, policy_factory=RANDOM, progress=False)
+    assert fresh[-1]["mean_entropy_bits"] != other[-1]["mean_entropy_bits"]
 
 
 def test_a_live_claim_is_waited_for_and_a_dead_one_taken_over(local_sweep, tmp_path):

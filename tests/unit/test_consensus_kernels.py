@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from infogather_env import consensus, engine, infogather_v0
+from infogather_env import _engine_phases, consensus, infogather_v0
 from tests.oracles import oracle_consensus as oracle
 
 ROUNDS = (0, 1, 3, 10)
@@ -279,7 +279,7 @@ def test_a_failure_between_the_two_consensus_runs_recomputes_its_world():
     venv.step(np.zeros((2, 5, 2)))
     observed_graph = None
 
-    original = engine._consensus
+    original = _engine_phases._consensus
 
     def spy(config, adjacency, degree, l0, flat, previous=None):
         nonlocal observed_graph
@@ -293,11 +293,11 @@ def test_a_failure_between_the_two_consensus_runs_recomputes_its_world():
             assert out[2] is not previous
         return out
 
-    engine._consensus = spy
+    _engine_phases._consensus = spy
     try:
         venv.step(np.zeros((2, 5, 2)))
     finally:
-        engine._consensus = original
+        _engine_phases._consensus = original
     assert observed_graph is not None and not state.active[:, 2].any()
 
 
