@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from gymnasium.utils import seeding
 
-from infogather_env import belief, engine, infogather_v0
+from infogather_env import _engine_phases, belief, engine, infogather_v0
 from infogather_env.env import observation_layout
 from infogather_env.scenarios import get
 from tests.configs import SMALL
@@ -79,7 +79,7 @@ def test_shared_state_draws_of_all_worlds_are_each_worlds_own():
     chosen[1, 3] = False
     flat = np.flatnonzero(chosen.ravel())
     streams = engine.WorldStreams(generators([3, 4, 5]), flat // nr)
-    source, u_row, u_index = engine._shared_state_draws(adjacency, flat, ny, streams)
+    source, u_row, u_index = _engine_phases._shared_state_draws(adjacency, flat, ny, streams)
     # the sampling kernel's index draws from each robot's leader (its readings left out here)
     sub_states, sub_lw = states.reshape(-1, nx, nw)[flat], log_weights.reshape(-1, nx)[flat]
     n = len(flat)
