@@ -6,12 +6,7 @@ for the arrays read here.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
-
-if TYPE_CHECKING:
-    from .engine import EngineConfig, EngineState
 
 __all__ = ["observation_layout", "observations", "global_state", "centralized_entropy_bits"]
 
@@ -43,7 +38,7 @@ def observation_layout(n_cells: int, n_values: int = 2) -> dict[str, slice]:
     return out
 
 
-def observations(config: EngineConfig, state: EngineState) -> np.ndarray:
+def observations(config, state) -> np.ndarray:
     """Every robot's observation, the single environment's layout: ``(W, n_r, obs_dim)`` float32.
 
     Failed robots' rows are computed as for the others (callers mask them). Robots not yet
@@ -67,7 +62,7 @@ def observations(config: EngineConfig, state: EngineState) -> np.ndarray:
     return obs
 
 
-def global_state(config: EngineConfig, state: EngineState) -> np.ndarray:
+def global_state(config, state) -> np.ndarray:
     """Each world's global state for centralized critics: ``(W, state_dim)`` float32.
 
     Positions ``(n_r, 2)``, alive flags ``(n_r,)``, ``beta`` ``(n_r,)``, every robot's marginals
@@ -85,7 +80,7 @@ def global_state(config: EngineConfig, state: EngineState) -> np.ndarray:
     return np.concatenate(parts, axis=1).astype(np.float32)
 
 
-def centralized_entropy_bits(state: EngineState) -> np.ndarray:
+def centralized_entropy_bits(state) -> np.ndarray:
     """``(W,)`` cell-marginal entropy of the exact centralized posterior (NaN without it)."""
     if state.reference is None:
         return np.full(len(state.rngs), np.nan)

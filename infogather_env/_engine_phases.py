@@ -9,7 +9,6 @@ joined utility fields. Used by :func:`infogather_env.engine.step`, which re-expo
 from __future__ import annotations
 
 import dataclasses
-from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
@@ -17,9 +16,6 @@ from scipy.sparse.csgraph import connected_components
 
 from . import belief, consensus, estimators, information, sensors
 from .streams import WorldStreams
-
-if TYPE_CHECKING:
-    from .engine import EngineConfig, EngineState
 
 __all__ = ["observed_update", "sampled_consensus", "_released", "_shared_state_draws", "_merge_fields"]
 
@@ -98,7 +94,7 @@ def _merge_fields(old: information.UtilityField, keep: np.ndarray, new, flat):
     index_of[flat] = len(kept_flat) + np.arange(len(flat))
     return field, index_of.reshape(keep.shape)
 
-def _consensus(config: EngineConfig, adjacency: np.ndarray, degree: np.ndarray, l0: np.ndarray,
+def _consensus(config, adjacency: np.ndarray, degree: np.ndarray, l0: np.ndarray,
                flat: np.ndarray, previous=None):
     """Belief consensus of the robots ``flat`` in their own worlds: ``(log_pi, beta)`` per row.
 
@@ -135,7 +131,7 @@ def _consensus(config: EngineConfig, adjacency: np.ndarray, degree: np.ndarray, 
     return (*consensus.apply_world_weights_unchecked(weights, l0, flat), weights)
 
 
-def observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) -> None:
+def observed_update(config, state, flat: np.ndarray) -> None:
     """Observe the ground truth, belief consensus (observed, eq. 21), SIR, centralized reference.
 
     The part of :func:`step` after the move and the reward, in place on ``state``: the
@@ -153,7 +149,7 @@ def observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray) 
     _observed_update(config, state, flat)
 
 
-def sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndarray) -> None:
+def sampled_consensus(config, state, worlds: np.ndarray) -> None:
     """Observation samples, belief consensus (sampled, eq. 19-20) and the utility field (eq. 11-12).
 
     The last part of :func:`step` (and of :func:`reset_worlds`), in place on ``state``, for the
@@ -171,7 +167,7 @@ def sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndarr
     _sampled_consensus(config, state, worlds)
 
 
-def _checked_rows(config: EngineConfig, state: EngineState, flat) -> np.ndarray:
+def _checked_rows(config, state, flat) -> np.ndarray:
     """``flat`` as int64 flat indices of active, released robots, ascending; else ValueError."""
     flat = np.asarray(flat)
     if flat.ndim != 1 or (len(flat) and not np.issubdtype(flat.dtype, np.integer)):
@@ -184,7 +180,7 @@ def _checked_rows(config: EngineConfig, state: EngineState, flat) -> np.ndarray:
     return flat
 
 
-def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray, q=None) -> None:
+def _observed_update(config, state, flat: np.ndarray, q=None) -> None:
     """:func:`observed_update` of checked rows; ``q (n, n_w)`` at the robots' positions if known."""
     sc = config.scenario
     w, nr = config.n_worlds, sc.n_robots
@@ -216,7 +212,7 @@ def _observed_update(config: EngineConfig, state: EngineState, flat: np.ndarray,
             state.reference[k].predict()
 
 
-def _sampled_consensus(config: EngineConfig, state: EngineState, worlds: np.ndarray,
+def _sampled_consensus(config, state, worlds: np.ndarray,
                        accuracy=None) -> None:
     """:func:`sampled_consensus`; ``accuracy = (rows, q, dq)`` at the current positions if known.
 

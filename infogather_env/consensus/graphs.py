@@ -133,9 +133,9 @@ def validate_adjacency(adjacency, n_robots: int | None = None):
 
 def _kernels():
     """The compiled kernels (:mod:`infogather_env._consensus_kernels`), imported on first use."""
-    from .. import _consensus_kernels
+    import infogather_env._consensus_kernels as kernels  # the module itself, not the package
 
-    return _consensus_kernels
+    return kernels
 
 
 def _check_world_adjacency(adjacency, shape: tuple | None = None) -> np.ndarray:
