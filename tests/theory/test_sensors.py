@@ -1,7 +1,3 @@
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +5,7 @@ import pytest
 from infogather_env import _sensor_kernels, sensors
 from infogather_env.world import Partition
 from tests.oracles import oracle_sensors
+from tests.threads import run_with_two_numba_threads
 
 PART = Partition.hexagonal(5, 2, 2.0)
 
@@ -200,10 +197,4 @@ print("same")
 
 
 def test_compiled_accuracy_is_bit_identical_on_one_and_two_threads():
-    repo = Path(__file__).resolve().parents[2]
-    env = {**os.environ, "NUMBA_NUM_THREADS": "2",
-           "PYTHONPATH": os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], env=env, capture_output=True, text=True,
-                          timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.strip() == "same"
+    assert run_with_two_numba_threads(_THREADS_SCRIPT).strip() == "same"

@@ -5,10 +5,6 @@ reuse of ``psi`` between a step's observed and next sampled consensus, and the i
 the results from the number of numba threads.
 """
 
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,9 +12,9 @@ import scipy.sparse as sp
 
 from infogather_env import _engine_phases, consensus, infogather_v0
 from tests.oracles import oracle_consensus as oracle
+from tests.threads import run_with_two_numba_threads
 
 ROUNDS = (0, 1, 3, 10)
-REPO = Path(__file__).resolve().parents[2]
 
 
 def random_worlds(seed, n_worlds=6, n=9, radius=2.0, present=0.8, features=(4, 3)):
@@ -369,12 +365,7 @@ print("same")
 
 def test_results_are_bit_identical_on_one_and_two_threads():
     """NUMBA_NUM_THREADS=2 in a fresh process: kernels at 1 and 2 threads, envs at threads=1, 2."""
-    env = {**os.environ, "NUMBA_NUM_THREADS": "2",
-           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], env=env, capture_output=True, text=True,
-                          timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.strip().endswith("same")
+    assert run_with_two_numba_threads(_THREADS_SCRIPT).strip().endswith("same")
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, "2", True, 10**6])

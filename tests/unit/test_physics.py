@@ -1,10 +1,6 @@
 """Tests of infogather_env.physics: integration, safety radius, arena, failures."""
 
 import copy
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,8 +10,7 @@ from infogather_env import physics, scenarios
 from infogather_env.batched_physics import BatchedPhysics
 from infogather_env.physics import RobotPhysics
 from tests.oracles import oracle_physics as oracle
-
-REPO = Path(__file__).resolve().parents[2]
+from tests.threads import run_with_two_numba_threads
 
 ARENA = ((0.0, 0.0), (10.0, 10.0))
 TOL = 1e-9
@@ -617,12 +612,7 @@ print("same")
 
 def test_kernels_are_bit_identical_on_one_and_two_threads():
     """NUMBA_NUM_THREADS=2 in a fresh process: projection, contact test and steps at 1 and 2 threads."""
-    env = {**os.environ, "NUMBA_NUM_THREADS": "2",
-           "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], env=env, capture_output=True, text=True,
-                          timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.strip().endswith("same")
+    assert run_with_two_numba_threads(_THREADS_SCRIPT).strip().endswith("same")
 
 
 def test_physics_substeps_is_bounded():
